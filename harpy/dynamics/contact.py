@@ -1,0 +1,164 @@
+"""Point contacts of any ``pin.Model``: inelastic impact (eq. 3) and constrained dynamics (eq. 6).
+
+Nothing here knows about Harpy. A ``PointContacts`` names the contact frames of a model and
+the world axes along which each contact point is held still (all three for a 3-D robot such
+as Bolt; x and z for the planar Harpy, whose Jacobian has an identically zero y row). All
+Jacobians and forces are expressed in ``LOCAL_WORLD_ALIGNED``: the contact point's origin,
+the world's axes, so a planar contact force reads (tangential x, normal z).
+
+Sign convention (Pinocchio's): ``M a + h = tau + J^T lambda``, with ``lambda`` the force the
+ground applies to the robot, so a supporting foot has a positive normal force.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from harpy.dynamics.validation import vector
+from harpy.errors import InputError, unknown_name
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True)
+class ImpactResult:
+    """Post-impact velocity and contact impulses (N s), one array per contact frame."""
+
+    v_plus: np.ndarray
+    impulses: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class ConstrainedDynamics:
+    """Accelerations and contact forces (N), one array per contact frame, of eq. (6)."""
+
+    a: np.ndarray
+    forces: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class ConstrainedDynamicsDerivatives:
+    """Partial derivatives of eq. (6); q-derivatives are in the tangent space (nv columns).
+
+    Force rows are stacked frame after frame, each with the contact's axes in order.
+    """
+
+    da_dq: np.ndarray
+    da_dv: np.ndarray
+    da_dtau: np.ndarray
+    dforces_dq: np.ndarray
+    dforces_dv: np.ndarray
+    dforces_dtau: np.ndarray
+
+
+class PointContacts:
+    """Point contacts at named frames, each constrained along ``axes`` of the world.
+
+    ``damping`` is the velocity-level (Baumgarte) coefficient d of eq. (5), in 1/s:
+    ``J a + dJ v + d J v = 0``. Each instance owns its ``pin.Data``.
+    """
+
+    def __init__(self, model: pin.Model, frames: Sequence[str], axes: str = "xyz",
+                 damping: float = 0.0):
+        valid = [f.name for f in model.frames]
+        for name in frames:
+            if not model.existFrame(name):
+                raise unknown_name("frame", name, valid)
+        for axis in axes:
+            if axis not in AXIS_INDEX:
+                raise InputError(f"unknown contact axis {axis!r}; valid axes: x, y, z")
+        if damping < 0.0:
+            raise InputError(f"damping = {damping} 1/s is negative; use 0 or a positive value")
+        self.model = model
+        self.data = model.createData()
+        self.frames = tuple(frames)
+        self.axes = axes
+        self.damping = float(damping)
+        self.frame_ids = [model.getFrameId(name) for name in frames]
+        self._rows = [AXIS_INDEX[a] for a in axes]
+        # Rows of the stacked 3-per-contact vectors that the chosen axes keep.
+        self._stacked_rows = np.array(
+            [3 * k + r for k in range(len(frames)) for r in self._rows], dtype=int)
+        self.size = len(self._stacked_rows)
+
+        self.constraint_models = pin.StdVec_RigidConstraintModel()
+        for frame_id in self.frame_ids:
+            frame = model.frames[frame_id]
+            constraint = pin.RigidConstraintModel(
+                pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement, LWA)
+            gains = constraint.m_baumgarte_parameters
+            gains.Kp, gains.Kd = 0.0, self.damping
+            constraint.setBaumgarteCorrectorParameters(gains)
+            self.constraint_models.append(constraint)
+        self.constraint_datas = pin.StdVec_RigidConstraintData()
+        for constraint in self.constraint_models:
+            self.constraint_datas.append(constraint.createData())
+        pin.initConstraintDynamics(model, self.data, self.constraint_models,
+                                   self.constraint_datas)
+        # mu > 0 is required: the proximal solver also absorbs the zero rows of a planar
+        # model's 3-D contacts. 1e-10 regularisation, solved to 1e-12 in a few iterations.
+        self.settings = pin.ProximalSettings(1e-12, 1e-12, 1e-10, 50)
+
+    def _split(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
+        per_frame = len(self._rows)
+        return {name: stacked[per_frame * k:per_frame * (k + 1)].copy()
+                for k, name in enumerate(self.frames)}
+
+    def positions(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World position (m) of each contact point, along the contact's axes."""
+        q = vector(q, self.model.nq, "q")
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return {name: self.data.oMf[fid].translation[self._rows].copy()
+                for name, fid in zip(self.frames, self.frame_ids, strict=True)}
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Stacked contact Jacobian J, (size, nv), ``LOCAL_WORLD_ALIGNED`` linear rows."""
+        q = vector(q, self.model.nq, "q")
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return np.vstack([pin.getFrameJacobian(self.model, self.data, fid, LWA)[self._rows]
+                          for fid in self.frame_ids])
+
+    def drift(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """dJ v, the contact points' classical acceleration at zero joint acceleration."""
+        q = vector(q, self.model.nq, "q")
+        v = vector(v, self.model.nv, "v")
+        pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.model.nv))
+        return np.hstack([
+            pin.getFrameClassicalAcceleration(self.model, self.data, fid, LWA).linear[self._rows]
+            for fid in self.frame_ids])
+
+    def impact(self, q: np.ndarray, v: np.ndarray) -> ImpactResult:
+        """Inelastic impact, eq. (3): ``[M -J^T; J 0] [v+; Lambda] = [M v-; 0]``."""
+        jacobian = self.jacobian(q)
+        v = vector(v, self.model.nv, "v")
+        v_plus = pin.impulseDynamics(self.model, self.data, q, v, jacobian, 0.0, 0.0).copy()
+        return ImpactResult(v_plus=v_plus, impulses=self._split(self.data.impulse_c))
+
+    def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> ConstrainedDynamics:
+        """Constrained forward dynamics, eq. (6), with the damping of eq. (5)."""
+        q = vector(q, self.model.nq, "q")
+        v = vector(v, self.model.nv, "v")
+        tau = vector(tau, self.model.nv, "tau")
+        a = pin.constraintDynamics(self.model, self.data, q, v, tau, self.constraint_models,
+                                   self.constraint_datas, self.settings)
+        return ConstrainedDynamics(a=a.copy(),
+                                   forces=self._split(self.data.lambda_c[self._stacked_rows]))
+
+    def dynamics_derivatives(self, q: np.ndarray, v: np.ndarray,
+                             tau: np.ndarray) -> tuple[ConstrainedDynamics,
+                                                       ConstrainedDynamicsDerivatives]:
+        """Eq. (6) and its analytical derivatives (Pinocchio's constraint-dynamics derivatives)."""
+        result = self.dynamics(q, v, tau)
+        da_dq, da_dv, da_dtau, dl_dq, dl_dv, dl_dtau = pin.computeConstraintDynamicsDerivatives(
+            self.model, self.data, self.constraint_models, self.constraint_datas, self.settings)
+        rows = self._stacked_rows
+        # The outputs alias Data's memory: copy before the next call overwrites them.
+        return result, ConstrainedDynamicsDerivatives(
+            da_dq=da_dq.copy(), da_dv=da_dv.copy(), da_dtau=da_dtau.copy(),
+            dforces_dq=dl_dq[rows], dforces_dv=dl_dv[rows], dforces_dtau=dl_dtau[rows])

@@ -1,0 +1,426 @@
+"""The Harpy model: a Pinocchio model from the URDF with named coordinates, feet and thruster.
+
+``harpy.load()`` returns a ``Robot``; its methods are the public API for dynamics queries.
+Coordinates are the extended model q_e of the paper (section II-B), in Pinocchio's order::
+
+    hip_x, hip_z     hip position in the world (m)
+    torso_pitch      absolute torso angle q_T (rad)
+    left_hip         left femur angle relative to the torso q_1L (rad)
+    left_knee        left virtual-tibia angle relative to the femur q_2L (rad)
+    right_hip        q_1R (rad)
+    right_knee       q_2R (rad)
+
+Every angle is a rotation about +y. Feet positions, Jacobians and contact forces are in
+``LOCAL_WORLD_ALIGNED`` and keep the x (tangential) and z (normal) rows of the plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from harpy.dynamics.contact import (
+    ConstrainedDynamics,
+    ConstrainedDynamicsDerivatives,
+    ImpactResult,
+    PointContacts,
+)
+from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
+from harpy.dynamics.validation import scalar, vector
+from harpy.errors import InputError, ModelError, unknown_name
+from harpy.params import Parameters
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+LOCAL = pin.ReferenceFrame.LOCAL
+
+COORDINATE_NAMES = ("hip_x", "hip_z", "torso_pitch",
+                    "left_hip", "left_knee", "right_hip", "right_knee")
+ACTUATED_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
+FEET = ("left", "right")
+PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
+                 "left_hip": "q_1L", "left_knee": "q_2L",
+                 "right_hip": "q_1R", "right_knee": "q_2R"}
+THRUSTER_FRAME = "thruster"
+PLANE_ROWS = [0, 2]  # x and z of a 3-D vector: the sagittal plane
+
+
+@dataclass(frozen=True)
+class Energy:
+    """Kinetic and potential energy (J); potential is zero at z = 0."""
+
+    kinetic: float
+    potential: float
+
+    @property
+    def total(self) -> float:
+        return self.kinetic + self.potential
+
+
+@dataclass(frozen=True)
+class DoubleSupportDerivatives:
+    """Derivatives of the DS accelerations and forces; force rows are
+    ``[left tangential, left normal, right tangential, right normal]``."""
+
+    da_dq: np.ndarray       # (7, 7)
+    da_dv: np.ndarray       # (7, 7)
+    da_du: np.ndarray       # (7, 4)
+    da_dthrust: np.ndarray  # (7,)
+    dforces_dq: np.ndarray  # (4, 7)
+    dforces_dv: np.ndarray  # (4, 7)
+    dforces_du: np.ndarray  # (4, 4)
+    dforces_dthrust: np.ndarray  # (4,)
+
+
+class Robot:
+    """Harpy's dynamics: mass matrix, bias, feet, COM, energy, impact and double support."""
+
+    def __init__(self, model: pin.Model, params: Parameters, source: str):
+        self.model = model
+        self.data = model.createData()
+        self.params = params
+        self.source = source
+        self.coordinate_names = COORDINATE_NAMES
+        self.actuated_joint_names = ACTUATED_JOINT_NAMES
+        self.feet = FEET
+        self.foot_frames = {foot: f"{foot}_foot" for foot in FEET}
+        self._check_structure()
+        self.nq = model.nq
+        self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
+        self._thruster_id = model.getFrameId(THRUSTER_FRAME)
+        self._B = np.zeros((self.nq, len(ACTUATED_JOINT_NAMES)))
+        for column, name in enumerate(ACTUATED_JOINT_NAMES):
+            self._B[self.index(name), column] = 1.0
+        self._B.flags.writeable = False
+        self._zero_v = np.zeros(self.nq)
+        self._contacts: dict[tuple[str, ...], PointContacts] = {}
+        self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
+
+    # ----------------------------------------------------------------- names and helpers
+    def _check_structure(self) -> None:
+        names = tuple(self.model.names[1:])
+        if names != COORDINATE_NAMES or self.model.nq != len(COORDINATE_NAMES):
+            raise ModelError(
+                f"the URDF {self.source} has joints {list(names)}; Harpy needs exactly"
+                f" {list(COORDINATE_NAMES)} (one degree of freedom each), as written by"
+                " urdf/generate.py"
+            )
+        for frame in (*self.foot_frames.values(), THRUSTER_FRAME):
+            if not self.model.existFrame(frame):
+                raise ModelError(f"the URDF {self.source} has no frame {frame!r}; regenerate it"
+                                 " with urdf/generate.py")
+
+    def index(self, coordinate: str) -> int:
+        """Position of a named coordinate in q (and v)."""
+        try:
+            return COORDINATE_NAMES.index(coordinate)
+        except ValueError:
+            raise unknown_name("coordinate", coordinate, COORDINATE_NAMES) from None
+
+    def named(self, q: np.ndarray) -> dict[str, float]:
+        """``{coordinate name: value}`` for a configuration or velocity."""
+        q = vector(q, self.nq, "q")
+        return dict(zip(COORDINATE_NAMES, q.tolist(), strict=True))
+
+    def _foot_id(self, foot: str) -> int:
+        try:
+            return self._foot_ids[foot]
+        except KeyError:
+            raise unknown_name("foot", foot, FEET) from None
+
+    def contacts(self, feet: tuple[str, ...], damping: float = 0.0) -> PointContacts:
+        """The (cached) planar point contacts at ``feet``, with DS damping ``damping`` (1/s)."""
+        for foot in feet:
+            self._foot_id(foot)
+        key = (*feet, repr(damping))
+        if key not in self._contacts:
+            self._contacts[key] = PointContacts(
+                self.model, [self.foot_frames[f] for f in feet], axes="xz", damping=damping)
+        return self._contacts[key]
+
+    def _by_foot(self, per_frame: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {foot: per_frame[frame] for foot, frame in self.foot_frames.items()
+                if frame in per_frame}
+
+    def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
+        return vector(q, self.nq, "q"), vector(v, self.nq, "v")
+
+    def _inputs(self, u: object, thrust: object) -> tuple[np.ndarray, float]:
+        return vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
+
+    # ----------------------------------------------------------------- configurations
+    def neutral(self, stance_width: float = 0.16, hip_height: float = 0.44) -> np.ndarray:
+        """A standing configuration: torso upright, both feet on the ground (z = 0),
+        ``stance_width`` apart (m) and centred under the hip, knees bent forward."""
+        from harpy.dynamics.kinematics import leg_inverse_kinematics
+
+        q = np.zeros(self.nq)
+        q[self.index("hip_z")] = hip_height
+        for leg, dx in (("left", stance_width / 2), ("right", -stance_width / 2)):
+            hip, knee = leg_inverse_kinematics(self.params.body, np.array([dx, -hip_height]),
+                                               torso_pitch=0.0)
+            q[self.index(f"{leg}_hip")] = hip
+            q[self.index(f"{leg}_knee")] = knee
+        return q
+
+    # ----------------------------------------------------------------- dynamics terms
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
+        q = vector(q, self.nq, "q")
+        return pin.crba(self.model, self.data, q).copy()
+
+    def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
+        q, v = self._state(q, v)
+        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+
+    def actuation_matrix(self) -> np.ndarray:
+        """B_e, (7, 4): columns are the torques of ``actuated_joint_names`` (read-only)."""
+        return self._B
+
+    def thrust_map(self, q: np.ndarray) -> np.ndarray:
+        """Generalized force (7,) of a unit thrust (1 N) along the torso axis, hip to head."""
+        q = vector(q, self.nq, "q")
+        # The thrust is fixed in the torso frame: its LOCAL z row is the force direction.
+        return pin.computeFrameJacobian(self.model, self.data, q, self._thruster_id, LOCAL)[2]
+
+    def generalized_force(self, q: np.ndarray, u: np.ndarray, thrust: float) -> np.ndarray:
+        """B_e u + thrust_map(q) F_th: the generalized input force of eq. (4)."""
+        u, thrust = self._inputs(u, thrust)
+        return self._B @ u + self.thrust_map(q) * thrust
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
+                         thrust: float = 0.0) -> np.ndarray:
+        """Accelerations of the free (flight) 7-DOF model, no contact."""
+        q, v = self._state(q, v)
+        tau = self.generalized_force(q, u, thrust)
+        return pin.aba(self.model, self.data, q, v, tau).copy()
+
+    # ----------------------------------------------------------------- kinematics
+    def foot_position(self, q: np.ndarray, foot: str) -> np.ndarray:
+        """World (x, z) of a foot (m)."""
+        frame_id = self._foot_id(foot)
+        q = vector(q, self.nq, "q")
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, frame_id).translation[PLANE_ROWS]
+
+    def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
+        """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
+        frame_id = self._foot_id(foot)
+        q = vector(q, self.nq, "q")
+        return pin.computeFrameJacobian(self.model, self.data, q, frame_id, LWA)[PLANE_ROWS]
+
+    def foot_drift(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
+        """dJ/dt v of a foot (m/s^2): its classical acceleration when the joints do not
+        accelerate. (The spatial acceleration is a different quantity.)"""
+        frame_id = self._foot_id(foot)
+        q, v = self._state(q, v)
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero_v)
+        return pin.getFrameClassicalAcceleration(self.model, self.data, frame_id,
+                                                 LWA).linear[PLANE_ROWS]
+
+    def foot_velocity(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
+        """World (dx, dz) of a foot (m/s)."""
+        return self.foot_jacobian(q, foot) @ vector(v, self.nq, "v")
+
+    def com(self, q: np.ndarray) -> np.ndarray:
+        """Centre of mass (x, z), m."""
+        q = vector(q, self.nq, "q")
+        return pin.centerOfMass(self.model, self.data, q, False)[PLANE_ROWS]
+
+    def com_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """d(COM x, z)/dq, (2, 7)."""
+        q = vector(q, self.nq, "q")
+        return pin.jacobianCenterOfMass(self.model, self.data, q, False)[PLANE_ROWS]
+
+    def energy(self, q: np.ndarray, v: np.ndarray) -> Energy:
+        """Kinetic and potential energy (J)."""
+        q, v = self._state(q, v)
+        kinetic = pin.computeKineticEnergy(self.model, self.data, q, v)
+        potential = pin.computePotentialEnergy(self.model, self.data, q)
+        return Energy(kinetic=float(kinetic), potential=float(potential))
+
+    def total_mass(self) -> float:
+        return float(pin.computeTotalMass(self.model))
+
+    # ----------------------------------------------------------------- contact
+    def impact(self, q: np.ndarray, v: np.ndarray,
+               feet: tuple[str, ...] = FEET) -> ImpactResult:
+        """Inelastic impact, eq. (3). Both feet by default (the paper's two-point impact);
+        ``feet=("right",)`` gives the one-point impact of the arriving foot only.
+        ``impulses[foot]`` is (tangential, normal) in N s."""
+        result = self.contacts(feet).impact(q, v)
+        return ImpactResult(v_plus=result.v_plus, impulses=self._by_foot(result.impulses))
+
+    def double_support(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
+                       thrust: float) -> ConstrainedDynamics:
+        """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
+        ``forces[foot]`` = (tangential, normal) in N."""
+        q, v = self._state(q, v)
+        result = self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
+        return ConstrainedDynamics(a=result.a, forces=self._by_foot(result.forces))
+
+    def double_support_derivatives(
+        self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
+    ) -> tuple[ConstrainedDynamics, DoubleSupportDerivatives]:
+        """Eq. (6) and its analytical derivatives with respect to q, v, u and thrust."""
+        q, v = self._state(q, v)
+        u, thrust = self._inputs(u, thrust)
+        unit_thrust = self.thrust_map(q)
+        result, raw = self.double_support_contacts.dynamics_derivatives(
+            q, v, self._B @ u + unit_thrust * thrust)
+        dthrust_dq = self._thrust_map_derivative(q) * thrust
+        return (ConstrainedDynamics(a=result.a, forces=self._by_foot(result.forces)),
+                _with_inputs(raw, self._B, unit_thrust, dthrust_dq))
+
+    def _thrust_map_derivative(self, q: np.ndarray) -> np.ndarray:
+        """d(thrust_map(q))/dq, (7, 7), from Pinocchio's static-torque derivatives.
+
+        The static torque is g(q) - sum J^T f_ext, so the derivative of the thrust's
+        generalized force is the gravity derivative minus the static-torque derivative.
+        """
+        frame = self.model.frames[self._thruster_id]
+        forces = pin.StdVec_Force()
+        for _ in range(self.model.njoints):
+            forces.append(pin.Force.Zero())
+        forces[frame.parentJoint] = frame.placement.act(pin.Force(np.array([0.0, 0.0, 1.0]),
+                                                                  np.zeros(3)))
+        gravity = pin.computeGeneralizedGravityDerivatives(self.model, self.data, q).copy()
+        static = pin.computeStaticTorqueDerivatives(self.model, self.data, q, forces)
+        return gravity - static
+
+    def double_support_step(self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float,
+                            dt: float, anchors: dict[str, np.ndarray] | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+        """One DS step of ``dt`` seconds with inputs held: RK4 on eq. (6), then the state is
+        projected back on the contact manifold (feet at ``anchors``, default where they are
+        at the start; feet at rest) so that the feet stay on the ground to round-off."""
+        from harpy.dynamics.kinematics import project_on_contacts
+
+        q, v = self._state(q, v)
+        dt = scalar(dt, "dt")
+        if dt <= 0.0:
+            raise InputError(f"dt = {dt} s must be positive")
+        contacts = self.double_support_contacts
+        if anchors is None:
+            anchors = contacts.positions(q)
+        tau_u = self._B @ vector(u, len(ACTUATED_JOINT_NAMES), "u")
+        thrust = scalar(thrust, "thrust")
+
+        def acceleration(qk: np.ndarray, vk: np.ndarray) -> np.ndarray:
+            return contacts.dynamics(qk, vk, tau_u + self.thrust_map(qk) * thrust).a
+
+        q_next, v_next = _rk4(self.model, q, v, dt, acceleration)
+        return project_on_contacts(self.model, contacts, q_next, v_next, anchors)
+
+    # ----------------------------------------------------------------- legs
+    def swap_legs(self, x: np.ndarray) -> np.ndarray:
+        """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
+        x = vector(x, self.nq, "q or v")
+        return x[self._swap_permutation]
+
+    @property
+    def _swap_permutation(self) -> np.ndarray:
+        order = [n.replace("left", "#").replace("right", "left").replace("#", "right")
+                 for n in COORDINATE_NAMES]
+        return np.array([self.index(n) for n in order])
+
+    def relabeling_matrix(self) -> np.ndarray:
+        """R_s^d as a (14, 14) permutation acting on the state [q; v]."""
+        permutation = np.eye(self.nq)[self._swap_permutation]
+        return np.kron(np.eye(2), permutation)
+
+    def single_support(self, stance: str):
+        """The SS model pinned at ``stance`` foot (5 DOF), derived from this 7-DOF model."""
+        from harpy.dynamics.single_support import SingleSupportModel
+
+        self._foot_id(stance)
+        return SingleSupportModel(self, stance)
+
+    # ----------------------------------------------------------------- summary
+    def __repr__(self) -> str:
+        body, limits, ds = self.params.body, self.params.limits, self.params.double_support
+        frames = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+        lines = [
+            f"Harpy planar biped, {self.total_mass():.3f} kg, from {self.source}",
+            f"  bodies: torso {body.m_T} kg (length {2 * body.l_T} m), hip {body.m_h} kg"
+            f" (point), femur {body.femur_mass} kg x {body.l_1} m, virtual tibia"
+            f" {body.tibia_mass} kg x {body.tibia_length} m",
+            "  coordinates q (nq = nv = 7): "
+            + ", ".join(f"{n} ({PAPER_SYMBOLS[n]})" for n in COORDINATE_NAMES),
+            f"  actuated joints (B_e columns): {', '.join(ACTUATED_JOINT_NAMES)}",
+            f"  feet: {', '.join(f'{k} -> {v}' for k, v in self.foot_frames.items())};"
+            f" thruster frame: {THRUSTER_FRAME} (thrust along the torso axis)",
+            f"  body frames: {', '.join(frames)}",
+            f"  limits: |u| <= {limits.torque_limit} N m, thrust in [{limits.thrust_min},"
+            f" {limits.thrust_max}] N, mu_s = {limits.mu_s}, hip in [{limits.hip_min},"
+            f" {limits.hip_max}] rad, knee in [{limits.knee_min}, {limits.knee_max}] rad",
+            f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
+        ]
+        return "\n".join(lines)
+
+
+def _with_inputs(raw: ConstrainedDynamicsDerivatives, B: np.ndarray, unit_thrust: np.ndarray,
+                 dthrust_dq: np.ndarray) -> DoubleSupportDerivatives:
+    """Chain rule from tau = B u + thrust_map(q) F_th to the inputs (u, F_th)."""
+    return DoubleSupportDerivatives(
+        da_dq=raw.da_dq + raw.da_dtau @ dthrust_dq,
+        da_dv=raw.da_dv,
+        da_du=raw.da_dtau @ B,
+        da_dthrust=raw.da_dtau @ unit_thrust,
+        dforces_dq=raw.dforces_dq + raw.dforces_dtau @ dthrust_dq,
+        dforces_dv=raw.dforces_dv,
+        dforces_du=raw.dforces_dtau @ B,
+        dforces_dthrust=raw.dforces_dtau @ unit_thrust,
+    )
+
+
+def _rk4(model: pin.Model, q: np.ndarray, v: np.ndarray, dt: float, acceleration
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Classical RK4 for q'' = acceleration(q, v), configurations stepped with pin.integrate."""
+    def step(dq: np.ndarray, scale: float) -> np.ndarray:
+        return pin.integrate(model, q, dq * scale)
+
+    k1v, k1a = v, acceleration(q, v)
+    k2v = v + 0.5 * dt * k1a
+    k2a = acceleration(step(k1v, 0.5 * dt), k2v)
+    k3v = v + 0.5 * dt * k2a
+    k3a = acceleration(step(k2v, 0.5 * dt), k3v)
+    k4v = v + dt * k3a
+    k4a = acceleration(step(k3v, dt), k4v)
+    q_next = pin.integrate(model, q, dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v))
+    v_next = v + dt / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
+    return q_next, v_next
+
+
+def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:
+    """Load Harpy.
+
+    With no arguments: the packaged URDF (made from the default parameters). With
+    ``params`` only: a URDF generated in memory from them. With ``urdf``: that file, whose
+    joints and frames must be those of ``urdf/harpy.urdf``; ``params`` then supplies the
+    limits and DS settings (the masses and lengths come from the file).
+    """
+    params = params or Parameters()
+    if urdf is None and params == Parameters():
+        urdf = packaged_urdf_path()
+    if urdf is None:
+        source = "parameters (generated in memory)"
+        try:
+            model = pin.buildModelFromXML(urdf_text(params))
+        except (RuntimeError, ValueError) as error:
+            raise ModelError(f"could not build the model from the parameters: {error}") from None
+    else:
+        path = Path(urdf)
+        source = str(path)
+        if not path.is_file():
+            raise ModelError(f"URDF file {path} does not exist; pass the path of a URDF, or"
+                             " no path for the packaged model")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as error:
+            raise ModelError(f"URDF file {path} is malformed: {error}") from None
+    model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
+    return Robot(model, params, source)

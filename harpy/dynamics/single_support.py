@@ -1,0 +1,116 @@
+"""The single-support (SS) model, eq. (1): the stance foot pinned, 5 DOF, 4 actuated.
+
+Derived exactly from the 7-DOF model rather than from a second URDF. With the stance foot
+held at a point, the hip position is a function of q_s = q_e[2:], and
+
+    q_e' = Phi(q_s) q_s',   Phi = [-J_r; I_5],   J_r = d(foot - hip)/dq_s,
+    q_e'' = Phi q_s'' + [-dJ_r q_s'; 0],
+
+so projecting eq. (2) on Phi (which annihilates the stance-foot force, J_f Phi = 0) gives
+
+    D_s = Phi^T D_e Phi,   H_s = Phi^T (H_e - D_e[:, :2] dJ_f v_e),   B_s = Phi^T B_e.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harpy.dynamics.validation import vector
+
+
+@dataclass(frozen=True)
+class SingleSupportTerms:
+    """D_s, H_s, B_s of eq. (1) at one state, with the embedding used to get them."""
+
+    D_s: np.ndarray   # (5, 5)
+    H_s: np.ndarray   # (5,)
+    B_s: np.ndarray   # (5, 4)
+    q_e: np.ndarray   # (7,)
+    v_e: np.ndarray   # (7,)
+    Phi: np.ndarray   # (7, 5)
+    D_e: np.ndarray   # (7, 7)
+    H_e: np.ndarray   # (7,)
+    drift: np.ndarray  # (2,) stance-foot dJ v_e
+
+
+class SingleSupportModel:
+    """Harpy pinned at its ``stance`` foot; coordinates ``coordinate_names`` (q_e without
+    the hip position)."""
+
+    nq = 5
+
+    def __init__(self, robot, stance: str):
+        self.robot = robot
+        self.stance = stance
+        self.swing = next(f for f in robot.feet if f != stance)
+        self.coordinate_names = robot.coordinate_names[2:]
+
+    def embed(self, q_s: np.ndarray, v_s: np.ndarray | None = None,
+              stance_position: tuple[float, float] = (0.0, 0.0)
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """The 7-DOF state with the stance foot at ``stance_position`` (x, z) and at rest."""
+        q_s = vector(q_s, self.nq, "q_s")
+        q_e = np.concatenate([np.zeros(2), q_s])
+        q_e[:2] = np.asarray(stance_position, dtype=float) - self.robot.foot_position(
+            q_e, self.stance)
+        if v_s is None:
+            return q_e, np.zeros(7)
+        v_s = vector(v_s, self.nq, "v_s")
+        return q_e, self.basis(q_e) @ v_s
+
+    def basis(self, q_e: np.ndarray) -> np.ndarray:
+        """Phi = d q_e / d q_s, (7, 5), at a 7-DOF configuration with the stance foot down."""
+        jacobian = self.robot.foot_jacobian(q_e, self.stance)
+        return np.vstack([-jacobian[:, 2:], np.eye(self.nq)])
+
+    def terms(self, q_s: np.ndarray, v_s: np.ndarray) -> SingleSupportTerms:
+        q_e, v_e = self.embed(q_s, v_s)
+        Phi = self.basis(q_e)
+        D_e = self.robot.mass_matrix(q_e)
+        H_e = self.robot.bias(q_e, v_e)
+        drift = self.robot.foot_drift(q_e, v_e, self.stance)
+        return SingleSupportTerms(
+            D_s=Phi.T @ D_e @ Phi, H_s=Phi.T @ (H_e - D_e[:, :2] @ drift),
+            B_s=Phi.T @ self.robot.actuation_matrix(), q_e=q_e, v_e=v_e, Phi=Phi,
+            D_e=D_e, H_e=H_e, drift=drift)
+
+    def mass_matrix(self, q_s: np.ndarray) -> np.ndarray:
+        """D_s(q_s), (5, 5)."""
+        return self.terms(q_s, np.zeros(self.nq)).D_s
+
+    def bias(self, q_s: np.ndarray, v_s: np.ndarray) -> np.ndarray:
+        """H_s(q_s, v_s), (5,)."""
+        return self.terms(q_s, v_s).H_s
+
+    def actuation_matrix(self) -> np.ndarray:
+        """B_s, (5, 4): constant, since the hip rows of B_e are zero."""
+        return self.robot.actuation_matrix()[2:]
+
+    def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """q_s'' from eq. (1)."""
+        terms = self.terms(q_s, v_s)
+        u = vector(u, 4, "u")
+        return np.linalg.solve(terms.D_s, terms.B_s @ u - terms.H_s)
+
+    def stance_force(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
+                     a_s: np.ndarray | None = None) -> np.ndarray:
+        """Ground force on the stance foot (tangential, normal), N: the hip rows of eq. (2),
+        where the foot Jacobian's hip block is the identity."""
+        terms = self.terms(q_s, v_s)
+        u = vector(u, 4, "u")
+        if a_s is None:
+            a_s = np.linalg.solve(terms.D_s, terms.B_s @ u - terms.H_s)
+        a_e = terms.Phi @ a_s
+        a_e[:2] -= terms.drift
+        return (terms.D_e @ a_e + terms.H_e)[:2]
+
+    def energy(self, q_s: np.ndarray, v_s: np.ndarray):
+        """Kinetic and potential energy (J) of the pinned robot, stance foot at z = 0."""
+        return self.robot.energy(*self.embed(q_s, v_s))
+
+    def swing_foot_position(self, q_s: np.ndarray) -> np.ndarray:
+        """(x, z) of the swing foot relative to the stance foot (m)."""
+        q_e, _ = self.embed(q_s)
+        return self.robot.foot_position(q_e, self.swing)

@@ -1,0 +1,225 @@
+"""CasADi transcription of a ``pin.Model`` (``pinocchio.casadi`` is not in the PyPI wheel).
+
+The symbolic model is read off the Pinocchio model itself, joint placements, inertias, axes
+and frames, never re-derived by hand, and evaluated with the recursive Newton-Euler
+algorithm in each joint's local frame (Featherstone's RNEA, Pinocchio's conventions:
+spatial vectors are (linear, angular), an SE3 (R, p) maps child to parent coordinates).
+Then M(q) = d rnea / d a exactly, h(q, v) = rnea(q, v, 0), frame Jacobians by symbolic
+differentiation of the frame positions, and dJ v = d(J v)/dq v.
+
+Supported joints are the 1-DOF revolute and prismatic joints with an axis along x, y or z,
+which is what Harpy's URDF builds (prismatic x -> prismatic z -> revolute y -> legs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from harpy.errors import ModelError, unknown_name
+
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+_SUPPORTED = [f"JointModel{kind}{axis}" for kind in "RP" for axis in "XYZ"]
+
+
+def _rotation(axis: tuple[float, float, float], angle: ca.SX) -> ca.SX:
+    """Rotation matrix about a unit coordinate axis (Rodrigues' formula)."""
+    k = ca.SX(np.array(axis).reshape(3, 1))
+    skew = ca.skew(k)
+    return ca.SX.eye(3) + ca.sin(angle) * skew + (1.0 - ca.cos(angle)) * (skew @ skew)
+
+
+class _SE3:
+    """A rigid transform (R, p) from child to parent coordinates."""
+
+    def __init__(self, rotation, translation):
+        self.R = ca.SX(rotation)
+        self.p = ca.SX(translation)
+
+    def __mul__(self, other: _SE3) -> _SE3:
+        return _SE3(self.R @ other.R, self.p + self.R @ other.p)
+
+    def point(self, local_point) -> ca.SX:
+        return self.p + self.R @ ca.SX(local_point)
+
+    def inverse_motion(self, linear, angular) -> tuple[ca.SX, ca.SX]:
+        """A motion given in the parent frame, expressed in the child frame."""
+        return self.R.T @ (linear - ca.cross(self.p, angular)), self.R.T @ angular
+
+    def force(self, linear, angular) -> tuple[ca.SX, ca.SX]:
+        """A force given in the child frame, expressed in the parent frame."""
+        f = self.R @ linear
+        return f, self.R @ angular + ca.cross(self.p, f)
+
+
+def _se3(placement: pin.SE3) -> _SE3:
+    return _SE3(placement.rotation, placement.translation.reshape(3, 1))
+
+
+class SymbolicModel:
+    """CasADi ``Function``s of a Pinocchio model: ``rnea``, ``mass_matrix``, ``bias``,
+    ``frame_position``/``frame_jacobian``/``frame_drift`` (world, per named frame), ``com``,
+    and ``frame_force_map`` (generalized force of a unit force fixed in a frame)."""
+
+    def __init__(self, model: pin.Model, frames: Sequence[str] = ()):
+        if model.nq != model.nv:
+            raise ModelError("the symbolic model handles 1-DOF joints only (nq == nv); this"
+                             f" model has nq = {model.nq}, nv = {model.nv}")
+        self.model = model
+        self._joint_axes = []
+        for i in range(1, model.njoints):
+            name = model.joints[i].shortname()
+            if name not in _SUPPORTED:
+                raise ModelError(f"joint {model.names[i]!r} is a {name}; the symbolic model"
+                                 f" supports {', '.join(_SUPPORTED)}")
+            self._joint_axes.append((name[len("JointModel")], _AXES[name[-1]]))
+        self.q = ca.SX.sym("q", model.nq)
+        self.v = ca.SX.sym("v", model.nv)
+        self.a = ca.SX.sym("a", model.nv)
+        self._placements = self._forward_kinematics(self.q)
+
+        tau = self._rnea(self.q, self.v, self.a)
+        self.rnea = ca.Function("rnea", [self.q, self.v, self.a], [tau], ["q", "v", "a"], ["tau"])
+        mass = ca.jacobian(tau, self.a)
+        self.mass_matrix = ca.Function("mass_matrix", [self.q], [mass], ["q"], ["M"])
+        bias = ca.substitute(tau, self.a, ca.SX.zeros(model.nv))
+        self.bias = ca.Function("bias", [self.q, self.v], [bias], ["q", "v"], ["h"])
+        self.com = ca.Function("com", [self.q], [self._com()], ["q"], ["com"])
+
+        self.frame_position: dict[str, ca.Function] = {}
+        self.frame_jacobian: dict[str, ca.Function] = {}
+        self.frame_drift: dict[str, ca.Function] = {}
+        for frame in frames:
+            self.add_frame(frame)
+
+    def _frame_placement(self, name: str) -> _SE3:
+        if not self.model.existFrame(name):
+            raise unknown_name("frame", name, [f.name for f in self.model.frames])
+        frame = self.model.frames[self.model.getFrameId(name)]
+        return self._placements[frame.parentJoint] * _se3(frame.placement)
+
+    def add_frame(self, name: str) -> None:
+        """Adds position (3,), Jacobian (3, nv) and drift dJ v (3,) functions of a frame."""
+        position = self._frame_placement(name).p
+        jacobian = ca.jacobian(position, self.q)
+        drift = ca.jacobian(jacobian @ self.v, self.q) @ self.v
+        self.frame_position[name] = ca.Function(f"{name}_position", [self.q], [position])
+        self.frame_jacobian[name] = ca.Function(f"{name}_jacobian", [self.q], [jacobian])
+        self.frame_drift[name] = ca.Function(f"{name}_drift", [self.q, self.v], [drift])
+
+    def frame_force_map(self, name: str, local_direction: Sequence[float]) -> ca.Function:
+        """q -> generalized force (nv,) of a unit force along ``local_direction`` (frame
+        axes) applied at the frame's origin: J_p^T R d."""
+        placement = self._frame_placement(name)
+        force = placement.R @ ca.SX(np.asarray(local_direction, dtype=float).reshape(3, 1))
+        generalized = ca.jacobian(placement.p, self.q).T @ force
+        return ca.Function(f"{name}_force_map", [self.q], [generalized])
+
+    def _joint_transform(self, index: int, value: ca.SX) -> _SE3:
+        kind, axis = self._joint_axes[index - 1]
+        if kind == "R":
+            return _SE3(_rotation(axis, value), ca.SX.zeros(3, 1))
+        return _SE3(ca.SX.eye(3), ca.SX(np.array(axis).reshape(3, 1)) * value)
+
+    def _motion_subspace(self, index: int) -> tuple[ca.SX, ca.SX]:
+        kind, axis = self._joint_axes[index - 1]
+        direction = ca.SX(np.array(axis).reshape(3, 1))
+        zero = ca.SX.zeros(3, 1)
+        return (zero, direction) if kind == "R" else (direction, zero)
+
+    def _local_transforms(self, q: ca.SX) -> list[_SE3 | None]:
+        model = self.model
+        return [None] + [
+            _se3(model.jointPlacements[i]) * self._joint_transform(i, q[model.joints[i].idx_q])
+            for i in range(1, model.njoints)]
+
+    def _forward_kinematics(self, q: ca.SX) -> list[_SE3]:
+        local = self._local_transforms(q)
+        world = [_SE3(ca.SX.eye(3), ca.SX.zeros(3, 1))]
+        for i in range(1, self.model.njoints):
+            world.append(world[self.model.parents[i]] * local[i])
+        return world
+
+    def _com(self) -> ca.SX:
+        total = ca.SX.zeros(3, 1)
+        mass = 0.0
+        for i in range(1, self.model.njoints):
+            inertia = self.model.inertias[i]
+            total += inertia.mass * self._placements[i].point(inertia.lever.reshape(3, 1))
+            mass += inertia.mass
+        return total / mass
+
+    def _rnea(self, q: ca.SX, v: ca.SX, a: ca.SX) -> ca.SX:
+        model = self.model
+        local = self._local_transforms(q)
+        n = model.njoints
+        velocity = [(ca.SX.zeros(3, 1), ca.SX.zeros(3, 1))] * n
+        gravity = ca.SX(-model.gravity.linear.reshape(3, 1))
+        acceleration = [(gravity, ca.SX.zeros(3, 1))] * n
+        force = [None] * n
+        for i in range(1, n):
+            s_lin, s_ang = self._motion_subspace(i)
+            index = model.joints[i].idx_v
+            parent = model.parents[i]
+            v_lin, v_ang = local[i].inverse_motion(*velocity[parent])
+            v_lin, v_ang = v_lin + s_lin * v[index], v_ang + s_ang * v[index]
+            a_lin, a_ang = local[i].inverse_motion(*acceleration[parent])
+            # a_i = X a_parent + S a_q + v_i x (S v_q)
+            j_lin, j_ang = s_lin * v[index], s_ang * v[index]
+            a_lin = a_lin + s_lin * a[index] + ca.cross(v_ang, j_lin) + ca.cross(v_lin, j_ang)
+            a_ang = a_ang + s_ang * a[index] + ca.cross(v_ang, j_ang)
+            velocity[i], acceleration[i] = (v_lin, v_ang), (a_lin, a_ang)
+            inertia = model.inertias[i]
+            mass, lever = inertia.mass, ca.SX(inertia.lever.reshape(3, 1))
+            rotational = ca.SX(inertia.inertia)
+
+            def spatial_inertia(lin, ang, mass=mass, lever=lever, rotational=rotational):
+                linear = mass * (lin - ca.cross(lever, ang))
+                return linear, rotational @ ang + ca.cross(lever, linear)
+
+            m_lin, m_ang = spatial_inertia(v_lin, v_ang)
+            f_lin, f_ang = spatial_inertia(a_lin, a_ang)
+            # f_i = I a_i + v_i x* (I v_i)
+            force[i] = (f_lin + ca.cross(v_ang, m_lin),
+                        f_ang + ca.cross(v_ang, m_ang) + ca.cross(v_lin, m_lin))
+        tau = [None] * model.nv
+        for i in range(n - 1, 0, -1):
+            s_lin, s_ang = self._motion_subspace(i)
+            f_lin, f_ang = force[i]
+            tau[model.joints[i].idx_v] = ca.dot(s_lin, f_lin) + ca.dot(s_ang, f_ang)
+            parent = model.parents[i]
+            if parent > 0:
+                p_lin, p_ang = local[i].force(f_lin, f_ang)
+                force[parent] = (force[parent][0] + p_lin, force[parent][1] + p_ang)
+        return ca.vertcat(*tau)
+
+
+class HarpySymbolic:
+    """Harpy's symbolic terms in the plane: M, h, B, feet (x, z), Jacobians, drift, thrust.
+
+    Built from ``robot.model``; every function takes and returns CasADi or numpy values.
+    """
+
+    def __init__(self, robot):
+        from harpy.dynamics.robot import PLANE_ROWS, THRUSTER_FRAME
+
+        self.robot = robot
+        frames = list(robot.foot_frames.values())
+        self.model = SymbolicModel(robot.model, frames)
+        q, v = self.model.q, self.model.v
+        self.mass_matrix = self.model.mass_matrix
+        self.bias = self.model.bias
+        self.actuation_matrix = robot.actuation_matrix().copy()
+        self.thrust_map = self.model.frame_force_map(THRUSTER_FRAME, (0.0, 0.0, 1.0))
+        self.com = ca.Function("com_xz", [q], [self.model.com(q)[PLANE_ROWS]])
+        self.foot_position, self.foot_jacobian, self.foot_drift = {}, {}, {}
+        for foot, frame in robot.foot_frames.items():
+            position = self.model.frame_position[frame](q)[PLANE_ROWS]
+            jacobian = self.model.frame_jacobian[frame](q)[PLANE_ROWS, :]
+            drift = self.model.frame_drift[frame](q, v)[PLANE_ROWS]
+            self.foot_position[foot] = ca.Function(f"{foot}_foot_xz", [q], [position])
+            self.foot_jacobian[foot] = ca.Function(f"{foot}_foot_jacobian", [q], [jacobian])
+            self.foot_drift[foot] = ca.Function(f"{foot}_foot_drift", [q, v], [drift])

@@ -1,0 +1,35 @@
+"""The project's exception types: every user mistake raises one of these with a message
+that names the problem and how to fix it."""
+
+
+class HarpyError(Exception):
+    """Base class of every error harpy raises on purpose."""
+
+
+class ParameterError(HarpyError, ValueError):
+    """A parameter is non-physical (non-positive mass or length, negative friction, ...)."""
+
+
+class ModelError(HarpyError):
+    """A URDF is missing, malformed, or lacks the joints and frames the model needs."""
+
+
+class UnknownNameError(HarpyError, KeyError):
+    """A foot, frame, coordinate or joint name that the model does not have."""
+
+    def __str__(self) -> str:
+        # KeyError quotes its argument; a readable sentence is more useful here.
+        return str(self.args[0]) if self.args else ""
+
+
+class InputError(HarpyError, ValueError):
+    """A state or input array of the wrong size, or containing NaN or inf."""
+
+
+class SolverError(HarpyError):
+    """A numerical solve (KKT system, QP, NLP) failed."""
+
+
+def unknown_name(kind: str, name: object, valid: list[str] | tuple[str, ...]) -> UnknownNameError:
+    """The error for a name that is not one of ``valid``, listing the valid ones."""
+    return UnknownNameError(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(valid)}")

@@ -1,0 +1,227 @@
+"""Every number the model and its controllers are built from, in one typed place.
+
+The body values are the paper's Table I (Dangol, Ramezani, Jalili). The paper gives no
+friction coefficient, actuator limits, thrust bounds or double-support (DS) settings; the
+defaults chosen here carry a one-sentence justification in their ``why`` metadata, which
+``describe_parameters()`` prints and ``urdf/harpy.urdf`` records.
+
+Parameters can be overridden from a TOML file with the same sections and names::
+
+    [limits]
+    torque_limit = 1.5      # N m
+
+Units are SI throughout: kg, m, s, rad, N, N m.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harpy.errors import ParameterError
+
+
+def _param(default: float, unit: str, meaning: str, why: str = "") -> Any:
+    """A dataclass field that carries its unit, meaning and (for non-paper values) a reason."""
+    return field(default=default, metadata={"unit": unit, "meaning": meaning, "why": why})
+
+
+@dataclass(frozen=True)
+class BodyParameters:
+    """Masses and lengths of the planar model (paper Table I)."""
+
+    m_T: float = _param(0.300, "kg", "torso mass, a uniform rod of length 2 l_T above the hip")
+    m_h: float = _param(0.200, "kg", "hip mass, a point mass at the hip joint")
+    m_k: float = _param(0.100, "kg", "mass of each leg, split evenly between femur and tibia")
+    l_T: float = _param(0.10, "m", "hip to torso centre of mass")
+    l_1: float = _param(0.18, "m", "hip to knee (femur)")
+    l_2a: float = _param(0.32, "m", "tibia bar of the lower-leg parallelogram")
+    l_2b: float = _param(0.32, "m", "metatarsus bar of the lower-leg parallelogram")
+    gravity: float = _param(9.81, "m/s^2", "gravitational acceleration, along -z")
+
+    @property
+    def femur_mass(self) -> float:
+        return 0.5 * self.m_k
+
+    @property
+    def tibia_mass(self) -> float:
+        return 0.5 * self.m_k
+
+    @property
+    def tibia_length(self) -> float:
+        """Length of the virtual tibia, knee to foot, parallel to the parallelogram bars (m)."""
+        return self.l_2a
+
+    @property
+    def total_mass(self) -> float:
+        return self.m_T + self.m_h + 2.0 * self.m_k
+
+    def _validate(self) -> None:
+        for name in ("m_T", "m_h", "m_k", "l_T", "l_1", "l_2a", "l_2b", "gravity"):
+            _require_positive(self, "body", name)
+        if not math.isclose(self.l_2a, self.l_2b):
+            raise ParameterError(
+                f"body.l_2a = {self.l_2a} m and body.l_2b = {self.l_2b} m differ: the lower leg"
+                " is a parallelogram, whose two bars must be equal; set both to the same length."
+            )
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Actuator, contact and joint limits (not in the paper: chosen here, with reasons)."""
+
+    torque_limit: float = _param(
+        2.0, "N m", "magnitude bound on each of the four joint torques",
+        "Twice the static knee torque of the 0.7 kg robot standing on one bent leg"
+        " (0.7 kg * 9.81 m/s^2 * 0.15 m ~ 1 N m), the size of a small hobby servo at stall.",
+    )
+    mu_s: float = _param(
+        0.6, "-", "static friction coefficient between foot and ground",
+        "Rubber on a laboratory floor measures 0.6 to 1.0; the low end keeps the plan safe.",
+    )
+    thrust_min: float = _param(
+        -7.0, "N", "lowest thrust along the torso axis (negative pushes the torso toward the hip)",
+        "Harpy carries coaxial thruster pairs, so thrust is signed; about one body weight"
+        " (6.9 N) either way is what its ducted fans deliver at full throttle.",
+    )
+    thrust_max: float = _param(
+        7.0, "N", "highest thrust along the torso axis (positive pushes hip-to-head)",
+        "See thrust_min: symmetric bounds of about one body weight.",
+    )
+    hip_min: float = _param(-1.8, "rad", "lowest femur angle relative to the torso",
+                            "About 100 degrees either way, the swing range of a hip servo horn.")
+    hip_max: float = _param(1.8, "rad", "highest femur angle relative to the torso",
+                            "See hip_min.")
+    knee_min: float = _param(0.0, "rad", "lowest tibia angle relative to the femur (straight leg)",
+                             "The knee does not hyperextend: the parallelogram stops at straight.")
+    knee_max: float = _param(2.6, "rad", "highest tibia angle relative to the femur",
+                             "About 150 degrees of flexion before the bars collide.")
+    joint_velocity_limit: float = _param(
+        30.0, "rad/s", "magnitude bound on each joint velocity",
+        "No-load speed of a small geared servo (about 300 rpm).",
+    )
+    min_normal_force: float = _param(
+        0.05, "N", "smallest normal force a foot in contact must carry (lambda_N >= this > 0)",
+        "A margin of 1% of the body weight keeps 'in contact' strictly away from lift-off.",
+    )
+
+    def _validate(self) -> None:
+        for name in ("torque_limit", "mu_s", "joint_velocity_limit", "min_normal_force"):
+            _require_positive(self, "limits", name)
+        for low, high in (("thrust_min", "thrust_max"), ("hip_min", "hip_max"),
+                          ("knee_min", "knee_max")):
+            if not getattr(self, low) < getattr(self, high):
+                raise ParameterError(
+                    f"limits.{low} = {getattr(self, low)} is not below limits.{high} ="
+                    f" {getattr(self, high)}: give a lower bound smaller than the upper bound."
+                )
+
+
+@dataclass(frozen=True)
+class DoubleSupportSettings:
+    """The extended double-support phase (paper section II-C)."""
+
+    duration: float = _param(0.010, "s", "length of every DS phase", "The paper's 10 ms.")
+    damping: float = _param(
+        100.0, "1/s", "velocity-level constraint damping d of eq. (5)",
+        "A 10 ms time constant, the DS duration: foot-velocity drift from round-off decays"
+        " within one DS phase while the damped DAE stays non-stiff for a 1 ms step.",
+    )
+
+    def _validate(self) -> None:
+        _require_positive(self, "double_support", "duration")
+        if not self.damping >= 0.0:
+            raise ParameterError(
+                f"double_support.damping = {self.damping} 1/s is negative: a negative damping"
+                " makes foot drift grow; use 0 (none) or a positive value."
+            )
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """All parameters: ``Parameters()`` is the default set, ``Parameters.from_toml`` overrides."""
+
+    body: BodyParameters = field(default_factory=BodyParameters)
+    limits: Limits = field(default_factory=Limits)
+    double_support: DoubleSupportSettings = field(default_factory=DoubleSupportSettings)
+
+    def __post_init__(self) -> None:
+        for section in (self.body, self.limits, self.double_support):
+            section._validate()
+
+    @classmethod
+    def from_dict(cls, values: dict[str, dict[str, float]]) -> Parameters:
+        """Defaults overridden by ``{section: {name: value}}``; unknown names are an error."""
+        sections = {}
+        for section_field in dataclasses.fields(cls):
+            given = dict(values.get(section_field.name, {}))
+            section_type = section_field.default_factory
+            valid = [f.name for f in dataclasses.fields(section_type)]
+            unknown = sorted(set(given) - set(valid))
+            if unknown:
+                raise ParameterError(
+                    f"unknown parameter(s) {unknown} in section [{section_field.name}];"
+                    f" valid names: {valid}"
+                )
+            for name, value in given.items():
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ParameterError(
+                        f"{section_field.name}.{name} = {value!r} is not a number; give it in"
+                        f" {_unit(section_type, name)}."
+                    )
+                given[name] = float(value)
+            sections[section_field.name] = section_type(**given)
+        unknown_sections = sorted(set(values) - set(sections))
+        if unknown_sections:
+            raise ParameterError(
+                f"unknown parameter section(s) {unknown_sections}; valid sections:"
+                f" {sorted(sections)}"
+            )
+        return cls(**sections)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Parameters:
+        path = Path(path)
+        try:
+            values = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ParameterError(f"parameter file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ParameterError(f"parameter file {path} is not valid TOML: {error}") from None
+        return cls.from_dict(values)
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        return dataclasses.asdict(self)
+
+
+def describe_parameters(params: Parameters | None = None) -> str:
+    """A table of every parameter: section, name, value, unit, meaning and reason."""
+    params = params or Parameters()
+    lines = []
+    for section_field in dataclasses.fields(params):
+        section = getattr(params, section_field.name)
+        lines.append(f"[{section_field.name}]")
+        for f in dataclasses.fields(section):
+            value = getattr(section, f.name)
+            line = f"  {f.name:<22} {value:>8g} {f.metadata['unit']:<6} {f.metadata['meaning']}"
+            lines.append(line)
+            if f.metadata["why"]:
+                lines.append(f"  {'':<38}why: {f.metadata['why']}")
+    return "\n".join(lines)
+
+
+def _unit(section_type: type, name: str) -> str:
+    return next(f.metadata["unit"] for f in dataclasses.fields(section_type) if f.name == name)
+
+
+def _require_positive(section: Any, section_name: str, name: str) -> None:
+    value = getattr(section, name)
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+        raise ParameterError(
+            f"{section_name}.{name} = {value!r} {_unit(type(section), name)} is not a positive"
+            " finite number: masses, lengths, limits and durations must be > 0."
+        )
