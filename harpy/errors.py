@@ -32,4 +32,5 @@ class SolverError(HarpyError):
 
 def unknown_name(kind: str, name: object, valid: list[str] | tuple[str, ...]) -> UnknownNameError:
     """The error for a name that is not one of ``valid``, listing the valid ones."""
-    return UnknownNameError(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(valid)}")
+    plural = {"foot": "feet", "axis": "axes"}.get(kind, f"{kind}s")
+    return UnknownNameError(f"unknown {kind} {name!r}; valid {plural}: {', '.join(valid)}")

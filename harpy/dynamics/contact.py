@@ -22,7 +22,9 @@ from harpy.dynamics.validation import vector
 from harpy.errors import InputError, unknown_name
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+# The axis choices, as slices of a 3-vector (slices keep the hot paths free of fancy indexing).
+AXES = {"x": slice(0, 1), "y": slice(1, 2), "z": slice(2, 3), "xy": slice(0, 2),
+        "yz": slice(1, 3), "xz": slice(0, 3, 2), "xyz": slice(0, 3)}
 
 
 @dataclass(frozen=True)
@@ -60,31 +62,32 @@ class PointContacts:
     """Point contacts at named frames, each constrained along ``axes`` of the world.
 
     ``damping`` is the velocity-level (Baumgarte) coefficient d of eq. (5), in 1/s:
-    ``J a + dJ v + d J v = 0``. Each instance owns its ``pin.Data``.
+    ``J a + dJ v + d J v = 0``. Results are keyed by ``labels`` (default: the frame names).
+    Each instance owns its ``pin.Data``.
     """
 
     def __init__(self, model: pin.Model, frames: Sequence[str], axes: str = "xyz",
-                 damping: float = 0.0):
+                 damping: float = 0.0, labels: Sequence[str] | None = None):
         valid = [f.name for f in model.frames]
         for name in frames:
             if not model.existFrame(name):
                 raise unknown_name("frame", name, valid)
-        for axis in axes:
-            if axis not in AXIS_INDEX:
-                raise InputError(f"unknown contact axis {axis!r}; valid axes: x, y, z")
+        if axes not in AXES:
+            raise InputError(f"unknown contact axes {axes!r}; valid axes: {', '.join(AXES)}")
+        labels = tuple(labels) if labels is not None else tuple(frames)
+        if len(labels) != len(frames):
+            raise InputError(f"{len(labels)} labels for {len(frames)} contact frames")
         if damping < 0.0:
             raise InputError(f"damping = {damping} 1/s is negative; use 0 or a positive value")
         self.model = model
         self.data = model.createData()
         self.frames = tuple(frames)
+        self.labels = labels
         self.axes = axes
         self.damping = float(damping)
         self.frame_ids = [model.getFrameId(name) for name in frames]
-        self._rows = [AXIS_INDEX[a] for a in axes]
-        # Rows of the stacked 3-per-contact vectors that the chosen axes keep.
-        self._stacked_rows = np.array(
-            [3 * k + r for k in range(len(frames)) for r in self._rows], dtype=int)
-        self.size = len(self._stacked_rows)
+        self._rows = AXES[axes]
+        self.size = len(frames) * len(axes)
 
         self.constraint_models = pin.StdVec_RigidConstraintModel()
         for frame_id in self.frame_ids:
@@ -105,16 +108,22 @@ class PointContacts:
         self.settings = pin.ProximalSettings(1e-12, 1e-12, 1e-10, 50)
 
     def _split(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
-        per_frame = len(self._rows)
-        return {name: stacked[per_frame * k:per_frame * (k + 1)].copy()
-                for k, name in enumerate(self.frames)}
+        """Per-contact arrays (copies) from a vector stacked contact after contact."""
+        per_frame = len(self.axes)
+        return {label: stacked[per_frame * k:per_frame * (k + 1)].copy()
+                for k, label in enumerate(self.labels)}
+
+    def _kept_rows(self, stacked: np.ndarray) -> np.ndarray:
+        """The chosen axes' rows of a (3 n_contacts, ...) array stacked contact after contact."""
+        per_contact = stacked.reshape(len(self.frames), 3, *stacked.shape[1:])[:, self._rows]
+        return per_contact.reshape(self.size, *stacked.shape[1:])
 
     def positions(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """World position (m) of each contact point, along the contact's axes."""
         q = vector(q, self.model.nq, "q")
         pin.framesForwardKinematics(self.model, self.data, q)
-        return {name: self.data.oMf[fid].translation[self._rows].copy()
-                for name, fid in zip(self.frames, self.frame_ids, strict=True)}
+        return {label: self.data.oMf[fid].translation[self._rows].copy()
+                for label, fid in zip(self.labels, self.frame_ids, strict=True)}
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Stacked contact Jacobian J, (size, nv), ``LOCAL_WORLD_ALIGNED`` linear rows."""
@@ -147,8 +156,7 @@ class PointContacts:
         tau = vector(tau, self.model.nv, "tau")
         a = pin.constraintDynamics(self.model, self.data, q, v, tau, self.constraint_models,
                                    self.constraint_datas, self.settings)
-        return ConstrainedDynamics(a=a.copy(),
-                                   forces=self._split(self.data.lambda_c[self._stacked_rows]))
+        return ConstrainedDynamics(a=a, forces=self._split(self._kept_rows(self.data.lambda_c)))
 
     def dynamics_derivatives(self, q: np.ndarray, v: np.ndarray,
                              tau: np.ndarray) -> tuple[ConstrainedDynamics,
@@ -157,8 +165,8 @@ class PointContacts:
         result = self.dynamics(q, v, tau)
         da_dq, da_dv, da_dtau, dl_dq, dl_dv, dl_dtau = pin.computeConstraintDynamicsDerivatives(
             self.model, self.data, self.constraint_models, self.constraint_datas, self.settings)
-        rows = self._stacked_rows
         # The outputs alias Data's memory: copy before the next call overwrites them.
         return result, ConstrainedDynamicsDerivatives(
             da_dq=da_dq.copy(), da_dv=da_dv.copy(), da_dtau=da_dtau.copy(),
-            dforces_dq=dl_dq[rows], dforces_dv=dl_dv[rows], dforces_dtau=dl_dtau[rows])
+            dforces_dq=self._kept_rows(dl_dq).copy(), dforces_dv=self._kept_rows(dl_dv).copy(),
+            dforces_dtau=self._kept_rows(dl_dtau).copy())

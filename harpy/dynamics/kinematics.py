@@ -33,12 +33,13 @@ def leg_inverse_kinematics(body: BodyParameters, foot_from_hip: np.ndarray,
 def project_on_contacts(model: pin.Model, contacts: PointContacts, q: np.ndarray,
                         v: np.ndarray, anchors: dict[str, np.ndarray], iterations: int = 3
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """The state closest to (q, v) with every contact point at its anchor and at rest.
+    """The state closest to (q, v) with every contact point at its anchor (keyed by the
+    contact labels) and at rest.
 
     Positions: Gauss-Newton steps of least norm. Velocities: the inelastic impact map,
     which is the kinetic-energy-metric projection onto ``J v = 0``.
     """
-    target = np.hstack([anchors[name] for name in contacts.frames])
+    target = np.hstack([anchors[label] for label in contacts.labels])
     for _ in range(iterations):
         residual = np.hstack(list(contacts.positions(q).values())) - target
         if np.max(np.abs(residual)) < 1e-14:

@@ -24,7 +24,6 @@ import pinocchio as pin
 
 from harpy.dynamics.contact import (
     ConstrainedDynamics,
-    ConstrainedDynamicsDerivatives,
     ImpactResult,
     PointContacts,
 )
@@ -44,7 +43,7 @@ PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
                  "left_hip": "q_1L", "left_knee": "q_2L",
                  "right_hip": "q_1R", "right_knee": "q_2R"}
 THRUSTER_FRAME = "thruster"
-PLANE_ROWS = [0, 2]  # x and z of a 3-D vector: the sagittal plane
+PLANE_ROWS = slice(0, 3, 2)  # x and z of a 3-D vector: the sagittal plane
 
 
 @dataclass(frozen=True)
@@ -90,11 +89,17 @@ class Robot:
         self.nq = model.nq
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
-        self._B = np.zeros((self.nq, len(ACTUATED_JOINT_NAMES)))
-        for column, name in enumerate(ACTUATED_JOINT_NAMES):
-            self._B[self.index(name), column] = 1.0
+        self._actuated = np.array([self.index(name) for name in ACTUATED_JOINT_NAMES])
+        self._B = np.eye(self.nq)[:, self._actuated]
         self._B.flags.writeable = False
         self._zero_v = np.zeros(self.nq)
+        # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
+        thruster = model.frames[self._thruster_id]
+        self._unit_thrust_forces = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            self._unit_thrust_forces.append(pin.Force.Zero())
+        self._unit_thrust_forces[thruster.parentJoint] = thruster.placement.act(
+            pin.Force(np.array([0.0, 0.0, 1.0]), np.zeros(3)))
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
@@ -137,12 +142,9 @@ class Robot:
         key = (*feet, repr(damping))
         if key not in self._contacts:
             self._contacts[key] = PointContacts(
-                self.model, [self.foot_frames[f] for f in feet], axes="xz", damping=damping)
+                self.model, [self.foot_frames[f] for f in feet], axes="xz", damping=damping,
+                labels=feet)
         return self._contacts[key]
-
-    def _by_foot(self, per_frame: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {foot: per_frame[frame] for foot, frame in self.foot_frames.items()
-                if frame in per_frame}
 
     def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
         return vector(q, self.nq, "q"), vector(v, self.nq, "v")
@@ -153,28 +155,38 @@ class Robot:
     # ----------------------------------------------------------------- configurations
     def neutral(self, stance_width: float = 0.16, hip_height: float = 0.44) -> np.ndarray:
         """A standing configuration: torso upright, both feet on the ground (z = 0),
-        ``stance_width`` apart (m) and centred under the hip, knees bent forward."""
+        ``stance_width`` apart (m), centred under the hip, knees bent forward."""
+        return self.configuration_from_feet(
+            hip=(0.0, hip_height), torso_pitch=0.0,
+            feet={"left": (stance_width / 2, 0.0), "right": (-stance_width / 2, 0.0)})
+
+    def configuration_from_feet(self, hip: tuple[float, float], torso_pitch: float,
+                                feet: dict[str, tuple[float, float]]) -> np.ndarray:
+        """The configuration with the hip at ``hip`` (x, z), the torso at ``torso_pitch``
+        (rad) and each foot at ``feet[foot]`` (x, z), knees bent forward (inverse kinematics)."""
         from harpy.dynamics.kinematics import leg_inverse_kinematics
 
         q = np.zeros(self.nq)
-        q[self.index("hip_z")] = hip_height
-        for leg, dx in (("left", stance_width / 2), ("right", -stance_width / 2)):
-            hip, knee = leg_inverse_kinematics(self.params.body, np.array([dx, -hip_height]),
-                                               torso_pitch=0.0)
-            q[self.index(f"{leg}_hip")] = hip
-            q[self.index(f"{leg}_knee")] = knee
+        q[self.index("hip_x")], q[self.index("hip_z")] = hip
+        q[self.index("torso_pitch")] = torso_pitch
+        for foot, position in feet.items():
+            self._foot_id(foot)
+            offset = np.asarray(position, dtype=float) - np.asarray(hip, dtype=float)
+            hip_angle, knee_angle = leg_inverse_kinematics(self.params.body, offset, torso_pitch)
+            q[self.index(f"{foot}_hip")] = hip_angle
+            q[self.index(f"{foot}_knee")] = knee_angle
         return q
 
     # ----------------------------------------------------------------- dynamics terms
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
         q = vector(q, self.nq, "q")
-        return pin.crba(self.model, self.data, q).copy()
+        return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
         q, v = self._state(q, v)
-        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+        return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:
         """B_e, (7, 4): columns are the torques of ``actuated_joint_names`` (read-only)."""
@@ -189,14 +201,16 @@ class Robot:
     def generalized_force(self, q: np.ndarray, u: np.ndarray, thrust: float) -> np.ndarray:
         """B_e u + thrust_map(q) F_th: the generalized input force of eq. (4)."""
         u, thrust = self._inputs(u, thrust)
-        return self._B @ u + self.thrust_map(q) * thrust
+        tau = self.thrust_map(q) * thrust
+        tau[self._actuated] += u
+        return tau
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                          thrust: float = 0.0) -> np.ndarray:
         """Accelerations of the free (flight) 7-DOF model, no contact."""
         q, v = self._state(q, v)
         tau = self.generalized_force(q, u, thrust)
-        return pin.aba(self.model, self.data, q, v, tau).copy()
+        return pin.aba(self.model, self.data, q, v, tau)
 
     # ----------------------------------------------------------------- kinematics
     def foot_position(self, q: np.ndarray, foot: str) -> np.ndarray:
@@ -251,16 +265,14 @@ class Robot:
         """Inelastic impact, eq. (3). Both feet by default (the paper's two-point impact);
         ``feet=("right",)`` gives the one-point impact of the arriving foot only.
         ``impulses[foot]`` is (tangential, normal) in N s."""
-        result = self.contacts(feet).impact(q, v)
-        return ImpactResult(v_plus=result.v_plus, impulses=self._by_foot(result.impulses))
+        return self.contacts(feet).impact(q, v)
 
     def double_support(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                        thrust: float) -> ConstrainedDynamics:
         """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
         ``forces[foot]`` = (tangential, normal) in N."""
         q, v = self._state(q, v)
-        result = self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
-        return ConstrainedDynamics(a=result.a, forces=self._by_foot(result.forces))
+        return self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
 
     def double_support_derivatives(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
@@ -269,11 +281,21 @@ class Robot:
         q, v = self._state(q, v)
         u, thrust = self._inputs(u, thrust)
         unit_thrust = self.thrust_map(q)
-        result, raw = self.double_support_contacts.dynamics_derivatives(
-            q, v, self._B @ u + unit_thrust * thrust)
-        dthrust_dq = self._thrust_map_derivative(q) * thrust
-        return (ConstrainedDynamics(a=result.a, forces=self._by_foot(result.forces)),
-                _with_inputs(raw, self._B, unit_thrust, dthrust_dq))
+        tau = unit_thrust * thrust
+        tau[self._actuated] += u
+        result, raw = self.double_support_contacts.dynamics_derivatives(q, v, tau)
+        # Chain rule through tau = B u + thrust_map(q) F_th.
+        dtau_dq = self._thrust_map_derivative(q) * thrust
+        return result, DoubleSupportDerivatives(
+            da_dq=raw.da_dq + raw.da_dtau @ dtau_dq,
+            da_dv=raw.da_dv,
+            da_du=raw.da_dtau[:, self._actuated],
+            da_dthrust=raw.da_dtau @ unit_thrust,
+            dforces_dq=raw.dforces_dq + raw.dforces_dtau @ dtau_dq,
+            dforces_dv=raw.dforces_dv,
+            dforces_du=raw.dforces_dtau[:, self._actuated],
+            dforces_dthrust=raw.dforces_dtau @ unit_thrust,
+        )
 
     def _thrust_map_derivative(self, q: np.ndarray) -> np.ndarray:
         """d(thrust_map(q))/dq, (7, 7), from Pinocchio's static-torque derivatives.
@@ -281,14 +303,9 @@ class Robot:
         The static torque is g(q) - sum J^T f_ext, so the derivative of the thrust's
         generalized force is the gravity derivative minus the static-torque derivative.
         """
-        frame = self.model.frames[self._thruster_id]
-        forces = pin.StdVec_Force()
-        for _ in range(self.model.njoints):
-            forces.append(pin.Force.Zero())
-        forces[frame.parentJoint] = frame.placement.act(pin.Force(np.array([0.0, 0.0, 1.0]),
-                                                                  np.zeros(3)))
         gravity = pin.computeGeneralizedGravityDerivatives(self.model, self.data, q).copy()
-        static = pin.computeStaticTorqueDerivatives(self.model, self.data, q, forces)
+        static = pin.computeStaticTorqueDerivatives(self.model, self.data, q,
+                                                    self._unit_thrust_forces)
         return gravity - static
 
     def double_support_step(self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float,
@@ -306,11 +323,10 @@ class Robot:
         contacts = self.double_support_contacts
         if anchors is None:
             anchors = contacts.positions(q)
-        tau_u = self._B @ vector(u, len(ACTUATED_JOINT_NAMES), "u")
-        thrust = scalar(thrust, "thrust")
+        u, thrust = self._inputs(u, thrust)
 
         def acceleration(qk: np.ndarray, vk: np.ndarray) -> np.ndarray:
-            return contacts.dynamics(qk, vk, tau_u + self.thrust_map(qk) * thrust).a
+            return contacts.dynamics(qk, vk, self.generalized_force(qk, u, thrust)).a
 
         q_next, v_next = _rk4(self.model, q, v, dt, acceleration)
         return project_on_contacts(self.model, contacts, q_next, v_next, anchors)
@@ -360,21 +376,6 @@ class Robot:
             f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
         ]
         return "\n".join(lines)
-
-
-def _with_inputs(raw: ConstrainedDynamicsDerivatives, B: np.ndarray, unit_thrust: np.ndarray,
-                 dthrust_dq: np.ndarray) -> DoubleSupportDerivatives:
-    """Chain rule from tau = B u + thrust_map(q) F_th to the inputs (u, F_th)."""
-    return DoubleSupportDerivatives(
-        da_dq=raw.da_dq + raw.da_dtau @ dthrust_dq,
-        da_dv=raw.da_dv,
-        da_du=raw.da_dtau @ B,
-        da_dthrust=raw.da_dtau @ unit_thrust,
-        dforces_dq=raw.dforces_dq + raw.dforces_dtau @ dthrust_dq,
-        dforces_dv=raw.dforces_dv,
-        dforces_du=raw.dforces_dtau @ B,
-        dforces_dthrust=raw.dforces_dtau @ unit_thrust,
-    )
 
 
 def _rk4(model: pin.Model, q: np.ndarray, v: np.ndarray, dt: float, acceleration

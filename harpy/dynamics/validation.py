@@ -12,20 +12,26 @@ import numpy as np
 
 from harpy.errors import InputError
 
+_FLOAT64 = np.dtype(np.float64)
+
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of length ``size``, or an InputError naming ``name``."""
-    if type(value) is not np.ndarray or value.dtype != np.float64 or value.ndim != 1:
-        try:
-            value = np.asarray(value, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise InputError(f"{name} must be an array of {size} numbers, got {value!r}") from None
-    if value.shape[0] != size:
-        raise InputError(f"{name} has {value.shape[0]} entries, expected {size}")
-    # One reduction catches NaN and inf at once (inf - inf is NaN).
-    if not math.isfinite(value @ value):
-        raise InputError(f"{name} contains NaN or inf: {value}")
-    return value
+    # Fast path: a float64 vector of the right size whose sum is finite (a NaN or an inf
+    # anywhere makes the sum non-finite); summing a list beats any numpy reduction here.
+    if (value.__class__ is np.ndarray and value.shape == (size,)  # type: ignore[attr-defined]
+            and value.dtype is _FLOAT64
+            and math.isfinite(sum(value.tolist()))):  # type: ignore[attr-defined]
+        return value  # type: ignore[return-value]
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be an array of {size} numbers, got {value!r}") from None
+    if array.shape != (size,):
+        raise InputError(f"{name} has shape {array.shape}, expected ({size},)")
+    if not np.isfinite(array).all():
+        raise InputError(f"{name} contains NaN or inf: {array}")
+    return array
 
 
 def scalar(value: object, name: str) -> float:
