@@ -46,7 +46,7 @@ def test_energy_conserved_single_support_inputs_off(robot, rng):
     v0 = rng.normal(size=5)
 
     def rhs(_, x):
-        return np.concatenate([x[5:], ss.forward_dynamics(x[:5], x[5:], ZERO_U)])
+        return np.concatenate([x[5:], ss.forward_dynamics(x[:5], x[5:], ZERO_U)[0]])
 
     solution = solve_ivp(rhs, (0.0, 1.0), np.concatenate([q0, v0]), method="DOP853",
                          rtol=1e-11, atol=1e-12, dense_output=True)
@@ -69,12 +69,17 @@ def test_single_support_matches_seven_dof_model_with_the_foot_constrained(robot,
             q_e, v_e = ss.embed(q_s, v_s)
             np.testing.assert_allclose(robot.foot_position(q_e, stance), [0, 0], atol=1e-14)
             np.testing.assert_allclose(robot.foot_velocity(q_e, v_e, stance), [0, 0], atol=1e-13)
-            a_s = ss.forward_dynamics(q_s, v_s, u)
+            # Eq. (1) from the projected terms against the 7-DOF KKT system.
+            terms = ss.terms(q_s, v_s)
+            a_s = np.linalg.solve(terms.D_s, terms.B_s @ u - terms.H_s)
             constrained = contact.dynamics(q_e, v_e, robot.actuation_matrix() @ u)
             np.testing.assert_allclose(a_s, constrained.a[2:], rtol=1e-8, atol=1e-8)
             np.testing.assert_allclose(ss.stance_force(q_s, v_s, u),
                                        constrained.forces[stance], rtol=1e-8, atol=1e-8)
-            terms = ss.terms(q_s, v_s)
+            fast_a, fast_force = ss.forward_dynamics(q_s, v_s, u)
+            np.testing.assert_allclose(fast_a, a_s, rtol=1e-8, atol=1e-8)
+            np.testing.assert_allclose(fast_force, constrained.forces[stance], rtol=1e-8,
+                                       atol=1e-8)
             np.testing.assert_allclose(terms.D_s, terms.D_s.T, atol=1e-15)
             assert np.linalg.eigvalsh(terms.D_s).min() > 0
 

@@ -89,8 +89,8 @@ class Robot:
         self.nq = model.nq
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
-        self._actuated = np.array([self.index(name) for name in ACTUATED_JOINT_NAMES])
-        self._B = np.eye(self.nq)[:, self._actuated]
+        self.actuated_indices = np.array([self.index(name) for name in ACTUATED_JOINT_NAMES])
+        self._B = np.eye(self.nq)[:, self.actuated_indices]
         self._B.flags.writeable = False
         self._zero_v = np.zeros(self.nq)
         # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
@@ -202,7 +202,7 @@ class Robot:
         """B_e u + thrust_map(q) F_th: the generalized input force of eq. (4)."""
         u, thrust = self._inputs(u, thrust)
         tau = self.thrust_map(q) * thrust
-        tau[self._actuated] += u
+        tau[self.actuated_indices] += u
         return tau
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
@@ -282,18 +282,18 @@ class Robot:
         u, thrust = self._inputs(u, thrust)
         unit_thrust = self.thrust_map(q)
         tau = unit_thrust * thrust
-        tau[self._actuated] += u
+        tau[self.actuated_indices] += u
         result, raw = self.double_support_contacts.dynamics_derivatives(q, v, tau)
         # Chain rule through tau = B u + thrust_map(q) F_th.
         dtau_dq = self._thrust_map_derivative(q) * thrust
         return result, DoubleSupportDerivatives(
             da_dq=raw.da_dq + raw.da_dtau @ dtau_dq,
             da_dv=raw.da_dv,
-            da_du=raw.da_dtau[:, self._actuated],
+            da_du=raw.da_dtau[:, self.actuated_indices],
             da_dthrust=raw.da_dtau @ unit_thrust,
             dforces_dq=raw.dforces_dq + raw.dforces_dtau @ dtau_dq,
             dforces_dv=raw.dforces_dv,
-            dforces_du=raw.dforces_dtau[:, self._actuated],
+            dforces_du=raw.dforces_dtau[:, self.actuated_indices],
             dforces_dthrust=raw.dforces_dtau @ unit_thrust,
         )
 

@@ -46,6 +46,7 @@ class SingleSupportModel:
         self.stance = stance
         self.swing = next(f for f in robot.feet if f != stance)
         self.coordinate_names = robot.coordinate_names[2:]
+        self._contact = robot.contacts((stance,))
 
     def embed(self, q_s: np.ndarray, v_s: np.ndarray | None = None,
               stance_position: tuple[float, float] = (0.0, 0.0)
@@ -88,11 +89,18 @@ class SingleSupportModel:
         """B_s, (5, 4): constant, since the hip rows of B_e are zero."""
         return self.robot.actuation_matrix()[2:]
 
-    def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """q_s'' from eq. (1)."""
-        terms = self.terms(q_s, v_s)
-        u = vector(u, 4, "u")
-        return np.linalg.solve(terms.D_s, terms.B_s @ u - terms.H_s)
+    def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """q_s'' of eq. (1) and the stance force (tangential, normal) in N.
+
+        Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
+        which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
+        """
+        q_e, v_e = self.embed(q_s, v_s)
+        tau = np.zeros(7)
+        tau[self.robot.actuated_indices] = vector(u, 4, "u")
+        result = self._contact.dynamics(q_e, v_e, tau)
+        return result.a[2:], result.forces[self.stance]
 
     def stance_force(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
                      a_s: np.ndarray | None = None) -> np.ndarray:

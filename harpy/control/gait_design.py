@@ -1,0 +1,389 @@
+"""Offline design of a periodic gait with CasADi + IPOPT on the transcribed model.
+
+One step, in canonical labels (stance = right, at the origin; swing = left):
+
+1. SS, ``ss_intervals`` intervals of the pinned 5-DOF model (minimal coordinates q_s), its
+   dynamics imposed implicitly: Phi^T (rnea(q_e, v_e, a_e) - B u) = 0, with the stance
+   force read off the hip rows. The virtual constraints q_b = h_d(s(theta)) hold at every
+   node, so the SS trajectory is the zero dynamics of the Bezier coefficients found.
+2. The two-point impact (eq. 3) at touchdown, swing foot at (step_length, 0).
+3. Relabelling R_s^d and the nominal DS phase: the DAE of eq. (6) on its manifold, the
+   3-DOF double-support model (hip x, hip z, torso pitch, legs by inverse kinematics),
+   integrated by RK4 over ``ds_intervals`` intervals with the inputs u and thrust held
+   over each (zero-order hold, as the simulator applies them).
+4. Periodicity: the state at the end of DS is the SS start x_s0, which therefore has both
+   feet down and the rear foot at rest.
+
+Integration between nodes assumes a piecewise-linear acceleration (exact cubic positions).
+Constraints: joint and velocity limits, |u| <= torque limit, friction cone and lambda_N >=
+lambda_min at the stance foot in SS and at both feet in DS (and on the impact impulses),
+thrust bounds in DS (no thrust in SS), swing-foot clearance, a downward touchdown.
+Cost: integrated squared torque (plus a small thrust term in DS).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from harpy.control.bezier import Bezier, bezier_value
+from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
+from harpy.dynamics.symbolic import HarpySymbolic
+from harpy.errors import InputError, SolverError
+
+STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
+
+
+@dataclass(frozen=True)
+class GaitTargets:
+    """What the user asks of a gait."""
+
+    step_length: float = 0.20   # m, the paper's step
+    speed: float = 0.40         # m/s: Froude number v^2 / (g l) = 0.04 for l = 0.44 m, a
+    #                             slow walk that leaves torque margin under the 2 N m limit
+    clearance: float = 0.02     # m, swing-foot height at mid-step (at least)
+    touchdown_speed: float = 0.05  # m/s, least downward foot speed at touchdown
+    torso_pitch_bound: float = 0.2  # rad, |torso pitch| during the step: an upright torso
+    knee_margin: float = 0.1    # rad, least knee bend: keeps the legs off full extension
+    joint_speed_bound: float = 8.0  # rad/s: a swing without a whip at touchdown
+    bezier_degree: int = 5
+    ss_intervals: int = 80
+    ds_intervals: int = 10      # 1 ms, the control period of the DS phase
+    friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
+    #                               inputs differ slightly from the optimiser's
+    thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
+
+    def validate(self, ds_duration: float) -> None:
+        for name in ("step_length", "speed", "clearance", "touchdown_speed"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"gait target {name} = {getattr(self, name)} must be > 0")
+        if not 0.05 <= self.step_length <= 0.45:
+            raise InputError(f"step length {self.step_length} m is outside 0.05 to 0.45 m, the"
+                             " range the 0.5 m legs can reach")
+        if self.step_length / self.speed <= 2.0 * ds_duration:
+            raise InputError(f"speed {self.speed} m/s is too high for a {self.step_length} m"
+                             " step: the single-support phase would vanish")
+        if self.bezier_degree < 3:
+            raise InputError("bezier_degree must be at least 3")
+
+
+def _leg_angles(l1: float, l2: float, foot_from_hip, torso):
+    """Knee-forward inverse kinematics, symbolic (see harpy.dynamics.kinematics)."""
+    dx, dz = foot_from_hip[0], foot_from_hip[1]
+    distance2 = dx**2 + dz**2
+    # Clipped so that an iterate past full extension evaluates; the knee-angle constraint
+    # keeps the solution away from it.
+    knee = ca.acos(ca.fmin(ca.fmax((distance2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0), 1.0))
+    femur = ca.atan2(-dx, -dz) - ca.atan2(l2 * ca.sin(knee), l1 + l2 * ca.cos(knee))
+    return femur - torso, knee
+
+
+class _Model:
+    """The symbolic SS, impact and DS terms the NLP is made of."""
+
+    def __init__(self, robot, step_length: float, degree: int):
+        sym = HarpySymbolic(robot)
+        self.sym = sym
+        names = robot.coordinate_names
+        B = ca.DM(robot.actuation_matrix())
+        index = {n: i for i, n in enumerate(names)}
+        body = robot.params.body
+
+        # --- SS: q_s -> q_e with the stance foot at the origin.
+        q_s, v_s = ca.SX.sym("q_s", 5), ca.SX.sym("v_s", 5)
+        q_e = ca.vertcat(-sym.foot_position[STANCE](ca.vertcat(0, 0, q_s)), q_s)
+        phi = ca.jacobian(q_e, q_s)
+        phi_dot_v = ca.jacobian(phi @ v_s, q_s) @ v_s
+        embed = ca.Function("embed", [q_s, v_s], [q_e, phi, phi_dot_v])
+
+        # On the zero-dynamics manifold the SS state is (s, s', s'') and the torso angle:
+        # q_b = h_d(s), and the torso rate and acceleration follow from theta = theta_start
+        # + s (theta_end - theta_start), theta being the hip x (stance foot at the origin).
+        s, ds, dds, torso = (ca.SX.sym(n) for n in ("s", "ds", "dds", "torso"))
+        u = ca.SX.sym("u", 4)
+        alpha = ca.SX.sym("alpha", 4, degree + 1)
+        theta_start, theta_end = ca.SX.sym("theta_start"), ca.SX.sym("theta_end")
+        width = theta_end - theta_start
+        first, second = (derivative_coefficients_sx(alpha, 1), derivative_coefficients_sx(alpha, 2))
+        q_b = bezier_value(alpha, s)
+        v_b = bezier_value(first, s) * ds
+        a_b = bezier_value(second, s) * ds**2 + bezier_value(first, s) * dds
+        q_node = ca.vertcat(torso, q_b)
+        q_e_node, phi_node, _ = embed(q_node, ca.SX.zeros(5))
+        v_torso = (ds * width - phi_node[0, 1:] @ v_b) / phi_node[0, 0]
+        v_node = ca.vertcat(v_torso, v_b)
+        _, _, drift = embed(q_node, v_node)
+        a_torso = (dds * width - phi_node[0, 1:] @ a_b - drift[0]) / phi_node[0, 0]
+        a_node = ca.vertcat(a_torso, a_b)
+        v_e = phi_node @ v_node
+        a_e = phi_node @ a_node + drift
+        tau = sym.model.rnea(q_e_node, v_e, a_e)
+        residual = phi_node.T @ (tau - B @ u)
+        phase_residual = q_e_node[0] - (theta_start + s * width)
+        swing = sym.foot_position[SWING](q_e_node)
+        swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
+        self.ss = ca.Function(
+            "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
+            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity])
+
+        # --- impact at q_e^-.
+        q_minus, v_minus, v_plus, impulse = (ca.SX.sym(n, k) for n, k in (
+            ("q_minus", 7), ("v_minus", 7), ("v_plus", 7), ("impulse", 4)))
+        jacobian = ca.vertcat(sym.foot_jacobian[STANCE](q_minus),
+                              sym.foot_jacobian[SWING](q_minus))
+        impact_residual = ca.vertcat(
+            sym.mass_matrix(q_minus) @ (v_plus - v_minus) - jacobian.T @ impulse,
+            jacobian @ v_plus)
+        self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
+                                  [impact_residual])
+
+        # --- DS: p = (hip x, hip z, torso pitch), stance foot at 0, rear foot at -L.
+        p, dp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3)
+        thrust = ca.SX.sym("thrust")
+        hip = p[:2]
+        legs = {STANCE: ca.vertcat(0, 0), SWING: ca.vertcat(-step_length, 0)}
+        entries = [None] * 7
+        entries[index["hip_x"]], entries[index["hip_z"]] = p[0], p[1]
+        entries[index["torso_pitch"]] = p[2]
+        for leg, foot in legs.items():
+            hip_angle, knee_angle = _leg_angles(body.l_1, body.tibia_length, foot - hip, p[2])
+            entries[index[f"{leg}_hip"]], entries[index[f"{leg}_knee"]] = hip_angle, knee_angle
+        q_ds = ca.vertcat(*entries)
+        phi_ds = ca.jacobian(q_ds, p)
+        v_ds = phi_ds @ dp
+        drift_ds = ca.jacobian(v_ds, p) @ dp
+        mass = sym.mass_matrix(q_ds)
+        # Generalized force of the inputs and gravity/Coriolis, less the drift's inertia.
+        load = B @ u + sym.thrust_map(q_ds) * thrust - sym.bias(q_ds, v_ds) - mass @ drift_ds
+        ddp = ca.solve(phi_ds.T @ mass @ phi_ds, phi_ds.T @ load)
+        jacobian_ds = ca.vertcat(sym.foot_jacobian[STANCE](q_ds), sym.foot_jacobian[SWING](q_ds))
+        # J^T lambda = D a - load: the contact forces [stance t, n, rear t, n] (eq. 6).
+        forces = ca.solve(jacobian_ds @ jacobian_ds.T,
+                          jacobian_ds @ (mass @ (phi_ds @ ddp) - load))
+        self.ds = ca.Function("ds", [p, dp, u, thrust], [ddp, forces, q_ds, v_ds])
+
+        self.ds_configuration = ca.Function("ds_q", [p], [q_ds])
+
+    def ds_rk4(self, p, dp, u, thrust, h):
+        """One RK4 step of the DS minimal dynamics with the inputs held."""
+        def rate(p_, dp_):
+            return dp_, self.ds(p_, dp_, u, thrust)[0]
+
+        k1p, k1v = rate(p, dp)
+        k2p, k2v = rate(p + 0.5 * h * k1p, dp + 0.5 * h * k1v)
+        k3p, k3v = rate(p + 0.5 * h * k2p, dp + 0.5 * h * k2v)
+        k4p, k4v = rate(p + h * k3p, dp + h * k3v)
+        return (p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p),
+                dp + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+
+
+def derivative_coefficients_sx(alpha, order: int):
+    """Coefficients of the ``order``-th derivative of a (symbolic) Bezier polynomial."""
+    for _ in range(order):
+        degree = alpha.shape[1] - 1
+        alpha = degree * (alpha[:, 1:] - alpha[:, :-1])
+    return alpha
+
+
+def _integrate(q, v, a, q_next, v_next, a_next, h):
+    """Defects of a piecewise-linear acceleration between two nodes, divided by h so that
+    their entries are of the order of the velocities."""
+    return ca.vertcat((q_next - q) / h - v - h / 6 * (2 * a + a_next),
+                      (v_next - v) / h - (a + a_next) / 2)
+
+
+def _initial_guess(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
+    """Hip moving forward at constant height, swing foot on a smooth arc, legs by IK;
+    configurations (nodes, 7)."""
+    step = targets.step_length
+    tau = np.linspace(0.0, 1.0, nodes)
+    theta = -0.5 * step + step * tau
+    smooth = 3 * tau**2 - 2 * tau**3
+    swing_x = -step + 2 * step * smooth
+    swing_z = 2.5 * targets.clearance * 16 * tau**2 * (1 - tau) ** 2
+    q = np.array([robot.configuration_from_feet(
+        hip=(theta[k], 0.44), torso_pitch=0.0,
+        feet={STANCE: (0.0, 0.0), SWING: (swing_x[k], swing_z[k])}) for k in range(nodes)])
+    return q
+
+
+def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False,
+                max_iterations: int = 3000) -> Gait:
+    """Solve the gait NLP; raise SolverError if IPOPT does not converge."""
+    targets = targets or GaitTargets()
+    params = robot.params
+    limits, ds_duration = params.limits, params.double_support.duration
+    targets.validate(ds_duration)
+    started = time.perf_counter()
+    model = _Model(robot, targets.step_length, targets.bezier_degree)
+    step = targets.step_length
+    ss_duration = step / targets.speed - ds_duration
+    n, m, degree = targets.ss_intervals, targets.ds_intervals, targets.bezier_degree
+    h_ss, h_ds = ss_duration / n, ds_duration / m
+    mu = limits.mu_s * targets.friction_margin
+    f_min, u_max = limits.min_normal_force, limits.torque_limit
+
+    variables, lower, upper, guess = [], [], [], []
+    constraints, c_lower, c_upper = [], [], []
+
+    def variable(name, size, low, high, start):
+        symbol = ca.MX.sym(name, size)
+        variables.append(symbol)
+        lower.append(np.broadcast_to(low, size).astype(float))
+        upper.append(np.broadcast_to(high, size).astype(float))
+        guess.append(np.broadcast_to(start, size).astype(float))
+        return symbol
+
+    def constrain(expression, low=0.0, high=0.0):
+        size = expression.shape[0]
+        constraints.append(expression)
+        c_lower.append(np.broadcast_to(low, size).astype(float))
+        c_upper.append(np.broadcast_to(high, size).astype(float))
+
+    def friction(force):
+        """lambda_N >= f_min and |lambda_T| <= mu lambda_N for a (tangential, normal) pair."""
+        constrain(force[1], f_min, np.inf)
+        constrain(ca.vertcat(force[0] - mu * force[1], -force[0] - mu * force[1]), -np.inf, 0.0)
+
+    # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
+    knee_min = limits.knee_min + targets.knee_margin
+    q_low = np.array([-targets.torso_pitch_bound, limits.hip_min, knee_min, limits.hip_min,
+                      knee_min])
+    q_high = np.array([targets.torso_pitch_bound, limits.hip_max, limits.knee_max,
+                       limits.hip_max, limits.knee_max])
+    v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
+
+    q_guess = _initial_guess(robot, targets, n + 1)
+    s_guess = np.linspace(0.0, 1.0, n + 1)
+    alpha_guess = Bezier.fit(s_guess, q_guess[:, 3:].T, degree).coefficients
+    alpha = variable("alpha", 4 * (degree + 1), -np.inf, np.inf, alpha_guess.ravel(order="F"))
+    alpha_matrix = ca.reshape(alpha, 4, degree + 1)
+    theta_start = variable("theta_start", 1, -step, 0.0, q_guess[0, 0])
+    theta_end = variable("theta_end", 1, 0.0, step, q_guess[-1, 0])
+
+    ss_nodes = []
+    for k in range(n + 1):
+        fixed = {0: 0.0, n: 1.0}.get(k)
+        s_k = variable(f"s{k}", 1, 0.0 if fixed is None else fixed,
+                       1.0 if fixed is None else fixed, k / n)
+        ds_k = variable(f"ds{k}", 1, 0.05, np.inf, 1.0 / ss_duration)
+        dds_k = variable(f"dds{k}", 1, -np.inf, np.inf, 0.0)
+        torso_k = variable(f"torso{k}", 1, q_low[0], q_high[0], 0.0)
+        u_k = variable(f"u{k}", 4, -u_max, u_max, 0.0)
+        ss_nodes.append((s_k, ds_k, dds_k, torso_k, u_k))
+    cost = 0
+    ss_outputs = []
+    for k, (s_k, ds_k, dds_k, torso_k, u_k) in enumerate(ss_nodes):
+        residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss(
+            s_k, ds_k, dds_k, torso_k, u_k, alpha_matrix, theta_start, theta_end)
+        ss_outputs.append((q_e, v_e))
+        constrain(residual)
+        constrain(phase_residual)
+        friction(stance_force)
+        constrain(q_e[3:], q_low[1:], q_high[1:])
+        constrain(v_e[2:], -v_bound, v_bound)
+        weight = 0.5 if k in (0, n) else 1.0
+        cost += weight * h_ss * ca.sumsqr(u_k)
+        if k == 0:
+            constrain(swing - ca.DM([-step, 0.0]))
+            constrain(swing_velocity)
+        elif k == n:
+            constrain(swing - ca.DM([step, 0.0]))
+            constrain(swing_velocity[1], -np.inf, -targets.touchdown_speed)
+        else:
+            profile = 16 * (k / n) ** 2 * (1 - k / n) ** 2
+            constrain(swing[1], targets.clearance * profile, np.inf)
+        if k < n:
+            constrain(_integrate(s_k, ds_k, dds_k, *ss_nodes[k + 1][:3], h_ss))
+    q_minus, v_minus = ss_outputs[n]
+    q_start, v_start = ss_outputs[0]
+    hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
+    v_guess = np.zeros((n + 1, 7))
+    v_guess[:, 0] = hip_speed_guess
+
+    # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
+    # The arriving foot's impulse must lie in the friction cone. The paper's two-point
+    # impact holds the rear foot down whatever its impulse; its sign is reported by
+    # `harpy gait check`, not constrained (constraining it leaves no walking gait here).
+    v_plus = variable("v_plus", 7, -np.inf, np.inf, v_guess[-1] * 0.6)
+    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.01, 0.0, 0.05])
+    constrain(model.impact(q_minus, v_minus, v_plus, impulse))
+    constrain(impulse[3], 0.0, np.inf)
+    constrain(ca.vertcat(impulse[2] - mu * impulse[3], -impulse[2] - mu * impulse[3]),
+              -np.inf, 0.0)
+
+    # DS, relabelled: hip relative to the new stance (old swing) foot at the origin.
+    p_guess = np.array([q_guess[0, 0], q_guess[0, 1], q_guess[0, 2]])
+    # DS with inputs held over each interval (zero-order hold at the control rate, as the
+    # simulator applies them), integrated by RK4 in the minimal coordinates.
+    ds_states, ds_inputs = [], []
+    for j in range(m + 1):
+        p = variable(f"p{j}", 3, [-step, 0.2, q_low[0]], [step, 0.49, q_high[0]], p_guess)
+        dp = variable(f"dp{j}", 3, -v_bound, v_bound, v_guess[0, :3])
+        ds_states.append((p, dp))
+    for j in range(m):
+        u = variable(f"u_ds{j}", 4, -u_max, u_max, 0.0)
+        thrust = variable(f"thrust{j}", 1, limits.thrust_min, limits.thrust_max, 0.0)
+        ds_inputs.append((u, thrust))
+    for j, (p, dp) in enumerate(ds_states):
+        _, _, q_ds, _ = model.ds(p, dp, *ds_inputs[min(j, m - 1)])
+        # Knees stay off the straight-leg singularity of the inverse kinematics.
+        knees = ca.vertcat(q_ds[robot.index("left_knee")], q_ds[robot.index("right_knee")])
+        constrain(knees, knee_min, limits.knee_max)
+        hips = ca.vertcat(q_ds[robot.index("left_hip")], q_ds[robot.index("right_hip")])
+        constrain(hips, limits.hip_min, limits.hip_max)
+        if j == m:
+            break
+        u, thrust = ds_inputs[j]
+        _, forces, _, _ = model.ds(p, dp, u, thrust)
+        friction(forces[0:2])
+        friction(forces[2:4])
+        cost += h_ds * (ca.sumsqr(u) + targets.thrust_weight * thrust**2)
+        p_next, dp_next = model.ds_rk4(p, dp, u, thrust, h_ds)
+        constrain(ds_states[j + 1][0] - p_next)
+        constrain(ds_states[j + 1][1] - dp_next)
+    p0, dp0 = ds_states[0]
+    constrain(p0 - ca.vertcat(q_minus[0] - step, q_minus[1], q_minus[2]))
+    constrain(dp0 - v_plus[:3])
+    p_end, dp_end = ds_states[m]
+    constrain(p_end - q_start[:3])
+    constrain(dp_end - v_start[:3])
+
+    nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*constraints)}
+    options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
+               "ipopt.print_level": 5 if verbose else 0, "print_time": False,
+               "ipopt.mu_strategy": "adaptive", "expand": True}
+    solver = ca.nlpsol("gait", "ipopt", nlp, options)
+    solution = solver(x0=np.concatenate(guess), lbx=np.concatenate(lower),
+                      ubx=np.concatenate(upper), lbg=np.concatenate(c_lower),
+                      ubg=np.concatenate(c_upper))
+    stats = solver.stats()
+    wall = time.perf_counter() - started
+    if not stats["success"]:
+        raise SolverError(f"gait design did not converge: IPOPT says {stats['return_status']}"
+                          f" after {stats['iter_count']} iterations ({wall:.1f} s); try another"
+                          " step length or speed")
+    values = ca.Function("values", [nlp["x"]], [
+        alpha_matrix, ca.horzcat(*[ca.vertcat(q_e, v_e) for q_e, v_e in ss_outputs]),
+        ca.horzcat(*[node[4] for node in ss_nodes]),
+        ca.horzcat(*[u for u, _ in ds_inputs]),
+        ca.horzcat(*[thrust for _, thrust in ds_inputs]),
+        ca.vertcat(theta_start, theta_end)])(solution["x"])
+    alpha_value, ss_states, ss_u, ds_u, ds_thrust, theta_range = (np.array(x) for x in values)
+    ss_q, ss_v = ss_states[:7].T, ss_states[7:].T
+    ss_times = np.linspace(0.0, ss_duration, n + 1)
+    ss_u = ss_u.T
+    work = np.sum(np.abs(ss_u * ss_v[:, 3:]).sum(axis=1)[:-1] * h_ss)
+    cost_of_transport = work / (robot.total_mass() * params.body.gravity * step)
+    return Gait(
+        bezier=Bezier(alpha_value), theta_start=float(theta_range[0, 0]),
+        theta_end=float(theta_range[1, 0]), step_length=step, speed=targets.speed,
+        ss_duration=ss_duration, ds_duration=ds_duration, q0=ss_q[0], v0=ss_v[0],
+        ds_times=np.arange(m) * h_ds, ds_u=ds_u.T, ds_thrust=ds_thrust[0],
+        ss_times=ss_times, ss_q=ss_q, ss_v=ss_v, ss_u=ss_u, params=params.to_dict(),
+        design={"cost": float(solution["f"]), "cost_of_transport": float(cost_of_transport),
+                "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
+                "ipopt_status": stats["return_status"], "targets": targets.__dict__})

@@ -1,0 +1,134 @@
+"""Virtual constraints, their Lie derivatives and the input-output linearising controller
+(paper section II-D/E), and the zero dynamics.
+
+In single support, canonical labels (stance = right), q_s = [torso_pitch, left_hip,
+left_knee, right_hip, right_knee] and the actuated q_b = q_s[1:]. The phase variable is the
+hip's horizontal position relative to the stance foot, theta = p_hip,x - p_stance,x (m), as
+in the paper's phase portrait: it grows monotonically while the robot walks forward, is
+defined by the stance leg and torso alone, and its rate is the walking speed.
+
+    y = q_b - h_d(s),   s = (theta - theta_start) / (theta_end - theta_start),
+    y'' = LgLf h u + Lf^2 h,
+    u = (LgLf h)^-1 (-Lf^2 h + v),   v = -Kp y - Kd y'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from harpy.control.gait import CANONICAL_STANCE, Gait
+from harpy.dynamics.single_support import SingleSupportTerms
+
+
+@dataclass(frozen=True)
+class OutputTerms:
+    """The virtual constraints and their Lie derivatives at one SS state."""
+
+    y: np.ndarray          # (4,) rad
+    dy: np.ndarray         # (4,) rad/s
+    s: float               # phase
+    theta: float           # m
+    dtheta: float          # m/s
+    LgLfh: np.ndarray      # (4, 4) decoupling matrix
+    Lf2h: np.ndarray       # (4,)
+    ss: SingleSupportTerms
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What the controller asked for, what it applied, and whether it hit the limits."""
+
+    u: np.ndarray            # (4,) N m applied (saturated when ``saturate``)
+    u_requested: np.ndarray  # (4,) N m from the I/O linearisation
+    saturated: bool          # the request exceeded the torque limit
+    terms: OutputTerms
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PD gains of v = -Kp y - Kd y': critically damped at ``bandwidth`` rad/s."""
+
+    kp: float
+    kd: float
+
+    @classmethod
+    def critically_damped(cls, bandwidth: float = 40.0) -> Gains:
+        """Default 40 rad/s: errors decay with a 25 ms time constant, twenty times faster
+        than the 0.5 s step, while the torques stay near the limits after a nominal impact."""
+        return cls(kp=bandwidth**2, kd=2.0 * bandwidth)
+
+
+class HzdController:
+    """Input-output linearisation of the virtual constraints of ``gait`` on ``robot``."""
+
+    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True):
+        self.robot = robot
+        self.gait = gait
+        self.gains = gains or Gains.critically_damped()
+        self.saturate = saturate
+        self.ss = robot.single_support(CANONICAL_STANCE)
+        self.torque_limit = robot.params.limits.torque_limit
+
+    def phase(self, q_s: np.ndarray) -> float:
+        """theta(q_s) (m): hip x relative to the stance foot."""
+        return float(self.ss.embed(q_s)[0][0])
+
+    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms:
+        ss = self.ss.terms(q_s, v_s)
+        gait = self.gait
+        width = gait.theta_range
+        theta, dtheta = ss.q_e[0], ss.v_e[0]
+        s = (theta - gait.theta_start) / width
+        ds = dtheta / width
+        h, dh, ddh = gait.bezier.value(s), gait.bezier.first(s), gait.bezier.second(s)
+        y = q_s[1:] - h
+        dy = v_s[1:] - dh * ds
+        # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
+        jh = np.eye(5)[1:] - np.outer(dh, ss.Phi[0]) / width
+        inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
+        LgLfh = jh @ inverse_d[:, :4]
+        Lf2h = -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2
+        return OutputTerms(y=y, dy=dy, s=float(s), theta=float(theta), dtheta=float(dtheta),
+                           LgLfh=LgLfh, Lf2h=Lf2h, ss=ss)
+
+    def control(self, q_s: np.ndarray, v_s: np.ndarray,
+                extra_v: np.ndarray | None = None) -> ControlOutput:
+        """u = (LgLf h)^-1 (-Lf^2 h + v), v = -Kp y - Kd y' (+ ``extra_v``)."""
+        terms = self.output_terms(q_s, v_s)
+        v = -self.gains.kp * terms.y - self.gains.kd * terms.dy
+        if extra_v is not None:
+            v = v + extra_v
+        requested = np.linalg.solve(terms.LgLfh, v - terms.Lf2h)
+        saturated = bool(np.abs(requested).max() > self.torque_limit)
+        applied = (np.clip(requested, -self.torque_limit, self.torque_limit)
+                   if self.saturate else requested)
+        return ControlOutput(u=applied, u_requested=requested, saturated=saturated, terms=terms)
+
+    # ----------------------------------------------------------------- zero dynamics
+    def lift(self, theta: float, dtheta: float) -> tuple[np.ndarray, np.ndarray]:
+        """The SS state on the zero-dynamics manifold Z with phase ``theta`` and rate ``dtheta``:
+        q_b = h_d(s), the torso angle solving theta(q_s) = theta, y' = 0."""
+        gait = self.gait
+        s = gait.phase(theta)
+        q_b = gait.bezier.value(s)
+
+        def mismatch(torso: float) -> float:
+            return self.phase(np.concatenate([[torso], q_b])) - theta
+
+        torso = brentq(mismatch, -1.2, 1.2, xtol=1e-14)
+        q_s = np.concatenate([[torso], q_b])
+        phi = self.ss.basis(self.ss.embed(q_s)[0])
+        v_b = gait.bezier.first(s) * dtheta / gait.theta_range
+        v_torso = (dtheta - phi[0, 1:] @ v_b) / phi[0, 0]
+        return q_s, np.concatenate([[v_torso], v_b])
+
+    def zero_dynamics(self, theta: float, dtheta: float) -> float:
+        """theta'' on Z under u* (y = y' = 0): the 2-D restricted dynamics f_z."""
+        q_s, v_s = self.lift(theta, dtheta)
+        terms = self.output_terms(q_s, v_s)
+        u_star = np.linalg.solve(terms.LgLfh, -terms.Lf2h)
+        a_s = np.linalg.solve(terms.ss.D_s, terms.ss.B_s @ u_star - terms.ss.H_s)
+        return float(terms.ss.Phi[0] @ a_s - terms.ss.drift[0])
