@@ -355,7 +355,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*constraints)}
     options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
                "ipopt.print_level": 5 if verbose else 0, "print_time": False,
-               "ipopt.mu_strategy": "adaptive", "expand": True}
+               "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes", "expand": True}
     solver = ca.nlpsol("gait", "ipopt", nlp, options)
     solution = solver(x0=np.concatenate(guess), lbx=np.concatenate(lower),
                       ubx=np.concatenate(upper), lbg=np.concatenate(c_lower),

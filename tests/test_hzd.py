@@ -1,0 +1,203 @@
+"""HZD: Bezier polynomials, virtual constraints and their Lie derivatives, the controller,
+the zero dynamics, gait files, and the closed-loop walk on the default gait."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from harpy.control.bezier import Bezier
+from harpy.control.gait import Gait, GaitFileError, load_gait
+from harpy.control.hzd import HzdController
+from harpy.control.zero_dynamics import HybridZeroDynamics
+from harpy.params import Parameters
+from harpy.sim.hybrid import HybridSimulator
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return load_gait()
+
+
+@pytest.fixture(scope="module")
+def controller(robot, gait):
+    return HzdController(robot, gait)
+
+
+def test_bezier_derivatives_against_finite_differences(rng):
+    for degree in (1, 3, 6):
+        bezier = Bezier(rng.normal(size=(4, degree + 1)))
+        for s in rng.uniform(0, 1, 5):
+            eps = 1e-6
+            np.testing.assert_allclose(
+                bezier.first(s), (bezier.value(s + eps) - bezier.value(s - eps)) / (2 * eps),
+                atol=1e-7)
+            np.testing.assert_allclose(
+                bezier.second(s), (bezier.first(s + eps) - bezier.first(s - eps)) / (2 * eps),
+                atol=1e-6)
+        many = rng.uniform(0, 1, 7)
+        np.testing.assert_allclose(bezier.value(many),
+                                   np.column_stack([bezier.value(s) for s in many]))
+        # End points are the first and last coefficients.
+        np.testing.assert_allclose(bezier.value(0.0), bezier.coefficients[:, 0])
+        np.testing.assert_allclose(bezier.value(1.0), bezier.coefficients[:, -1])
+
+
+def test_bezier_fit_recovers_a_bezier(rng):
+    bezier = Bezier(rng.normal(size=(2, 5)))
+    s = np.linspace(0, 1, 30)
+    np.testing.assert_allclose(Bezier.fit(s, bezier.value(s), 4).coefficients,
+                               bezier.coefficients, atol=1e-10)
+
+
+def _random_ss_state(controller, rng):
+    gait = controller.gait
+    k = rng.integers(5, len(gait.ss_times) - 5)
+    q_s = gait.ss_q[k, 2:] + rng.normal(scale=0.02, size=5)
+    v_s = gait.ss_v[k, 2:] + rng.normal(scale=0.2, size=5)
+    return q_s, v_s
+
+
+def test_lie_derivatives_against_finite_differences(controller, rng):
+    """y'' = LgLf h u + Lf^2 h for any u, against the derivative of y' along the flow."""
+    ss = controller.ss
+    for _ in range(5):
+        q_s, v_s = _random_ss_state(controller, rng)
+        u = rng.normal(scale=0.5, size=4)
+        a_s = ss.forward_dynamics(q_s, v_s, u)[0]
+        terms = controller.output_terms(q_s, v_s)
+        dt = 1e-6
+        ahead = controller.output_terms(q_s + dt * v_s, v_s + dt * a_s).dy
+        behind = controller.output_terms(q_s - dt * v_s, v_s - dt * a_s).dy
+        np.testing.assert_allclose(terms.LgLfh @ u + terms.Lf2h, (ahead - behind) / (2 * dt),
+                                   rtol=1e-5, atol=1e-5)
+        # y' is the derivative of y along the flow.
+        np.testing.assert_allclose(
+            terms.dy, (controller.output_terms(q_s + dt * v_s, v_s).y
+                       - controller.output_terms(q_s - dt * v_s, v_s).y) / (2 * dt), atol=1e-7)
+
+
+def test_controller_imposes_the_linear_output_dynamics(controller, rng):
+    gains = controller.gains
+    q_s, v_s = _random_ss_state(controller, rng)
+    unsaturated = HzdController(controller.robot, controller.gait, saturate=False)
+    output = unsaturated.control(q_s, v_s)
+    a_s = controller.ss.forward_dynamics(q_s, v_s, output.u)[0]
+    terms = output.terms
+    dt = 1e-6
+    ahead = controller.output_terms(q_s + dt * v_s, v_s + dt * a_s).dy
+    behind = controller.output_terms(q_s - dt * v_s, v_s - dt * a_s).dy
+    np.testing.assert_allclose((ahead - behind) / (2 * dt),
+                               -gains.kp * terms.y - gains.kd * terms.dy, rtol=1e-5, atol=1e-4)
+
+
+def test_saturation_is_reported_not_silent(robot, gait):
+    tight = robot.__class__(robot.model, Parameters.from_dict({"limits": {"torque_limit": 0.05}}),
+                            robot.source)
+    controller = HzdController(tight, gait)
+    output = controller.control(gait.ss_q[10, 2:], gait.ss_v[10, 2:] + 0.5)
+    assert output.saturated
+    assert np.abs(output.u).max() <= 0.05 + 1e-15
+    assert np.abs(output.u_requested).max() > 0.05
+
+
+def test_lift_puts_the_state_on_the_zero_dynamics_manifold(controller, gait):
+    for s in (0.1, 0.5, 0.9):
+        theta = gait.theta_start + s * gait.theta_range
+        q_s, v_s = controller.lift(theta, 0.5)
+        terms = controller.output_terms(q_s, v_s)
+        np.testing.assert_allclose(terms.y, 0.0, atol=1e-12)
+        np.testing.assert_allclose(terms.dy, 0.0, atol=1e-12)
+        assert terms.theta == pytest.approx(theta, abs=1e-12)
+        assert terms.dtheta == pytest.approx(0.5, abs=1e-12)
+
+
+def test_hybrid_zero_dynamics_is_stable_near_the_nominal_orbit(controller, gait):
+    fixed = HybridZeroDynamics(controller).fixed_point()
+    assert abs(fixed.multiplier) < 1.0
+    assert fixed.dtheta_minus == pytest.approx(gait.ss_v[-1][0], rel=0.05)
+
+
+def test_touchdown_is_located_by_root_finding(robot, gait, controller):
+    simulator = HybridSimulator(robot, gait, controller)
+    log = simulator.run(1)
+    report = log.steps[0]
+    assert report.completed
+    # The step ends between samples, not on the 1 ms grid.
+    assert abs(report.ss_duration / 1e-3 - round(report.ss_duration / 1e-3)) > 1e-6
+    q_s, v_s = gait.q0[2:], gait.v0[2:]
+    # Re-run the SS up to the reported event time: the swing foot is on the ground there.
+    swing = simulator.ss.swing_foot_position
+    t = 0.0
+    while t + 1e-3 <= report.ss_duration:
+        u = controller.control(q_s, v_s).u
+        q_s, v_s = simulator._rk4(q_s, v_s, u, 1e-3)
+        t += 1e-3
+    u = controller.control(q_s, v_s).u
+    q_s, _ = simulator._rk4(q_s, v_s, u, report.ss_duration - t)
+    assert abs(swing(q_s)[1]) < 1e-10
+
+
+def test_twenty_steps_without_a_fall_and_converging(robot, gait, controller):
+    log = HybridSimulator(robot, gait, controller).run(20)
+    assert not log.fell, log.fall_reason
+    assert all(r.completed for r in log.steps) and len(log.steps) == 20
+    starts = np.array([np.concatenate(state) for state in log.section_states])
+    changes = np.linalg.norm(np.diff(starts, axis=0), axis=1)
+    assert changes[-1] < 0.1 * changes[0]
+    assert changes[-1] < 1e-3
+    for report in log.steps:
+        assert report.peak_torque <= robot.params.limits.torque_limit
+        assert report.ss_max_friction_ratio <= robot.params.limits.mu_s
+
+
+def test_default_gait_passes_its_check(robot, gait):
+    from harpy.sim.gait_check import check_gait
+
+    check = check_gait(robot, gait)
+    assert check.passed, check.format()
+    assert check.poincare.spectral_radius < 1.0
+
+
+def test_check_fails_a_gait_that_is_not_periodic(robot, gait):
+    from harpy.sim.gait_check import check_gait
+
+    # A faster x_s0 (still DS-consistent: scaling keeps J v = 0) is not on the orbit.
+    broken = dataclasses.replace(gait, v0=1.3 * gait.v0)
+    check = check_gait(robot, broken, steps=1, stability=False)
+    assert check.periodicity_error > 0.05
+    assert not check.passed
+
+
+def test_check_fails_a_gait_beyond_its_torque_limit(robot, gait):
+    from harpy.sim.gait_check import check_gait
+
+    tight = robot.__class__(robot.model, Parameters.from_dict({"limits": {"torque_limit": 0.1}}),
+                            robot.source)
+    check = check_gait(tight, gait, steps=1, stability=False)
+    assert not check.margins["peak joint torque requested (N m)"][2]
+    assert not check.passed
+
+
+def test_gait_file_round_trip_and_errors(gait, tmp_path):
+    path = gait.save(tmp_path / "gait.json")
+    again = load_gait(path)
+    np.testing.assert_array_equal(again.bezier.coefficients, gait.bezier.coefficients)
+    np.testing.assert_array_equal(again.q0, gait.q0)
+    data = json.loads(path.read_text())
+    data["version"] = 99
+    path.write_text(json.dumps(data))
+    with pytest.raises(GaitFileError, match="version 99"):
+        load_gait(path)
+    with pytest.raises(GaitFileError, match="does not exist"):
+        load_gait(tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(GaitFileError, match="not valid JSON"):
+        load_gait(tmp_path / "bad.json")
+
+
+def test_loading_a_gait_made_for_other_parameters_warns(gait):
+    with pytest.warns(UserWarning, match="limits.torque_limit"):
+        load_gait(params=Parameters.from_dict({"limits": {"torque_limit": 1.0}}))
+    assert isinstance(gait, Gait)
