@@ -142,15 +142,52 @@ class DoubleSupportSettings:
 
 
 @dataclass(frozen=True)
+class ErgSettings:
+    """The explicit reference governor on the VLIP model (section II-E)."""
+
+    vlip_force_min: float = _param(
+        1.0, "N", "lowest VLIP leg force u_v",
+        "The leg can only push on the ground; 15% of the weight keeps the stance foot loaded.",
+    )
+    vlip_force_max: float = _param(
+        12.0, "N", "highest VLIP leg force u_v",
+        "About 1.75 body weights: walking gaits peak near 1.2 to 1.5 body weights of leg"
+        " force, and the default gait asks for at most 10.1 N.",
+    )
+    length_min: float = _param(0.30, "m", "shortest COM distance from the stance foot",
+                               "A deep crouch: knees bent about 100 degrees.")
+    length_max: float = _param(0.50, "m", "longest COM distance from the stance foot",
+                               "Just below full extension of the 0.5 m leg.")
+    kappa: float = _param(
+        2000.0, "1/(s J)", "ERG gain kappa of eq. (12) (w' = kappa (Gamma - V) field)",
+        "Large, as the ERG asks; discrete-time invariance is kept by halving the update.",
+    )
+    eta: float = _param(0.002, "m", "smoothing radius eta of the navigation field",
+                        "A fraction of the 5 mm COM-distance variation along a step.")
+
+    def _validate(self) -> None:
+        for name in ("vlip_force_min", "vlip_force_max", "length_min", "length_max", "kappa",
+                     "eta"):
+            _require_positive(self, "erg", name)
+        if not self.vlip_force_min < self.vlip_force_max:
+            raise ParameterError(f"erg.vlip_force_min = {self.vlip_force_min} N is not below"
+                                 f" erg.vlip_force_max = {self.vlip_force_max} N")
+        if not self.length_min < self.length_max:
+            raise ParameterError(f"erg.length_min = {self.length_min} m is not below"
+                                 f" erg.length_max = {self.length_max} m")
+
+
+@dataclass(frozen=True)
 class Parameters:
     """All parameters: ``Parameters()`` is the default set, ``Parameters.from_toml`` overrides."""
 
     body: BodyParameters = field(default_factory=BodyParameters)
     limits: Limits = field(default_factory=Limits)
     double_support: DoubleSupportSettings = field(default_factory=DoubleSupportSettings)
+    erg: ErgSettings = field(default_factory=ErgSettings)
 
     def __post_init__(self) -> None:
-        for section in (self.body, self.limits, self.double_support):
+        for section in (self.body, self.limits, self.double_support, self.erg):
             section._validate()
 
     @classmethod

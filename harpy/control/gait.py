@@ -28,6 +28,8 @@ GAIT_FORMAT = "harpy-gait"
 GAIT_VERSION = 1
 CANONICAL_STANCE = "right"
 CANONICAL_SWING = "left"
+# The parameter sections a gait depends on (the controllers' own settings are not part of it).
+GAIT_SECTIONS = ("body", "limits", "double_support")
 
 
 class GaitFileError(HarpyError):
@@ -59,7 +61,7 @@ class Gait:
     ss_q: np.ndarray            # (m, 7)
     ss_v: np.ndarray            # (m, 7)
     ss_u: np.ndarray            # (m, 4)
-    params: dict[str, Any]      # Parameters.to_dict() the gait was designed for
+    params: dict[str, Any]      # the GAIT_SECTIONS of Parameters.to_dict() it was made for
     design: dict[str, Any] = field(default_factory=dict)  # solver report: cost, CoT, time
 
     @property
@@ -138,10 +140,10 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
         raise GaitFileError(f"{source} is not valid JSON: {error}") from None
     gait = Gait.from_json(data, source)
     expected = (params or Parameters()).to_dict()
-    if gait.params != expected:
-        differing = sorted(f"{section}.{name}" for section in expected
-                           for name in expected[section]
-                           if gait.params.get(section, {}).get(name) != expected[section][name])
+    differing = sorted(f"{section}.{name}" for section in GAIT_SECTIONS
+                       for name in expected[section]
+                       if gait.params.get(section, {}).get(name) != expected[section][name])
+    if differing:
         warnings.warn(f"{source} was designed for other parameters (differing: "
                       f"{', '.join(differing)}); it may not be periodic for this model",
                       stacklevel=2)

@@ -30,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.bezier import Bezier, bezier_value
-from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
+from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, GAIT_SECTIONS, Gait
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
@@ -383,7 +383,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         theta_end=float(theta_range[1, 0]), step_length=step, speed=targets.speed,
         ss_duration=ss_duration, ds_duration=ds_duration, q0=ss_q[0], v0=ss_v[0],
         ds_times=np.arange(m) * h_ds, ds_u=ds_u.T, ds_thrust=ds_thrust[0],
-        ss_times=ss_times, ss_q=ss_q, ss_v=ss_v, ss_u=ss_u, params=params.to_dict(),
+        ss_times=ss_times, ss_q=ss_q, ss_v=ss_v, ss_u=ss_u,
+        params={k: v for k, v in params.to_dict().items() if k in GAIT_SECTIONS},
         design={"cost": float(solution["f"]), "cost_of_transport": float(cost_of_transport),
                 "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
                 "ipopt_status": stats["return_status"], "targets": targets.__dict__})

@@ -15,12 +15,35 @@ defined by the stance leg and torso alone, and its rate is the walking speed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.optimize import brentq
 
 from harpy.control.gait import CANONICAL_STANCE, Gait
 from harpy.dynamics.single_support import SingleSupportTerms
+
+
+class DesiredOutputs(Protocol):
+    """h(s, t) of the virtual constraints y = q_b - h: its value and s-derivatives at s, and
+    the explicit time-derivative terms (added to y' and y'') when h also moves in time."""
+
+    def at(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def time_terms(self, s: float, ds: float) -> tuple[np.ndarray, np.ndarray] | None: ...
+
+
+class BezierOutputs:
+    """The gait's own h_d(s): a Bezier polynomial, fixed in time."""
+
+    def __init__(self, bezier):
+        self.bezier = bezier
+
+    def at(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.bezier.value(s), self.bezier.first(s), self.bezier.second(s)
+
+    def time_terms(self, s: float, ds: float) -> None:
+        return None
 
 
 @dataclass(frozen=True)
@@ -64,9 +87,11 @@ class Gains:
 class HzdController:
     """Input-output linearisation of the virtual constraints of ``gait`` on ``robot``."""
 
-    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True):
+    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True,
+                 desired: DesiredOutputs | None = None):
         self.robot = robot
         self.gait = gait
+        self.desired = desired or BezierOutputs(gait.bezier)
         self.gains = gains or Gains.critically_damped()
         self.saturate = saturate
         self.ss = robot.single_support(CANONICAL_STANCE)
@@ -83,7 +108,7 @@ class HzdController:
         theta, dtheta = ss.q_e[0], ss.v_e[0]
         s = (theta - gait.theta_start) / width
         ds = dtheta / width
-        h, dh, ddh = gait.bezier.value(s), gait.bezier.first(s), gait.bezier.second(s)
+        h, dh, ddh = self.desired.at(s)
         y = q_s[1:] - h
         dy = v_s[1:] - dh * ds
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
@@ -91,6 +116,10 @@ class HzdController:
         inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
         LgLfh = jh @ inverse_d[:, :4]
         Lf2h = -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2
+        time_terms = self.desired.time_terms(s, ds)
+        if time_terms is not None:
+            dy = dy + time_terms[0]
+            Lf2h = Lf2h + time_terms[1]
         return OutputTerms(y=y, dy=dy, s=float(s), theta=float(theta), dtheta=float(dtheta),
                            LgLfh=LgLfh, Lf2h=Lf2h, ss=ss)
 

@@ -206,6 +206,9 @@ class HybridSimulator:
         settings, period = self.settings, self.settings.control_period
         t_max = t + settings.max_ss_factor * self.gait.ss_duration
         t_start = t
+        start = getattr(self.ss_controller, "start_single_support", None)
+        if start is not None:
+            start(q_s, v_s)
         while True:
             output = self.ss_controller.control(q_s, v_s)
             u = output.u

@@ -1,0 +1,113 @@
+"""The explicit reference governor (ERG) of Garone & Nicotra (2016), paper section II-E.
+
+For a system whose closed loop tracks a constant reference w with the Lyapunov function
+``V = (x - x_w)^T P (x - x_w)`` (non-increasing while w is held), and linear constraints
+
+    c_x,i x + c_w,i w + c_lim,i >= 0,                                         (eq. 7)
+
+the sublevel set ``V <= Gamma(w)``, ``Gamma = min_i Gamma_i``,
+
+    Gamma_i(w) = max(0, c_x,i x_w + c_w,i w + c_lim,i)^2 / (c_x,i P^-1 c_x,i^T),  (eq. 10)
+
+lies inside every constraint, so a state in it stays feasible while w is held. The ERG
+moves w toward the desired reference r along the navigation field
+``(r - w) / max(|r - w|, eta)`` at the rate ``kappa (Gamma - V)`` (eq. 12).
+
+Discrete time: each update is checked and halved until ``V(x, w+) <= Gamma(w+)``, so the
+state stays in the new invariant set whatever the step (halving ends at ``w+ = w``, which
+satisfies it because the previous update did). Without the halving, the invariance holds
+when ``kappa dt (L_Gamma + L_V) <= 1`` with L the Lipschitz constants in w of sqrt(Gamma)
+and sqrt(V) over the operating range; the halving makes the guarantee hold for any kappa.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harpy.errors import InputError
+
+
+@dataclass(frozen=True)
+class LinearConstraints:
+    """Rows of ``c_x x + c_w w + c_lim >= 0`` (scalar reference w)."""
+
+    c_x: np.ndarray    # (n_c, n_x)
+    c_w: np.ndarray    # (n_c,)
+    c_lim: np.ndarray  # (n_c,)
+    names: tuple[str, ...] = ()
+
+    def margins(self, x: np.ndarray, w: float) -> np.ndarray:
+        """Each constraint's value (>= 0 when satisfied)."""
+        return self.c_x @ x + self.c_w * w + self.c_lim
+
+
+@dataclass(frozen=True)
+class ErgStep:
+    w: float
+    gamma: float
+    lyapunov: float
+    active: bool        # the governor held w away from r this step
+    halvings: int
+
+
+class ExplicitReferenceGovernor:
+    """ERG for a scalar reference; ``steady_state(w)`` gives x_w (default [w, 0, ...])."""
+
+    def __init__(self, P: np.ndarray, kappa: float, eta: float, dt: float, steady_state=None):
+        P = np.asarray(P, dtype=float)
+        if P.ndim != 2 or P.shape[0] != P.shape[1] or np.linalg.eigvalsh(P).min() <= 0:
+            raise InputError("P must be a symmetric positive definite matrix")
+        if kappa <= 0 or eta <= 0 or dt <= 0:
+            raise InputError("kappa, eta and dt must be positive")
+        self.P, self.P_inv = P, np.linalg.inv(P)
+        self.kappa, self.eta, self.dt = float(kappa), float(eta), float(dt)
+        self.steady_state = steady_state or self._default_steady_state
+        self.w: float | None = None
+
+    def _default_steady_state(self, w: float) -> np.ndarray:
+        x_w = np.zeros(self.P.shape[0])
+        x_w[0] = w
+        return x_w
+
+    def lyapunov(self, x: np.ndarray, w: float) -> float:
+        error = x - self.steady_state(w)
+        return float(error @ self.P @ error)
+
+    def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
+        """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
+        x_w = self.steady_state(w)
+        numerator = np.maximum(constraints.margins(x_w, w), 0.0) ** 2
+        denominator = np.einsum("ij,jk,ik->i", constraints.c_x, self.P_inv, constraints.c_x)
+        return numerator / denominator
+
+    def reset(self, w: float) -> None:
+        self.w = float(w)
+
+    def update(self, x: np.ndarray, r: float, constraints: LinearConstraints) -> ErgStep:
+        """One sample: move w toward r as far as invariance allows (eq. 12)."""
+        if self.w is None:
+            raise InputError("call reset(w) before the first update")
+        w = self.w
+        gamma = float(self.gamma(constraints, w).min())
+        lyapunov = self.lyapunov(x, w)
+        distance = r - w
+        field = distance / max(abs(distance), self.eta)
+        step = self.dt * self.kappa * max(gamma - lyapunov, 0.0) * field
+        # Never overshoot r.
+        if abs(step) > abs(distance):
+            step = distance
+        halvings = 0
+        while step != 0.0:
+            candidate = w + step
+            if self.lyapunov(x, candidate) <= float(self.gamma(constraints, candidate).min()):
+                break
+            step *= 0.5
+            halvings += 1
+            if halvings > 50:
+                step = 0.0
+        self.w = w + step
+        active = abs(r - self.w) > 1e-9
+        return ErgStep(w=self.w, gamma=float(self.gamma(constraints, self.w).min()),
+                       lyapunov=self.lyapunov(x, self.w), active=active, halvings=halvings)
