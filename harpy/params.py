@@ -178,6 +178,47 @@ class ErgSettings:
 
 
 @dataclass(frozen=True)
+class MpcSettings:
+    """The double-support predictive controller (section II-F).
+
+    Tracking is on the six coordinates that fix a DS state given the feet: hip x, hip z,
+    torso pitch and their rates; each is weighted by 1 / scale^2, so the state distance
+    sqrt(sum ((x - x_ref) / scale)^2) counts in "scales". The same distance measures
+    hybrid invariance at the end of DS.
+    """
+
+    rate: float = _param(1000.0, "Hz", "MPC sampling rate", "1 kHz: ten samples per DS.")
+    horizon: int = _param(10, "samples", "prediction horizon", "The whole 10 ms DS phase.")
+    scale_position: float = _param(0.005, "m", "tracking scale of the hip position",
+                                   "Half a centimetre: a tenth of the foot clearance.")
+    scale_angle: float = _param(0.02, "rad", "tracking scale of the torso pitch",
+                                "About one degree.")
+    scale_velocity: float = _param(0.05, "m/s", "tracking scale of the hip velocity",
+                                   "About a tenth of the walking speed.")
+    scale_rate: float = _param(0.2, "rad/s", "tracking scale of the torso pitch rate",
+                               "About a tenth of the torso rate change across a DS phase.")
+    terminal_weight: float = _param(10.0, "-", "multiplier of the tracking weight at the end"
+                                    " of DS (reaching x_s0)", "Ten: reaching x_s0 is the aim.")
+    torque_increment_scale: float = _param(0.2, "N m", "scale of a joint-torque increment"
+                                           " between samples", "A tenth of the torque limit.")
+    thrust_increment_scale: float = _param(1.0, "N", "scale of a thrust increment between"
+                                           " samples", "A seventh of the thrust bound.")
+    slack_penalty: float = _param(1e6, "-", "weight of a violated state constraint in the"
+                                  " fallback QP", "Large: violations only when unavoidable.")
+    friction_margin: float = _param(
+        0.98, "-", "the MPC plans with mu_s times this (and twice lambda_min)",
+        "The linearised contact forces err by about 1e-6 of their size over a sample; 2%"
+        " keeps the true forces inside the cone with room to spare.",
+    )
+
+    def _validate(self) -> None:
+        for name in ("rate", "horizon", "scale_position", "scale_angle", "scale_velocity",
+                     "scale_rate", "terminal_weight", "torque_increment_scale",
+                     "thrust_increment_scale", "slack_penalty", "friction_margin"):
+            _require_positive(self, "mpc", name)
+
+
+@dataclass(frozen=True)
 class Parameters:
     """All parameters: ``Parameters()`` is the default set, ``Parameters.from_toml`` overrides."""
 
@@ -185,9 +226,10 @@ class Parameters:
     limits: Limits = field(default_factory=Limits)
     double_support: DoubleSupportSettings = field(default_factory=DoubleSupportSettings)
     erg: ErgSettings = field(default_factory=ErgSettings)
+    mpc: MpcSettings = field(default_factory=MpcSettings)
 
     def __post_init__(self) -> None:
-        for section in (self.body, self.limits, self.double_support, self.erg):
+        for section in (self.body, self.limits, self.double_support, self.erg, self.mpc):
             section._validate()
 
     @classmethod
@@ -210,7 +252,8 @@ class Parameters:
                         f"{section_field.name}.{name} = {value!r} is not a number; give it in"
                         f" {_unit(section_type, name)}."
                     )
-                given[name] = float(value)
+                given[name] = int(value) if section_type.__dataclass_fields__[name].type in (
+                    "int", int) else float(value)
             sections[section_field.name] = section_type(**given)
         unknown_sections = sorted(set(values) - set(sections))
         if unknown_sections:

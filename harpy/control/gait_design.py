@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.bezier import Bezier, bezier_value
+from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, GAIT_SECTIONS, Gait
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
@@ -70,27 +71,13 @@ class GaitTargets:
             raise InputError("bezier_degree must be at least 3")
 
 
-def _leg_angles(l1: float, l2: float, foot_from_hip, torso):
-    """Knee-forward inverse kinematics, symbolic (see harpy.dynamics.kinematics)."""
-    dx, dz = foot_from_hip[0], foot_from_hip[1]
-    distance2 = dx**2 + dz**2
-    # Clipped so that an iterate past full extension evaluates; the knee-angle constraint
-    # keeps the solution away from it.
-    knee = ca.acos(ca.fmin(ca.fmax((distance2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0), 1.0))
-    femur = ca.atan2(-dx, -dz) - ca.atan2(l2 * ca.sin(knee), l1 + l2 * ca.cos(knee))
-    return femur - torso, knee
-
-
 class _Model:
     """The symbolic SS, impact and DS terms the NLP is made of."""
 
     def __init__(self, robot, step_length: float, degree: int):
         sym = HarpySymbolic(robot)
         self.sym = sym
-        names = robot.coordinate_names
         B = ca.DM(robot.actuation_matrix())
-        index = {n: i for i, n in enumerate(names)}
-        body = robot.params.body
 
         # --- SS: q_s -> q_e with the stance foot at the origin.
         q_s, v_s = ca.SX.sym("q_s", 5), ca.SX.sym("v_s", 5)
@@ -140,44 +127,15 @@ class _Model:
         self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
                                   [impact_residual])
 
-        # --- DS: p = (hip x, hip z, torso pitch), stance foot at 0, rear foot at -L.
-        p, dp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3)
-        thrust = ca.SX.sym("thrust")
-        hip = p[:2]
-        legs = {STANCE: ca.vertcat(0, 0), SWING: ca.vertcat(-step_length, 0)}
-        entries = [None] * 7
-        entries[index["hip_x"]], entries[index["hip_z"]] = p[0], p[1]
-        entries[index["torso_pitch"]] = p[2]
-        for leg, foot in legs.items():
-            hip_angle, knee_angle = _leg_angles(body.l_1, body.tibia_length, foot - hip, p[2])
-            entries[index[f"{leg}_hip"]], entries[index[f"{leg}_knee"]] = hip_angle, knee_angle
-        q_ds = ca.vertcat(*entries)
-        phi_ds = ca.jacobian(q_ds, p)
-        v_ds = phi_ds @ dp
-        drift_ds = ca.jacobian(v_ds, p) @ dp
-        mass = sym.mass_matrix(q_ds)
-        # Generalized force of the inputs and gravity/Coriolis, less the drift's inertia.
-        load = B @ u + sym.thrust_map(q_ds) * thrust - sym.bias(q_ds, v_ds) - mass @ drift_ds
-        ddp = ca.solve(phi_ds.T @ mass @ phi_ds, phi_ds.T @ load)
-        jacobian_ds = ca.vertcat(sym.foot_jacobian[STANCE](q_ds), sym.foot_jacobian[SWING](q_ds))
-        # J^T lambda = D a - load: the contact forces [stance t, n, rear t, n] (eq. 6).
-        forces = ca.solve(jacobian_ds @ jacobian_ds.T,
-                          jacobian_ds @ (mass @ (phi_ds @ ddp) - load))
-        self.ds = ca.Function("ds", [p, dp, u, thrust], [ddp, forces, q_ds, v_ds])
+        # --- DS: the minimal model, rear foot one step behind the stance foot.
+        self.ds_model = DoubleSupportModel(robot, sym)
+        self.step_length = step_length
 
-        self.ds_configuration = ca.Function("ds_q", [p], [q_ds])
+    def ds(self, p, dp, u, thrust):
+        return self.ds_model.dynamics(p, dp, u, thrust, -self.step_length)
 
     def ds_rk4(self, p, dp, u, thrust, h):
-        """One RK4 step of the DS minimal dynamics with the inputs held."""
-        def rate(p_, dp_):
-            return dp_, self.ds(p_, dp_, u, thrust)[0]
-
-        k1p, k1v = rate(p, dp)
-        k2p, k2v = rate(p + 0.5 * h * k1p, dp + 0.5 * h * k1v)
-        k3p, k3v = rate(p + 0.5 * h * k2p, dp + 0.5 * h * k2v)
-        k4p, k4v = rate(p + h * k3p, dp + h * k3v)
-        return (p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p),
-                dp + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+        return self.ds_model.rk4(p, dp, u, thrust, -self.step_length, h)
 
 
 def derivative_coefficients_sx(alpha, order: int):

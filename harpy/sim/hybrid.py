@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 from scipy.optimize import brentq
 
+from harpy.control.ds_mpc import state_distance
 from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
 from harpy.control.hzd import ControlOutput
 
@@ -61,7 +62,8 @@ class NominalDsController:
 
 @dataclass
 class StepReport:
-    """One step: SS, impact, DS. Errors are Euclidean norms of canonical (q, v) - x_s0."""
+    """One step: SS, impact, DS. Errors are distances to x_s0 in MPC scales (``state_distance``:
+    hip x, hip z, torso pitch and their rates, each divided by its scale)."""
 
     index: int
     stance: str                 # physical stance leg during this step's SS
@@ -136,7 +138,7 @@ class HybridSimulator:
         self.settings = settings or SimulationSettings()
         self.ds_controller = ds_controller or NominalDsController(gait)
         self.ss = robot.single_support(CANONICAL_STANCE)
-        self.x_s0 = np.concatenate([gait.q0, gait.v0])
+        self.mpc_settings = robot.params.mpc
         n_ds = gait.ds_duration / self.settings.control_period
         self.ds_samples = round(n_ds)
         if not math.isclose(n_ds, self.ds_samples, rel_tol=1e-9):
@@ -274,6 +276,18 @@ class HybridSimulator:
                        f" {min(minimum.values()):.3f} N)")
         return q, v, t
 
+    def double_support_phase(self, q: np.ndarray, v: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, StepReport, WalkLog]:
+        """One DS phase alone from a relabelled post-impact state (canonical, stance foot at
+        the origin): the end state, its report and the samples. A fall raises FallError."""
+        log, report = WalkLog(), StepReport(index=0, stance=CANONICAL_STANCE, t_start=0.0)
+        report.post_impact_error = state_distance(q, v, self.gait.q0, self.gait.v0,
+                                                  self.mpc_settings)
+        q, v, _ = self._double_support(log, report, q, v, 0.0, 0.0, CANONICAL_STANCE)
+        report.invariance_error = state_distance(q, v, self.gait.q0, self.gait.v0,
+                                                 self.mpc_settings)
+        return q, v, report, log
+
     # ----------------------------------------------------------------- walk
     def run(self, steps: int, q0: np.ndarray | None = None, v0: np.ndarray | None = None,
             progress=None) -> WalkLog:
@@ -303,16 +317,16 @@ class HybridSimulator:
                 v_plus = self.robot.swap_legs(impact.v_plus)
                 foot_x += step_length
                 stance = other
-                report.post_impact_error = float(np.linalg.norm(
-                    np.concatenate([q_plus, v_plus]) - self.x_s0))
+                report.post_impact_error = state_distance(q_plus, v_plus, self.gait.q0,
+                                                          self.gait.v0, self.mpc_settings)
                 q_e, v_e, t = self._double_support(log, report, q_plus, v_plus, t, foot_x,
                                                    stance)
             except FallError as fall:
                 log.fell, log.fall_reason, log.fall_step = True, str(fall), index
                 break
             report.speed = report.step_length / (report.ss_duration + self.gait.ds_duration)
-            report.invariance_error = float(np.linalg.norm(
-                np.concatenate([q_e, v_e]) - self.x_s0))
+            report.invariance_error = state_distance(q_e, v_e, self.gait.q0, self.gait.v0,
+                                                     self.mpc_settings)
             terms = self._output_terms(q_e[2:], v_e[2:])
             if terms is not None:
                 report.invariance_y = float(np.abs(terms.y).max())

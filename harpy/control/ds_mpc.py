@@ -1,0 +1,329 @@
+"""Predictive control of the double-support phase with the thruster (section II-F, eq. 15).
+
+At every sample (1 kHz) the DS dynamics (eq. 6 with the damping of eq. 5) are linearised
+at the current state and the last input with Pinocchio's analytical derivatives, and
+discretised by semi-implicit Euler over the horizon. The inputs eta = [u (4), F_th] of the
+horizon are the decision variables of a dense QP (states eliminated by prediction):
+
+    min  sum_j |S x_j - r_j|^2_Q(j) + sum_j |eta_j - eta_{j-1}|^2_R + eps |eta|^2
+    s.t. |u| <= torque limit, thrust_min <= F_th <= thrust_max,
+         lambda_N >= lambda_min and |lambda_T| <= mu_s lambda_N at both feet (lambda
+         linearised in state and input), joint limits on the horizon's last configuration
+         (the joints start inside their box and move along a nearly straight path over
+         at most 10 ms, so both ends inside keeps the path inside: the box is convex).
+
+S picks the six coordinates that fix a DS state given the feet (hip x, hip z, torso pitch
+and their rates); Q is diag(1/scale^2), times ``terminal_weight`` at the end of DS. The
+reference r runs linearly from the relabelled post-impact state to x_s0 over the DS.
+
+Fallback, counted and reported: if the QP is infeasible or the solver fails, the state
+constraints are softened (slacks with a large penalty) and the QP solved again; if that
+fails too, the next input of the previous plan is applied (the nominal input if none).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import proxsuite
+
+from harpy.control.gait import Gait
+from harpy.params import MpcSettings
+
+# Rows of the 14-dim DS state [q; v] that the tracking cost sees.
+TRACKED = np.array([0, 1, 2, 7, 8, 9])
+JOINTS = np.array([3, 4, 5, 6])  # left hip, left knee, right hip, right knee in q
+N_INPUTS = 5
+
+
+def state_scales(settings: MpcSettings) -> np.ndarray:
+    """Scales of (hip x, hip z, torso pitch, their rates): m, m, rad, m/s, m/s, rad/s."""
+    return np.array([settings.scale_position, settings.scale_position, settings.scale_angle,
+                     settings.scale_velocity, settings.scale_velocity, settings.scale_rate])
+
+
+def state_distance(q: np.ndarray, v: np.ndarray, q_ref: np.ndarray, v_ref: np.ndarray,
+                   settings: MpcSettings) -> float:
+    """sqrt(sum(((x - x_ref) / scale)^2)) over the tracked coordinates: 1 = one scale."""
+    error = np.concatenate([q, v])[TRACKED] - np.concatenate([q_ref, v_ref])[TRACKED]
+    return float(np.linalg.norm(error / state_scales(settings)))
+
+
+@dataclass
+class MpcStats:
+    """Per-sample timing (us) and outcome of the DS controller over one or many phases."""
+
+    step_us: list[float] = field(default_factory=list)
+    solve_us: list[float] = field(default_factory=list)
+    fallbacks: list[str] = field(default_factory=list)   # one entry per fallback sample
+
+    def summary(self) -> dict[str, float]:
+        steps = np.array(self.step_us) if self.step_us else np.array([math.nan])
+        return {"mpc_step_us_median": float(np.median(steps)),
+                "mpc_step_us_max": float(np.max(steps)),
+                "mpc_fallbacks": len(self.fallbacks)}
+
+
+class _ProxQp:
+    """One ProxSuite dense QP object of fixed size, warm-started from its last solution."""
+
+    def __init__(self, n: int, n_in: int):
+        # PrimalDualLDLT: measured twice as fast here as the automatic choice.
+        self.qp = proxsuite.proxqp.dense.QP(
+            n, 0, n_in, True, dense_backend=proxsuite.proxqp.dense.DenseBackend.PrimalDualLDLT)
+        self.qp.settings.eps_abs = 1e-6
+        self.qp.settings.initial_guess = (
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
+        self.qp.settings.max_iter = 200
+        # The default infeasibility test fires on warm-started, unpreconditioned problems
+        # that OSQP solves: only declare infeasibility on a much clearer certificate.
+        self.qp.settings.eps_primal_inf = 1e-12
+        self.qp.settings.eps_dual_inf = 1e-12
+        self.initialised = False
+
+    def solve(self, H, g, C, lower, upper, box_lower, box_upper) -> np.ndarray | None:
+        # The cost is normalised instead of equilibrated: the Ruiz preconditioner would
+        # have to be recomputed at every sample (it doubles the solve time) as H changes.
+        scale = 1.0 / np.abs(H.diagonal()).max()
+        if self.initialised:
+            self.qp.update(H * scale, g * scale, None, None, C, lower, upper, box_lower,
+                           box_upper)
+        else:
+            self.qp.init(H * scale, g * scale, None, None, C, lower, upper, box_lower,
+                         box_upper, compute_preconditioner=False)
+            self.initialised = True
+        self.qp.solve()
+        if self.qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return None
+        return self.qp.results.x.copy()
+
+
+class _Osqp:
+    """The same QP solved by OSQP (for the benchmark's comparison)."""
+
+    def __init__(self, n: int, n_in: int):
+        import osqp
+        import scipy.sparse as sparse
+
+        self._osqp, self._sparse = osqp, sparse
+        self.n = n
+        self.solver = None
+
+    def solve(self, H, g, C, lower, upper, box_lower, box_upper) -> np.ndarray | None:
+        sparse = self._sparse
+        A = sparse.csc_matrix(np.vstack([C, np.eye(self.n)]))
+        P = sparse.csc_matrix(np.triu(H))
+        low = np.concatenate([lower, box_lower])
+        high = np.concatenate([upper, box_upper])
+        if self.solver is None:
+            self.solver = self._osqp.OSQP()
+            self.solver.setup(P, g, A, low, high, verbose=False, eps_abs=1e-7, eps_rel=1e-7,
+                              polish=False, warm_starting=True)
+        else:
+            self.solver.update(q=g, l=low, u=high, Px=sparse.triu(P).data, Ax=A.data)
+        result = self.solver.solve()
+        if result.info.status_val not in (1, 2):  # solved, solved inaccurate
+            return None
+        return np.asarray(result.x)
+
+
+class _Horizon:
+    """The constant matrices and the (reused, warm-started) QP objects of one horizon N."""
+
+    def __init__(self, mpc: LinearizedMpc, N: int, solver: type):
+        n = N_INPUTS
+        self.N = N
+        self.n_variables, self.n_constraints = n * N, 6 * N + 4
+        self.box_lower = np.tile(mpc.input_low, N)
+        self.box_upper = np.tile(mpc.input_high, N)
+        r_weights = np.tile(mpc.increment_weights, N)
+        difference = np.eye(n * N) - np.eye(n * N, k=-n)
+        self.increment_hessian = difference.T @ (r_weights[:, None] * difference) \
+            + 1e-8 * np.eye(n * N)
+        self.increment_gradient = -(difference.T * r_weights)[:, :n]  # times eta_{-1}
+        self.force_low = np.tile(mpc.force_low, N)
+        self.force_high = np.tile(mpc.force_high, N)
+        self.C = np.empty((self.n_constraints, n * N))
+        self.lower, self.upper = np.empty(self.n_constraints), np.empty(self.n_constraints)
+        # block_power[j, i] = j - 1 - i for i < j, else N (the zero padding block).
+        j, i = np.meshgrid(np.arange(N + 1), np.arange(N), indexing="ij")
+        self.block_power = np.where(i < j, j - 1 - i, N)
+        self.qp = solver(n * N, self.n_constraints)
+        self.soft_qp = _ProxQp(n * N + self.n_constraints, 2 * self.n_constraints)
+
+
+class LinearizedMpc:
+    """The default DS controller: the linearised MPC on ProxSuite (``solver="osqp"`` for
+    the benchmark). ``use_thrust=False`` forces the thrust to zero.
+
+    The horizon shrinks to the end of DS (``min(horizon, samples left)``): stages past the
+    DS end would have nothing to track. One QP object per horizon length is kept and
+    warm-started from its last solution, so each is reused from one DS phase to the next.
+    """
+
+    def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,
+                 use_thrust: bool = True, solver: str = "proxsuite"):
+        self.robot, self.gait = robot, gait
+        self.settings = settings or robot.params.mpc
+        limits = robot.params.limits
+        self.dt = 1.0 / self.settings.rate
+        self.horizon = int(self.settings.horizon)
+        self.ds_samples = round(gait.ds_duration * self.settings.rate)
+        self.use_thrust = use_thrust
+        self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
+        self.weights = 1.0 / state_scales(self.settings) ** 2
+        thrust_bounds = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)
+        self.input_low = np.array([-limits.torque_limit] * 4 + [thrust_bounds[0]])
+        self.input_high = np.array([limits.torque_limit] * 4 + [thrust_bounds[1]])
+        increments = np.array([self.settings.torque_increment_scale] * 4
+                              + [self.settings.thrust_increment_scale])
+        self.increment_weights = 1.0 / increments**2
+        # The linearised forces err by O(dt^2): plan inside the cone by a small margin so that
+        # the true nonlinear forces stay inside it.
+        mu = limits.mu_s * self.settings.friction_margin
+        # Rows on lambda = [left t, left n, right t, right n]: normal, +friction, -friction.
+        self.force_rows = np.array([[0, 1, 0, 0], [1, -mu, 0, 0], [-1, -mu, 0, 0],
+                                    [0, 0, 0, 1], [0, 0, 1, -mu], [0, 0, -1, -mu]], float)
+        self.force_low = np.array([limits.min_normal_force * 2.0, -np.inf, -np.inf] * 2)
+        self.force_high = np.array([np.inf, 0.0, 0.0] * 2)
+        self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
+        self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
+        backend = {"proxsuite": _ProxQp, "osqp": _Osqp}.get(solver)
+        if backend is None:
+            raise ValueError(f"unknown QP solver {solver!r}; valid solvers: proxsuite, osqp")
+        self._horizons = {N: _Horizon(self, N, backend) for N in range(1, self.horizon + 1)}
+        self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._a_x, self._a_eta = np.empty((7, 14)), np.empty((7, N_INPUTS))
+        self._f_x, self._f_eta = np.empty((4, 14)), np.empty((4, N_INPUTS))
+        # x+ = A_base x + A_gain a: q+ = q + dt v + dt^2 a, v+ = v + dt a.
+        self._A_base = np.eye(14)
+        self._A_base[:7, 7:] = self.dt * np.eye(7)
+        self._A_gain = np.vstack([self.dt**2 * np.eye(7), self.dt * np.eye(7)])
+        self.stats = MpcStats()
+        self.previous_plan: np.ndarray | None = None
+        self.previous_input: np.ndarray | None = None
+        self.start_state: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- DsController
+    def start(self, q: np.ndarray, v: np.ndarray) -> None:
+        """A new DS phase from the relabelled post-impact state."""
+        self.start_state = np.concatenate([q, v])[TRACKED]
+        u, thrust = self.gait.nominal_ds_input(0.0)
+        self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
+        self.previous_plan = None
+
+    def stage_count(self, k: int) -> int:
+        return max(1, min(self.horizon, self.ds_samples - k))
+
+    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+        started = time.perf_counter()
+        k = round(t / self.dt)
+        horizon = self._horizons[self.stage_count(k)]
+        H, g, C, lower, upper = self.build(k, q, v)
+        solve_started = time.perf_counter()
+        plan = horizon.qp.solve(H, g, C, lower, upper, horizon.box_lower, horizon.box_upper)
+        if plan is None:
+            plan = self._soft_solve(horizon, H, g, C, lower, upper)
+            if plan is None:
+                self.stats.fallbacks.append("previous plan")
+                plan = (self.previous_plan[N_INPUTS:] if self.previous_plan is not None
+                        and len(self.previous_plan) > N_INPUTS else self.previous_input)
+            else:
+                self.stats.fallbacks.append("softened constraints")
+        done = time.perf_counter()
+        self.stats.solve_us.append((done - solve_started) * 1e6)
+        self.stats.step_us.append((done - started) * 1e6)
+        self.previous_plan = plan
+        # The solver meets the boxes to its tolerance; the applied input meets them exactly.
+        self.previous_input = np.clip(plan[:N_INPUTS], self.input_low, self.input_high)
+        return self.previous_input[:4].copy(), float(self.previous_input[4])
+
+    # ----------------------------------------------------------------- the QP
+    def build(self, k: int, q: np.ndarray, v: np.ndarray):
+        """H, g, C, lower, upper of the dense QP at sample k of the DS (boxes are fixed)."""
+        dt, n = self.dt, N_INPUTS
+        horizon = self._horizons[self.stage_count(k)]
+        N = horizon.N
+        eta_bar = self.previous_input
+        result, d = self.robot.double_support_derivatives(q, v, eta_bar[:4], eta_bar[4])
+        a_x, a_eta, f_x, f_eta = self._a_x, self._a_eta, self._f_x, self._f_eta
+        a_x[:, :7], a_x[:, 7:] = d.da_dq, d.da_dv                 # (7, 14)
+        a_eta[:, :4], a_eta[:, 4] = d.da_du, d.da_dthrust         # (7, 5)
+        f_x[:, :7], f_x[:, 7:] = d.dforces_dq, d.dforces_dv       # (4, 14)
+        f_eta[:, :4], f_eta[:, 4] = d.dforces_du, d.dforces_dthrust  # (4, 5)
+        forces_bar = np.concatenate([result.forces["left"], result.forces["right"]])
+        x_bar = np.concatenate([q, v])
+        # Semi-implicit Euler: v+ = v + dt a, q+ = q + dt v+.
+        A = self._A_base + self._A_gain @ a_x
+        B = self._A_gain @ a_eta
+        c = np.concatenate([q + dt * v, v]) + self._A_gain @ result.a - A @ x_bar - B @ eta_bar
+
+        # Prediction X_j = P_j + G_j eta (j = 0..N): G_j's block i is A^(j-1-i) B for i < j.
+        P = np.empty((N + 1, 14))
+        P[0] = x_bar
+        powers = np.empty((N + 1, 14, n))
+        powers[0] = B
+        for j in range(N):
+            P[j + 1] = A @ P[j] + c
+            powers[j + 1] = A @ powers[j]
+        powers[N] = 0.0  # the padding block for i >= j
+        G = powers[horizon.block_power].transpose(0, 2, 1, 3).reshape(N + 1, 14, n * N)
+
+        # Tracking cost on stages 1..N, the terminal weight on the last DS sample.
+        tracked_G = G[1:, TRACKED].reshape(6 * N, n * N)
+        weights, fraction = self._stage_weights(k, N)
+        references = self.start_state + fraction * (self.x_s0 - self.start_state)
+        residual = (P[1:, TRACKED] - references).ravel()
+        H = tracked_G.T @ (weights[:, None] * tracked_G) + horizon.increment_hessian
+        g = tracked_G.T @ (weights * residual) + horizon.increment_gradient @ eta_bar
+
+        # Forces at stages 0..N-1 with that stage's input; joint limits on the last stage.
+        rows_x = self.force_rows @ f_x                           # (6, 14)
+        offset = self.force_rows @ (forces_bar - f_x @ x_bar - f_eta @ eta_bar)
+        C, lower, upper = horizon.C, horizon.lower, horizon.upper
+        force_C = C[:6 * N].reshape(N, 6, n * N)
+        np.matmul(rows_x, G[:N], out=force_C)
+        # Stage j's own input enters its forces directly: the diagonal blocks.
+        diagonal = np.arange(N)
+        force_C.reshape(N, 6, N, n)[diagonal, :, diagonal, :] += self.force_rows @ f_eta
+        bias = (P[:N] @ rows_x.T + offset).ravel()
+        lower[:6 * N] = horizon.force_low - bias
+        upper[:6 * N] = horizon.force_high - bias
+        C[6 * N:] = G[N, JOINTS]
+        lower[6 * N:] = self.joint_low - P[N, JOINTS]
+        upper[6 * N:] = self.joint_high - P[N, JOINTS]
+        return H, g, C, lower, upper
+
+    def _stage_weights(self, k: int, N: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tracking weights of stages 1..N from sample k (the terminal weight on the last
+        DS sample) and the reference fractions of those stages."""
+        cached = self._weights_cache.get(k)
+        if cached is None:
+            samples = k + np.arange(1, N + 1)
+            weights = np.tile(self.weights, (N, 1))
+            weights[samples == self.ds_samples] *= self.settings.terminal_weight
+            fraction = np.minimum(samples / self.ds_samples, 1.0)[:, None]
+            cached = self._weights_cache[k] = (weights.ravel(), fraction)
+        return cached
+
+    def _soft_solve(self, horizon: _Horizon, H, g, C, lower, upper) -> np.ndarray | None:
+        """The QP with every state constraint softened by a penalised slack s >= 0:
+        lower - s <= C eta <= upper + s."""
+        n, m = horizon.n_variables, horizon.n_constraints
+        penalty = self.settings.slack_penalty
+        H_soft = np.zeros((n + m, n + m))
+        H_soft[:n, :n] = H
+        H_soft[n:, n:] = penalty * np.eye(m)
+        g_soft = np.concatenate([g, penalty * np.ones(m)])
+        C_soft = np.block([[C, np.eye(m)], [C, -np.eye(m)]])
+        big = 1e20
+        lower_soft = np.concatenate([np.maximum(lower, -big), np.full(m, -big)])
+        upper_soft = np.concatenate([np.full(m, big), np.minimum(upper, big)])
+        box_lower = np.concatenate([horizon.box_lower, np.zeros(m)])
+        box_upper = np.concatenate([horizon.box_upper, np.full(m, big)])
+        solution = horizon.soft_qp.solve(H_soft, g_soft, C_soft, lower_soft, upper_soft,
+                                         box_lower, box_upper)
+        return None if solution is None else solution[:n]

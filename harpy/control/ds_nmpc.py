@@ -1,0 +1,141 @@
+"""The nonlinear DS MPC: the same problem as ``LinearizedMpc``, solved with CasADi + IPOPT
+on the DS DAE itself (its minimal-coordinate form, ``DoubleSupportModel``) by multiple
+shooting with one RK4 step per sample and the inputs held.
+
+Same cost (tracking of hip x, hip z, torso pitch and rates with the same weights and
+terminal weight, input increments), same constraints (input and thrust bounds, friction
+cone and normal force with the same margin at both feet, joint limits at the last stage),
+same shrinking horizon. It is the reference the linearised MPC is tested against.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from harpy.control.ds_model import DoubleSupportModel
+from harpy.control.ds_mpc import TRACKED, MpcStats, state_scales
+from harpy.control.gait import CANONICAL_SWING, Gait
+from harpy.params import MpcSettings
+
+_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
+
+
+class NonlinearMpc:
+    """DS controller: CasADi NMPC (IPOPT), one NLP per horizon length, warm-started."""
+
+    def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,
+                 use_thrust: bool = True, model: DoubleSupportModel | None = None):
+        self.robot, self.gait = robot, gait
+        self.settings = settings or robot.params.mpc
+        limits = robot.params.limits
+        self.dt = 1.0 / self.settings.rate
+        self.horizon = int(self.settings.horizon)
+        self.ds_samples = round(gait.ds_duration * self.settings.rate)
+        self.use_thrust = use_thrust
+        self.model = model or DoubleSupportModel(robot)
+        self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
+        self.weights = 1.0 / state_scales(self.settings) ** 2
+        thrust = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)
+        self.input_low = np.array([-limits.torque_limit] * 4 + [thrust[0]])
+        self.input_high = np.array([limits.torque_limit] * 4 + [thrust[1]])
+        increments = np.array([self.settings.torque_increment_scale] * 4
+                              + [self.settings.thrust_increment_scale])
+        self.increment_weights = 1.0 / increments**2
+        self.mu = limits.mu_s * self.settings.friction_margin
+        self.min_force = 2.0 * limits.min_normal_force
+        self.joint_index = [robot.index(name) for name in _JOINT_NAMES]
+        self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
+        self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
+        self._solvers: dict[int, tuple] = {}
+        self._warm: dict[int, np.ndarray] = {}
+        self.stats = MpcStats()
+        self.start_state: np.ndarray | None = None
+        self.previous_input: np.ndarray | None = None
+        self.rear_x = 0.0
+
+    def _solver(self, N: int):
+        """The NLP of horizon N: parameters [x0 (6), eta_prev (5), refs (6N), weights (6N),
+        rear_x]; variables [X_0..X_N (6 each), U_0..U_{N-1} (5 each)]."""
+        if N in self._solvers:
+            return self._solvers[N]
+        X = ca.MX.sym("X", 6, N + 1)
+        U = ca.MX.sym("U", 5, N)
+        parameters = ca.MX.sym("parameters", 6 + 5 + 12 * N + 1)
+        x0, previous = parameters[:6], parameters[6:11]
+        references = ca.reshape(parameters[11:11 + 6 * N], 6, N)
+        weights = ca.reshape(parameters[11 + 6 * N:11 + 12 * N], 6, N)
+        rear_x = parameters[-1]
+        cost, constraints, low, high = 0, [X[:, 0] - x0], [np.zeros(6)], [np.zeros(6)]
+        last = previous
+        for j in range(N):
+            p, dp = X[:3, j], X[3:, j]
+            u, thrust = U[:4, j], U[4, j]
+            _, forces, _, _ = self.model.dynamics(p, dp, u, thrust, rear_x)
+            for t, n in ((forces[0], forces[1]), (forces[2], forces[3])):
+                constraints += [n, t - self.mu * n, -t - self.mu * n]
+                low += [np.array([self.min_force]), np.array([-np.inf]), np.array([-np.inf])]
+                high += [np.array([np.inf]), np.array([0.0]), np.array([0.0])]
+            p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, self.dt)
+            constraints.append(X[:, j + 1] - ca.vertcat(p_next, dp_next))
+            low.append(np.zeros(6))
+            high.append(np.zeros(6))
+            error = X[:, j + 1] - references[:, j]
+            increment = U[:, j] - last
+            cost += ca.sumsqr(ca.sqrt(weights[:, j]) * error) \
+                + ca.sumsqr(np.sqrt(self.increment_weights) * increment) \
+                + 1e-8 * ca.sumsqr(U[:, j])
+            last = U[:, j]
+        _, _, q_end, _ = self.model.dynamics(X[:3, N], X[3:, N], U[:4, N - 1], U[4, N - 1],
+                                             rear_x)
+        constraints.append(ca.vertcat(*[q_end[i] for i in self.joint_index]))
+        low.append(self.joint_low)
+        high.append(self.joint_high)
+        variables = ca.vertcat(ca.vec(X), ca.vec(U))
+        nlp = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
+        solver = ca.nlpsol(f"ds_nmpc_{N}", "ipopt", nlp, {
+            "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.tol": 1e-9, "ipopt.max_iter": 200, "expand": True,
+            "ipopt.warm_start_init_point": "yes"})
+        bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf), np.tile(self.input_low, N)])
+        bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf), np.tile(self.input_high, N)])
+        self._solvers[N] = (solver, np.concatenate(low), np.concatenate(high), bounds_low,
+                            bounds_high)
+        return self._solvers[N]
+
+    def start(self, q: np.ndarray, v: np.ndarray) -> None:
+        self.start_state = np.concatenate([q, v])[TRACKED]
+        self.rear_x = float(self.robot.foot_position(q, CANONICAL_SWING)[0])
+        u, thrust = self.gait.nominal_ds_input(0.0)
+        self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
+
+    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+        started = time.perf_counter()
+        k = round(t / self.dt)
+        N = max(1, min(self.horizon, self.ds_samples - k))
+        solver, g_low, g_high, x_low, x_high = self._solver(N)
+        samples = k + np.arange(1, N + 1)
+        fraction = np.minimum(samples / self.ds_samples, 1.0)[:, None]
+        references = self.start_state + fraction * (self.x_s0 - self.start_state)
+        weights = np.tile(self.weights, (N, 1))
+        weights[samples == self.ds_samples] *= self.settings.terminal_weight
+        x0 = np.concatenate([q, v])[TRACKED]
+        parameters = np.concatenate([x0, self.previous_input, references.ravel(),
+                                     weights.ravel(), [self.rear_x]])
+        guess = self._warm.get(N)
+        if guess is None:
+            guess = np.concatenate([np.tile(x0, N + 1), np.tile(self.previous_input, N)])
+        solution = solver(x0=guess, p=parameters, lbg=g_low, ubg=g_high, lbx=x_low,
+                          ubx=x_high)
+        values = np.array(solution["x"]).ravel()
+        if not solver.stats()["success"]:
+            self.stats.fallbacks.append(f"ipopt: {solver.stats()['return_status']}")
+        self._warm[N] = values
+        eta = np.clip(values[6 * (N + 1):6 * (N + 1) + 5], self.input_low, self.input_high)
+        self.previous_input = eta.copy()
+        elapsed = (time.perf_counter() - started) * 1e6
+        self.stats.step_us.append(elapsed)
+        self.stats.solve_us.append(elapsed)
+        return eta[:4].copy(), float(eta[4])

@@ -1,0 +1,32 @@
+"""Reproducible starting states for tests, benchmarks and notebooks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harpy.control.gait import CANONICAL_SWING, Gait
+
+
+def nominal_post_impact(robot, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
+    """The relabelled post-impact state of the gait's own touchdown (canonical, the new
+    stance foot at the origin): where every DS phase of the orbit starts."""
+    q, v = gait.ss_q[-1], gait.ss_v[-1]
+    impact = robot.impact(q, v)
+    step = robot.foot_position(q, CANONICAL_SWING)[0]
+    q_plus = robot.swap_legs(q)
+    q_plus[0] -= step
+    return q_plus, robot.swap_legs(impact.v_plus)
+
+
+def perturbed_post_impact(robot, gait: Gait, hip_velocity=(0.0, 0.0), torso_rate=0.0
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal post-impact state with the hip velocity (m/s) and torso rate (rad/s)
+    changed by the given amounts; the legs' rates follow from J v = 0 (both feet at rest)."""
+    q, v = nominal_post_impact(robot, gait)
+    v = v.copy()
+    v[0] += hip_velocity[0]
+    v[1] += hip_velocity[1]
+    v[2] += torso_rate
+    jacobian = np.vstack([robot.foot_jacobian(q, foot) for foot in robot.feet])
+    v[3:] = np.linalg.solve(jacobian[:, 3:], -jacobian[:, :3] @ v[:3])
+    return q, v
