@@ -79,9 +79,107 @@ def _gait_check(args: argparse.Namespace) -> int:
     return 0 if check.passed else 1
 
 
+class _ProgressBar:
+    """A one-line progress bar on standard error."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.enabled:
+            filled = int(30 * done / total)
+            sys.stderr.write(f"\rwalking [{'#' * filled}{'.' * (30 - filled)}] {done}/{total}"
+                             " steps")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _walk_table(summary: dict) -> str:
+    header = (f"{'step':>4} {'stance':>6} {'T (s)':>7} {'L (m)':>7} {'v (m/s)':>8}"
+              f" {'post-imp':>9} {'inv. err':>9} {'max mu':>7} {'min N':>7} {'|u| Nm':>7}"
+              f" {'thrust N':>9} {'MPC us':>7} {'fallb':>5} {'ERG':>5}")
+
+    def number(value, digits):
+        return f"{value:.{digits}f}" if value is not None else "-"
+
+    lines = [header]
+    for step in summary["steps"]:
+        lines.append(
+            f"{step['index']:>4} {step['stance']:>6} {number(step['duration_s'], 3):>7}"
+            f" {number(step['step_length_m'], 3):>7} {number(step['speed_mps'], 3):>8}"
+            f" {number(step['post_impact_error'], 2):>9} {number(step['invariance_error'], 3):>9}"
+            f" {number(step['max_friction_ratio']['overall'], 3):>7}"
+            f" {number(step['min_normal_force_n']['overall'], 2):>7}"
+            f" {number(step['peak_torque_nm'], 3):>7} {number(step['peak_thrust_n'], 2):>9}"
+            f" {number(step['mpc_step_us_median'], 0):>7} {step['mpc_fallbacks']:>5}"
+            f" {number(step['erg_active_fraction'], 2):>5}")
+    return "\n".join(lines)
+
+
+def _walk(args: argparse.Namespace) -> int:
+    import harpy
+    from harpy.control.gait import load_gait
+    from harpy.sim.figures import write_figures
+    from harpy.sim.replay import write_replay
+    from harpy.sim.walk import Push, WalkOptions, run_walk
+
+    params = _load_params(args.params)
+    robot = harpy.load(params=params)
+    gait = load_gait(args.gait, params)
+    options = WalkOptions(steps=args.steps, mpc=args.mpc, erg=not args.no_erg,
+                          thrust=not args.no_thrust,
+                          push=Push.parse(args.push) if args.push else None, seed=args.seed,
+                          initial_noise=args.initial_noise)
+    options.validate()
+    progress = _ProgressBar(args.steps, not args.quiet)
+    try:
+        result = run_walk(robot, gait, options, progress=progress,
+                          gait_source=args.gait or "the packaged default gait")
+    finally:
+        progress.close()
+    out = result.save(args.out)
+    limits = robot.params.limits
+    write_figures(result.trajectory, out, limits.mu_s, (limits.thrust_min, limits.thrust_max),
+                  limits.torque_limit)
+    write_replay(robot, result.trajectory, out / "replay.html")
+    summary = result.summary
+    if not args.quiet:
+        print(_walk_table(summary))
+    verdict = (f"FELL at step {summary['fall_step']}: {summary['fall_reason']}"
+               if summary["fell"] else "no fall")
+    print(f"{summary['steps_completed']}/{args.steps} steps, {verdict};"
+          f" {summary['simulated_time_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s"
+          f" (real-time factor {summary['real_time_factor']:.2f}); wrote {out}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="harpy", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
+
+    walk = commands.add_parser(
+        "walk", help="the full thruster-assisted walk on a gait (default: the packaged gait)")
+    walk.add_argument("--steps", type=int, default=5, help="steps to walk (default 5)")
+    walk.add_argument("--out", default="harpy-output", help="output folder (default"
+                      " harpy-output)")
+    walk.add_argument("--mpc", choices=("qp", "nmpc"), default="qp",
+                      help="DS controller: linearised MPC on ProxSuite (qp) or CasADi NMPC")
+    walk.add_argument("--no-erg", action="store_true", help="standard SS control (no ERG)")
+    walk.add_argument("--no-thrust", action="store_true", help="thrust forced to zero")
+    walk.add_argument("--push", help="push on the torso during SS, e.g. 'impulse=0.15,step=2,"
+                      "phase=0.3' (N s) or 'force=2,duration=0.1,at=1.0,angle=0' (N, s, deg)")
+    walk.add_argument("--seed", type=int, default=0,
+                      help="seed of the initial-state perturbation (see --initial-noise)")
+    walk.add_argument("--initial-noise", type=float, default=0.0,
+                      help="random perturbation of x_s0's rates, in MPC tracking scales"
+                      " (default 0: start on the orbit)")
+    walk.add_argument("--gait", help="gait JSON (default: the packaged gait)")
+    walk.add_argument("--params", help="TOML file of parameter overrides")
+    walk.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    walk.set_defaults(run=_walk)
 
     info = commands.add_parser("info", help="print the model summary and every parameter")
     info.add_argument("--params", help="TOML file of parameter overrides")

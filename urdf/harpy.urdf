@@ -52,6 +52,12 @@
       <material name="rgba 0.3 0.3 0.3 1"><color rgba="0.3 0.3 0.3 1"/></material>
     </visual>
   </link>
+  <joint name="torso_com_mount" type="fixed">
+    <parent link="torso"/>
+    <child link="torso_com"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+  </joint>
+  <link name="torso_com"/>
   <joint name="thruster_mount" type="fixed">
     <parent link="torso"/>
     <child link="thruster"/>

@@ -51,9 +51,16 @@ class VlipSample:
     reference: float       # r, m
     governed: float        # w, m
     force: float           # u_v, N
+    standard_force: float  # u_v the standard control (w = r) asks at this state, N
     mapped_torques: np.ndarray  # Upsilon(u_v), N m (B_e column order)
+    mapped_standard_torques: np.ndarray  # Upsilon(standard u_v), N m
     force_bounds: tuple[float, float]  # the effective (lowest, highest) u_v this sample, N
     erg: ErgStep | None
+
+    @property
+    def active(self) -> bool:
+        """The governor held w away from r at this sample."""
+        return self.erg is not None and self.erg.active
 
 
 class GovernedOutputs:
@@ -163,10 +170,12 @@ class VlipErgController:
             w = r  # standard control: the HZD outputs h_d themselves
         force = gravity_term + m * (-self.gains.kp * (terms.length - w)
                                     - self.gains.kd * terms.length_rate)
+        standard = force + m * self.gains.kp * (r - w)
         self.last = VlipSample(length=terms.length, length_rate=terms.length_rate, reference=r,
-                               governed=w, force=float(force),
-                               mapped_torques=terms.dl_dq_b * force, force_bounds=bounds,
-                               erg=step)
+                               governed=w, force=float(force), standard_force=float(standard),
+                               mapped_torques=terms.dl_dq_b * force,
+                               mapped_standard_torques=terms.dl_dq_b * standard,
+                               force_bounds=bounds, erg=step)
         return self.hzd.control(q_s, v_s)
 
     def output_terms(self, q_s: np.ndarray, v_s: np.ndarray):

@@ -43,6 +43,7 @@ PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
                  "left_hip": "q_1L", "left_knee": "q_2L",
                  "right_hip": "q_1R", "right_knee": "q_2R"}
 THRUSTER_FRAME = "thruster"
+TORSO_COM_FRAME = "torso_com"  # where pushes are applied
 PLANE_ROWS = slice(0, 3, 2)  # x and z of a 3-D vector: the sagittal plane
 
 
@@ -89,6 +90,7 @@ class Robot:
         self.nq = model.nq
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
+        self._torso_com_id = model.getFrameId(TORSO_COM_FRAME)
         self.actuated_indices = np.array([self.index(name) for name in ACTUATED_JOINT_NAMES])
         self._B = np.eye(self.nq)[:, self.actuated_indices]
         self._B.flags.writeable = False
@@ -112,7 +114,7 @@ class Robot:
                 f" {list(COORDINATE_NAMES)} (one degree of freedom each), as written by"
                 " urdf/generate.py"
             )
-        for frame in (*self.foot_frames.values(), THRUSTER_FRAME):
+        for frame in (*self.foot_frames.values(), THRUSTER_FRAME, TORSO_COM_FRAME):
             if not self.model.existFrame(frame):
                 raise ModelError(f"the URDF {self.source} has no frame {frame!r}; regenerate it"
                                  " with urdf/generate.py")
@@ -197,6 +199,12 @@ class Robot:
         q = vector(q, self.nq, "q")
         # The thrust is fixed in the torso frame: its LOCAL z row is the force direction.
         return pin.computeFrameJacobian(self.model, self.data, q, self._thruster_id, LOCAL)[2]
+
+    def torso_force_map(self, q: np.ndarray) -> np.ndarray:
+        """(7, 2): generalized force of a world force (x, z) in N applied at the torso COM."""
+        q = vector(q, self.nq, "q")
+        return pin.computeFrameJacobian(self.model, self.data, q, self._torso_com_id,
+                                        LWA)[PLANE_ROWS].T
 
     def generalized_force(self, q: np.ndarray, u: np.ndarray, thrust: float) -> np.ndarray:
         """B_e u + thrust_map(q) F_th: the generalized input force of eq. (4)."""

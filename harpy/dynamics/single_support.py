@@ -89,9 +89,10 @@ class SingleSupportModel:
         """B_s, (5, 4): constant, since the hip rows of B_e are zero."""
         return self.robot.actuation_matrix()[2:]
 
-    def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray]:
-        """q_s'' of eq. (1) and the stance force (tangential, normal) in N.
+    def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
+                         torso_force: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """q_s'' of eq. (1) and the stance force (tangential, normal) in N; ``torso_force``
+        is an optional world force (x, z) in N at the torso COM (a push).
 
         Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
         which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
@@ -99,8 +100,20 @@ class SingleSupportModel:
         q_e, v_e = self.embed(q_s, v_s)
         tau = np.zeros(7)
         tau[self.robot.actuated_indices] = vector(u, 4, "u")
+        if torso_force is not None:
+            tau += self.robot.torso_force_map(q_e) @ vector(torso_force, 2, "torso_force")
         result = self._contact.dynamics(q_e, v_e, tau)
         return result.a[2:], result.forces[self.stance]
+
+    def torso_impulse(self, q_s: np.ndarray, v_s: np.ndarray, impulse: np.ndarray
+                      ) -> np.ndarray:
+        """v_s after an impulse (x, z) in N s at the torso COM, the stance foot held:
+        D_s (v+ - v-) = Phi^T J_torso^T impulse."""
+        q_e, _ = self.embed(q_s)
+        D_s = self.mass_matrix(q_s)
+        generalized = self.basis(q_e).T @ self.robot.torso_force_map(q_e) @ vector(
+            impulse, 2, "impulse")
+        return vector(v_s, self.nq, "v_s") + np.linalg.solve(D_s, generalized)
 
     def stance_force(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
                      a_s: np.ndarray | None = None) -> np.ndarray:

@@ -102,6 +102,8 @@ def urdf_text(params: Parameters | None = None) -> str:
         _joint("hip_mass", "fixed", "torso", "hip"),
         f'  <link name="hip">\n{hip_mass_inertial}'
         f'{_sphere_visual(0.03, "0.3 0.3 0.3 1")}  </link>\n',
+        _joint("torso_com_mount", "fixed", "torso", "torso_com", z=body.l_T),
+        '  <link name="torso_com"/>\n',
         _joint("thruster_mount", "fixed", "torso", "thruster", z=2.0 * body.l_T),
         f'  <link name="thruster">\n{_cylinder_visual(0.04, 0.035, 1, "0.1 0.1 0.1 1")}'
         "  </link>\n",

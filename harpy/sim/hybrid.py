@@ -25,6 +25,9 @@ from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
 from harpy.control.hzd import ControlOutput
 
 PHASE_SS, PHASE_DS = 0, 1
+VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
+                *(f"mapped_{j}" for j in range(4)), *(f"mapped_standard_{j}" for j in range(4)),
+                "force_low", "force_high", "erg_active")
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,14 @@ class SimulationSettings:
 
 class SsController(Protocol):
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput: ...
+
+
+class Disturbance(Protocol):
+    """A push on the torso COM during SS: ``at`` returns the world force (x, z) in N held over
+    the sample and an impulse (x, z) in N s applied at its start (None when absent)."""
+
+    def at(self, t: float, step: int, s: float) -> tuple[np.ndarray | None,
+                                                         np.ndarray | None]: ...
 
 
 class DsController(Protocol):
@@ -87,6 +98,11 @@ class StepReport:
     ss_max_friction_ratio: float = 0.0
     ds_min_normal_force: dict[str, float] = field(default_factory=dict)
     ds_max_friction_ratio: dict[str, float] = field(default_factory=dict)
+    mpc_step_us_median: float = math.nan
+    mpc_step_us_max: float = math.nan
+    mpc_fallbacks: int = 0
+    erg_active_fraction: float = math.nan
+    pushed: bool = False
     completed: bool = False
 
 
@@ -98,6 +114,7 @@ class WalkLog:
     phase: list[int] = field(default_factory=list)
     step: list[int] = field(default_factory=list)
     stance: list[str] = field(default_factory=list)
+    stance_foot_x: list[float] = field(default_factory=list)  # m, world
     q: list[np.ndarray] = field(default_factory=list)
     v: list[np.ndarray] = field(default_factory=list)
     u: list[np.ndarray] = field(default_factory=list)
@@ -106,6 +123,9 @@ class WalkLog:
     s: list[float] = field(default_factory=list)
     steps: list[StepReport] = field(default_factory=list)
     section_states: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    # One row per SS sample of a VLIP/ERG controller: t, l, r, w, u_v, u_v standard,
+    # Upsilon(u_v) (4), Upsilon(u_v standard) (4), lowest and highest u_v, ERG active.
+    vlip: list[tuple[float, ...]] = field(default_factory=list)
     fell: bool = False
     fall_reason: str = ""
     fall_step: int | None = None
@@ -113,9 +133,11 @@ class WalkLog:
     def arrays(self) -> dict[str, np.ndarray]:
         return {"t": np.array(self.t), "phase": np.array(self.phase), "step": np.array(self.step),
                 "stance_is_left": np.array([s == "left" for s in self.stance]),
+                "stance_foot_x": np.array(self.stance_foot_x),
                 "q": np.array(self.q).reshape(-1, 7), "v": np.array(self.v).reshape(-1, 7),
                 "u": np.array(self.u).reshape(-1, 4), "thrust": np.array(self.thrust),
-                "forces": np.array(self.forces).reshape(-1, 4), "s": np.array(self.s)}
+                "forces": np.array(self.forces).reshape(-1, 4), "s": np.array(self.s),
+                "vlip": np.array(self.vlip).reshape(-1, len(VLIP_COLUMNS))}
 
 
 class FallError(Exception):
@@ -131,11 +153,13 @@ class HybridSimulator:
 
     def __init__(self, robot, gait: Gait, ss_controller: SsController,
                  ds_controller: DsController | None = None,
-                 settings: SimulationSettings | None = None):
+                 settings: SimulationSettings | None = None,
+                 disturbance: Disturbance | None = None):
         self.robot = robot
         self.gait = gait
         self.ss_controller = ss_controller
         self.settings = settings or SimulationSettings()
+        self.disturbance = disturbance
         self.ds_controller = ds_controller or NominalDsController(gait)
         self.ss = robot.single_support(CANONICAL_STANCE)
         self.mpc_settings = robot.params.mpc
@@ -146,17 +170,17 @@ class HybridSimulator:
                              f" control periods ({self.settings.control_period} s)")
 
     # ----------------------------------------------------------------- plant
-    def _rk4(self, q_s, v_s, u, duration):
+    def _rk4(self, q_s, v_s, u, duration, push=None):
         h = duration / self.settings.substeps
         forward = self.ss.forward_dynamics
         for _ in range(self.settings.substeps):
-            k1q, k1v = v_s, forward(q_s, v_s, u)[0]
+            k1q, k1v = v_s, forward(q_s, v_s, u, push)[0]
             k2q = v_s + 0.5 * h * k1v
-            k2v = forward(q_s + 0.5 * h * k1q, k2q, u)[0]
+            k2v = forward(q_s + 0.5 * h * k1q, k2q, u, push)[0]
             k3q = v_s + 0.5 * h * k2v
-            k3v = forward(q_s + 0.5 * h * k2q, k3q, u)[0]
+            k3v = forward(q_s + 0.5 * h * k2q, k3q, u, push)[0]
             k4q = v_s + h * k3v
-            k4v = forward(q_s + h * k3q, k4q, u)[0]
+            k4v = forward(q_s + h * k3q, k4q, u, push)[0]
             q_s = q_s + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
             v_s = v_s + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
         return q_s, v_s
@@ -184,6 +208,7 @@ class HybridSimulator:
         log.phase.append(phase)
         log.step.append(step)
         log.stance.append(stance)
+        log.stance_foot_x.append(foot_x)
         log.q.append(self._physical(q_e, stance, foot_x))
         log.v.append(self._physical(v_e, stance))
         log.u.append(self._physical_u(u, stance))
@@ -193,6 +218,20 @@ class HybridSimulator:
                     other: forces_canonical.get(CANONICAL_SWING, np.zeros(2))}
         log.forces.append(np.concatenate([physical["left"], physical["right"]]))
         log.s.append(s)
+
+    def _canonical_push(self, vector_xz, stance: str):
+        """Pushes are given in the world; the canonical frame only relabels legs, so a world
+        (x, z) vector is the same in both."""
+        return None if vector_xz is None else np.asarray(vector_xz, dtype=float)
+
+    @staticmethod
+    def _log_vlip(log: WalkLog, sample) -> None:
+        if sample is None:
+            return
+        log.vlip.append((log.t[-1], sample.length, sample.reference, sample.governed,
+                         sample.force, sample.standard_force, *sample.mapped_torques,
+                         *sample.mapped_standard_torques, sample.force_bounds[0],
+                         sample.force_bounds[1], float(sample.active)))
 
     def _check_fall(self, q_e, v_e) -> None:
         settings = self.settings
@@ -211,14 +250,26 @@ class HybridSimulator:
         start = getattr(self.ss_controller, "start_single_support", None)
         if start is not None:
             start(q_s, v_s)
+        vlip_first = len(log.vlip)
         while True:
+            push, impulse = None, None
+            if self.disturbance is not None:
+                s_now = self.gait.phase(float(self.ss.embed(q_s)[0][0]))
+                push, impulse = self.disturbance.at(t, report.index, s_now)
+                push, impulse = self._canonical_push(push, report.stance), self._canonical_push(
+                    impulse, report.stance)
+                if impulse is not None:
+                    v_s = self.ss.torso_impulse(q_s, v_s, impulse)
             output = self.ss_controller.control(q_s, v_s)
             u = output.u
-            _, force = self.ss.forward_dynamics(q_s, v_s, u)
+            _, force = self.ss.forward_dynamics(q_s, v_s, u, push)
             q_e, v_e = self.ss.embed(q_s, v_s)
             self._check_fall(q_e, v_e)
             self._log(log, t, PHASE_SS, report.index, report.stance, foot_x, q_e, v_e, u, 0.0,
                       {CANONICAL_STANCE: force}, output.terms.s)
+            self._log_vlip(log, getattr(self.ss_controller, "last", None))
+            if push is not None:
+                report.pushed = True
             report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
             report.peak_requested_torque = max(report.peak_requested_torque,
                                                float(np.abs(output.u_requested).max()))
@@ -232,15 +283,18 @@ class HybridSimulator:
             report.max_swing_height = max(report.max_swing_height, height)
             if 0.1 < output.terms.s < 0.9:
                 report.min_swing_height = min(report.min_swing_height, height)
-            q_next, v_next = self._rk4(q_s, v_s, u, period)
+            q_next, v_next = self._rk4(q_s, v_s, u, period, push)
             armed = output.terms.s > settings.touchdown_guard
             if armed and self._swing_height(q_next) <= 0.0:
-                def height_after(tau, q_s=q_s, v_s=v_s, u=u):
-                    return self._swing_height(self._rk4(q_s, v_s, u, tau)[0])
+                def height_after(tau, q_s=q_s, v_s=v_s, u=u, push=push):
+                    return self._swing_height(self._rk4(q_s, v_s, u, tau, push)[0])
 
                 tau = brentq(height_after, 1e-9, period, xtol=1e-12)
-                q_s, v_s = self._rk4(q_s, v_s, u, tau)
+                q_s, v_s = self._rk4(q_s, v_s, u, tau, push)
                 report.ss_duration = t + tau - t_start
+                if len(log.vlip) > vlip_first:
+                    report.erg_active_fraction = float(np.mean(
+                        [row[-1] for row in log.vlip[vlip_first:]]))
                 return q_s, v_s, t + tau
             if not armed and self._swing_height(q_next) < -1e-3:
                 raise FallError("swing foot through the ground before mid-step")
@@ -252,6 +306,8 @@ class HybridSimulator:
         period = self.settings.control_period
         anchors = self.robot.double_support_contacts.positions(q)
         self.ds_controller.start(q, v)
+        stats = getattr(self.ds_controller, "stats", None)
+        first = (len(stats.step_us), len(stats.fallbacks)) if stats is not None else None
         minimum = {CANONICAL_STANCE: math.inf, CANONICAL_SWING: math.inf}
         ratio = {CANONICAL_STANCE: 0.0, CANONICAL_SWING: 0.0}
         for k in range(self.ds_samples):
@@ -267,6 +323,11 @@ class HybridSimulator:
             q, v = self.robot.double_support_step(q, v, u, thrust, period, anchors)
             t += period
             self._check_fall(q, v)
+        if stats is not None:
+            times = stats.step_us[first[0]:]
+            report.mpc_step_us_median = float(np.median(times)) if times else math.nan
+            report.mpc_step_us_max = float(np.max(times)) if times else math.nan
+            report.mpc_fallbacks = len(stats.fallbacks) - first[1]
         other = "left" if stance == "right" else "right"
         names = {CANONICAL_STANCE: stance, CANONICAL_SWING: other}
         report.ds_min_normal_force = {names[f]: value for f, value in minimum.items()}

@@ -1,0 +1,145 @@
+"""The paper's figures from a walk's trajectory (PNG, matplotlib's Agg backend).
+
+joint_angles, joint_velocities, phase_portrait (theta, dtheta: SS black, DS red, impact
+green), friction_ratio and normal_force per leg over the DS phases stitched together,
+thrust (DS phases stitched), vlip_force (ERG vs standard) and mapped_torques (Upsilon).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
+from harpy.sim.hybrid import PHASE_DS, PHASE_SS, VLIP_COLUMNS
+
+LEG_COLOURS = {"left": "black", "right": "tab:red"}
+
+
+def _save(figure, out: Path, name: str) -> Path:
+    path = out / f"{name}.png"
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def _stitched(trajectory):
+    """The DS samples only, on a stitched axis (ms of DS since the first impact)."""
+    ds = trajectory["phase"] == PHASE_DS
+    return ds, np.arange(int(ds.sum())) * 1.0  # one sample per ms
+
+
+def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: float,
+                  thrust_bounds: tuple[float, float], torque_limit: float) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t, q, v = trajectory["t"], trajectory["q"], trajectory["v"]
+    paths = []
+    joints = [COORDINATE_NAMES.index(n) for n in ("torso_pitch", *ACTUATED_JOINT_NAMES)]
+
+    for name, data, unit in (("joint_angles", q, "rad"), ("joint_velocities", v, "rad/s")):
+        figure, axis = plt.subplots(figsize=(8, 4.5))
+        for index in joints:
+            axis.plot(t, data[:, index], label=COORDINATE_NAMES[index], lw=1)
+        axis.set_xlabel("time (s)")
+        axis.set_ylabel(f"{name.split('_')[1][:-1]} ({unit})")
+        axis.set_title(f"{'Joint angle' if name == 'joint_angles' else 'Joint velocity'}"
+                       " trajectories")
+        axis.legend(fontsize=8, ncol=3)
+        axis.grid(alpha=0.3)
+        paths.append(_save(figure, out, name))
+
+    # Phase portrait of theta = hip x - stance foot x (the stance foot is where the
+    # foot of the stance leg is at that sample), SS black, DS red, impacts green.
+    hip = COORDINATE_NAMES.index("hip_x")
+    theta, dtheta = q[:, hip] - trajectory["stance_foot_x"], v[:, hip]
+    figure, axis = plt.subplots(figsize=(6, 5))
+    phase = trajectory["phase"]
+    for label, code, colour in (("SS", PHASE_SS, "black"), ("DS", PHASE_DS, "red")):
+        mask = phase == code
+        segments = np.split(np.arange(len(t)), np.where(np.diff(mask.astype(int)) != 0)[0] + 1)
+        first = True
+        for segment in segments:
+            if mask[segment[0]]:
+                axis.plot(theta[segment], dtheta[segment], color=colour, lw=1.2 if code else 0.8,
+                          label=label if first else None)
+                first = False
+    impacts = np.where((phase[:-1] == PHASE_SS) & (phase[1:] == PHASE_DS))[0]
+    for k, i in enumerate(impacts):
+        axis.plot([theta[i], theta[i + 1]], [dtheta[i], dtheta[i + 1]], color="green", lw=1.5,
+                  label="impact" if k == 0 else None)
+    axis.set_xlabel(r"$\theta$: hip x relative to the stance foot (m)")
+    axis.set_ylabel(r"$\dot\theta$ (m/s)")
+    axis.set_title("Phase portrait of the zero-dynamics states")
+    axis.legend()
+    axis.grid(alpha=0.3)
+    paths.append(_save(figure, out, "phase_portrait"))
+
+    ds, axis_ms = _stitched(trajectory)
+    forces = trajectory["forces"][ds]
+    for name, values, ylabel, limit in (
+        ("friction_ratio", [np.abs(forces[:, 0]) / forces[:, 1],
+                            np.abs(forces[:, 2]) / forces[:, 3]], "|lambda_T / lambda_N|", mu_s),
+        ("normal_force", [forces[:, 1], forces[:, 3]], "lambda_N (N)", None),
+    ):
+        figure, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+        for axis, leg, series in zip(axes, ("left", "right"), values, strict=True):
+            axis.plot(axis_ms, series, color=LEG_COLOURS[leg], lw=1)
+            if limit is not None:
+                axis.axhline(limit, color="gray", ls="--", lw=1, label=f"mu_s = {limit}")
+                axis.legend()
+            axis.set_title(f"{'Coefficient of friction' if limit else 'Normal force'}"
+                           f" - {leg} leg")
+            axis.set_xlabel("DS time, phases stitched (ms)")
+            axis.grid(alpha=0.3)
+        axes[0].set_ylabel(ylabel)
+        paths.append(_save(figure, out, name))
+
+    figure, axis = plt.subplots(figsize=(8, 4))
+    axis.step(axis_ms, trajectory["thrust"][ds], where="post", color="tab:blue", lw=1)
+    for bound in thrust_bounds:
+        axis.axhline(bound, color="gray", ls="--", lw=1)
+    axis.set_xlabel("DS time, phases stitched (ms)")
+    axis.set_ylabel("thrust F_th (N)")
+    axis.set_title("Thruster action during the 10 ms DS phases (SS omitted: thrust off)")
+    axis.grid(alpha=0.3)
+    paths.append(_save(figure, out, "thrust"))
+
+    vlip = trajectory.get("vlip")
+    if vlip is not None and len(vlip):
+        column = {name: i for i, name in enumerate(VLIP_COLUMNS)}
+        figure, axis = plt.subplots(figsize=(8, 4))
+        axis.plot(vlip[:, column["t"]], vlip[:, column["standard_force"]], color="gray",
+                  lw=1, label="standard control (w = r)")
+        axis.plot(vlip[:, column["t"]], vlip[:, column["force"]], color="tab:blue", lw=1,
+                  label="ERG")
+        axis.plot(vlip[:, column["t"]], vlip[:, column["force_high"]], "k--", lw=0.8,
+                  label="limits")
+        axis.plot(vlip[:, column["t"]], vlip[:, column["force_low"]], "k--", lw=0.8)
+        axis.set_xlabel("time (s), SS samples")
+        axis.set_ylabel("u_v (N)")
+        axis.set_title("Control input in the VLIP model: ERG vs standard control")
+        axis.legend(fontsize=8)
+        axis.grid(alpha=0.3)
+        paths.append(_save(figure, out, "vlip_force"))
+
+        figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
+            axis.plot(vlip[:, column["t"]], vlip[:, column[f"mapped_{j}"]], lw=1,
+                      color="tab:blue")
+            axis.axhline(torque_limit, color="gray", ls="--", lw=0.8)
+            axis.axhline(-torque_limit, color="gray", ls="--", lw=0.8)
+            axis.set_title(f"Upsilon(u_v): {name} (canonical labels)")
+            axis.set_ylabel("torque (N m)")
+            axis.grid(alpha=0.3)
+        for axis in axes[1]:
+            axis.set_xlabel("time (s), SS samples")
+        figure.suptitle("SS control actions mapped from the VLIP model (ERG applied)")
+        paths.append(_save(figure, out, "mapped_torques"))
+    return paths

@@ -1,0 +1,136 @@
+"""A browser replay of a walk: meshcat scene, exported as one self-contained HTML file.
+
+The robot is drawn from the URDF's visual geometry (Pinocchio's geometry model: cylinders
+and spheres), with the ground, an arrow along the torso for the thrust (length
+proportional to it) and an arrow per foot for the contact force, animated over the walk
+at ``fps`` frames per second of simulated time. Only transforms are recorded per frame.
+
+meshcat's ``static_html`` embeds the three.js bundle, so the file opens offline; building
+it needs the local meshcat server that ``meshcat.Visualizer()`` starts (on this machine's
+loopback), which is closed afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import meshcat
+import meshcat.geometry as geometry
+import meshcat.transformations as tf
+import numpy as np
+import pinocchio as pin
+
+from harpy.dynamics.urdf import packaged_urdf_path
+from harpy.errors import ModelError
+
+ARROW_RADIUS = 0.007        # m
+# Arrows are drawn this far in front of the robot (toward the camera, -y): a ground force
+# runs along the leg and would be hidden inside it.
+ARROW_OFFSET = np.array([0.0, -0.05, 0.0])
+FORCE_SCALE = 0.02          # m of arrow per N of contact force
+THRUST_SCALE = 0.03         # m of arrow per N of thrust
+# Camera 1.3 m to the side of the hip, looking along +y (meshcat's camera frame is y-up).
+CAMERA_OFFSET = (0.0, 0.05, 1.3)
+CAMERA_HEIGHT = 0.3         # m, the point the camera follows
+_Y_TO_Z = tf.rotation_matrix(np.pi / 2, [1, 0, 0])  # meshcat cylinders lie along y
+
+
+def _colour(rgba) -> int:
+    r, g, b = (int(round(255 * c)) for c in rgba[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def _arrow(start: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """Placement and scale that turn a unit-length cylinder (along y) into an arrow from
+    ``start`` along ``vector``; meshcat animates the scale as its own property."""
+    length = float(np.linalg.norm(vector))
+    if length < 1e-9:
+        return tf.translation_matrix(start), [1.0, 1e-6, 1.0]
+    direction = vector / length
+    axis = np.cross([0.0, 1.0, 0.0], direction)
+    angle = np.arccos(np.clip(direction[1], -1.0, 1.0))
+    rotation = (tf.rotation_matrix(angle, axis) if np.linalg.norm(axis) > 1e-12
+                else (np.eye(4) if direction[1] > 0 else tf.rotation_matrix(np.pi, [1, 0, 0])))
+    return tf.translation_matrix(start + 0.5 * vector) @ rotation, [1.0, length, 1.0]
+
+
+def _set_arrow(node, start: np.ndarray, vector: np.ndarray) -> None:
+    placement, scale = _arrow(start, vector)
+    node.set_transform(placement)
+    node.set_property("scale", "vector3", scale)
+
+
+def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
+                 urdf: str | Path | None = None) -> Path:
+    """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays)."""
+    path = Path(path)
+    model = robot.model
+    urdf = urdf or (robot.source if Path(robot.source).is_file() else packaged_urdf_path())
+    visual = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL)
+    visual_data = visual.createData()
+    data = model.createData()
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server URL
+        viewer = meshcat.Visualizer()
+    try:
+        # A side view (the walk is in the x-z plane) that follows the hip.
+        viewer["/Grid"].set_property("visible", False)
+        viewer["/Axes"].set_property("visible", False)
+        viewer["/Cameras/default/rotated/<object>"].set_property(
+            "position", list(CAMERA_OFFSET))
+        shapes = []
+        for index, item in enumerate(visual.geometryObjects):
+            shape = item.geometry
+            material = geometry.MeshLambertMaterial(color=_colour(item.meshColor))
+            if type(shape).__name__ == "Cylinder":
+                mesh, extra = geometry.Cylinder(2 * shape.halfLength, shape.radius), _Y_TO_Z
+            elif type(shape).__name__ == "Sphere":
+                mesh, extra = geometry.Sphere(shape.radius), np.eye(4)
+            else:
+                raise ModelError(f"replay draws cylinders and spheres; {item.name} is a"
+                                 f" {type(shape).__name__}")
+            viewer["robot"][item.name].set_object(mesh, material)
+            shapes.append((index, item.name, extra))
+        q = trajectory["q"]
+        span = float(q[:, 0].min()) - 0.5, float(q[:, 0].max()) + 0.5
+        ground = geometry.Box([span[1] - span[0], 0.4, 0.01])
+        viewer["ground"].set_object(ground, geometry.MeshLambertMaterial(color=0x9a9a8a))
+        viewer["ground"].set_transform(tf.translation_matrix([sum(span) / 2, 0.0, -0.005]))
+        arrows = {"thrust": 0x1f77b4, "left_force": 0x2ca02c, "right_force": 0xd62728}
+        for name, colour in arrows.items():
+            viewer["arrows"][name].set_object(geometry.Cylinder(1.0, ARROW_RADIUS),
+                                              geometry.MeshLambertMaterial(color=colour))
+
+        animation = meshcat.animation.Animation(default_framerate=fps)
+        times = trajectory["t"]
+        thruster = model.getFrameId("thruster")
+        feet = {foot: model.getFrameId(f"{foot}_foot") for foot in robot.feet}
+        samples = np.searchsorted(times, np.arange(times[0], times[-1], 1.0 / fps))
+        for frame, sample in enumerate(samples):
+            configuration = q[sample]
+            pin.framesForwardKinematics(model, data, configuration)
+            pin.updateGeometryPlacements(model, data, visual, visual_data, configuration)
+            with animation.at_frame(viewer, frame) as at:
+                at["/Cameras/default"].set_transform(
+                    tf.translation_matrix([configuration[0], 0.0, CAMERA_HEIGHT]))
+                for index, name, extra in shapes:
+                    at["robot"][name].set_transform(visual_data.oMg[index].homogeneous @ extra)
+                placement = data.oMf[thruster]
+                thrust = trajectory["thrust"][sample]
+                _set_arrow(at["arrows"]["thrust"], placement.translation + ARROW_OFFSET,
+                           placement.rotation[:, 2] * thrust * THRUST_SCALE)
+                forces = trajectory["forces"][sample]
+                for k, (foot, frame_id) in enumerate(feet.items()):
+                    force = np.array([forces[2 * k], 0.0, forces[2 * k + 1]])
+                    _set_arrow(at["arrows"][f"{foot}_force"],
+                               data.oMf[frame_id].translation + ARROW_OFFSET,
+                               force * FORCE_SCALE)
+        viewer.set_animation(animation, play=True, repetitions=1000)
+        html = viewer.static_html()
+    finally:
+        viewer.window.server_proc.kill()
+        viewer.window.server_proc.wait()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(html)
+    return path

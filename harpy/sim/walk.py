@@ -1,0 +1,243 @@
+"""The full thruster-assisted walk (paper section III): SS (HZD + ERG) -> impact -> DS (MPC
+with thrust) -> SS ..., its summary, and the files it writes.
+
+``run_walk`` returns a ``WalkResult`` (summary + trajectory arrays), which ``save`` writes
+as ``summary.json`` and ``trajectory.npz`` and ``WalkResult.load`` reads back. A fall or a
+controller failure ends the walk as a result (``fell``, ``fall_reason``, ``fall_step``):
+everything computed until then is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harpy.control.ds_mpc import LinearizedMpc
+from harpy.control.gait import Gait
+from harpy.control.vlip_erg import VlipErgController
+from harpy.errors import InputError
+from harpy.sim.hybrid import HybridSimulator, StepReport, WalkLog
+
+# Summary fields that measure the computer, not the walk (left out of determinism checks).
+TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
+
+
+@dataclass(frozen=True)
+class Push:
+    """A push on the torso COM during single support: an impulse (N s) or a force (N) held
+    for ``duration`` (s), along ``angle`` (deg from +x, forward, toward +z, up), at a time
+    ``at`` (s) or at phase ``phase`` of step ``step``."""
+
+    kind: str
+    magnitude: float
+    angle: float = 0.0
+    at: float | None = None
+    step: int | None = None
+    phase: float | None = None
+    duration: float = 0.1
+
+    @classmethod
+    def parse(cls, spec: str) -> Push:
+        """From ``impulse=0.2,at=1.0`` or ``force=3,duration=0.1,step=2,phase=0.3,angle=0``."""
+        fields: dict[str, float] = {}
+        for item in spec.split(","):
+            key, sep, value = item.partition("=")
+            key = key.strip()
+            if not sep or key not in ("impulse", "force", "angle", "at", "step", "phase",
+                                      "duration"):
+                raise InputError(
+                    f"bad push {spec!r}: write key=value pairs from impulse (N s) or force (N),"
+                    " angle (deg), at (s) or step and phase, duration (s); e.g."
+                    " 'impulse=0.2,at=1.0' or 'force=3,duration=0.1,step=2,phase=0.3'")
+            try:
+                fields[key] = float(value)
+            except ValueError:
+                raise InputError(f"bad push {spec!r}: {key}={value!r} is not a number") from None
+        kinds = [k for k in ("impulse", "force") if k in fields]
+        if len(kinds) != 1:
+            raise InputError(f"bad push {spec!r}: give exactly one of impulse=N_s or force=N")
+        if ("at" in fields) == ("step" in fields or "phase" in fields):
+            raise InputError(f"bad push {spec!r}: time it with at=SECONDS or with step=K and"
+                             " phase=S (0 to 1), not both")
+        if ("step" in fields and "phase" not in fields) or ("phase" in fields and \
+                "step" not in fields):
+            raise InputError(f"bad push {spec!r}: step and phase go together")
+        push = cls(kind=kinds[0], magnitude=fields[kinds[0]], angle=fields.get("angle", 0.0),
+                   at=fields.get("at"),
+                   step=int(fields["step"]) if "step" in fields else None,
+                   phase=fields.get("phase"), duration=fields.get("duration", 0.1))
+        if push.duration <= 0:
+            raise InputError(f"bad push {spec!r}: duration must be positive")
+        return push
+
+    def vector(self) -> np.ndarray:
+        angle = math.radians(self.angle)
+        return self.magnitude * np.array([math.cos(angle), math.sin(angle)])
+
+
+class PushDisturbance:
+    """Applies a ``Push`` in the simulator (``Disturbance`` protocol)."""
+
+    def __init__(self, push: Push):
+        self.push = push
+        self.start: float | None = push.at
+        self.done = False
+
+    def at(self, t: float, step: int, s: float):
+        push = self.push
+        if self.start is None and step == push.step and s >= push.phase:
+            self.start = t
+        if self.start is None or t < self.start or self.done:
+            return None, None
+        if push.kind == "impulse":
+            self.done = True
+            return None, push.vector()
+        if t < self.start + push.duration:
+            return push.vector(), None
+        self.done = True
+        return None, None
+
+
+@dataclass(frozen=True)
+class WalkOptions:
+    steps: int = 5
+    mpc: str = "qp"            # "qp" (ProxSuite) or "nmpc" (CasADi + IPOPT)
+    erg: bool = True
+    thrust: bool = True
+    push: Push | None = None
+    seed: int = 0
+    initial_noise: float = 0.0  # random x_s0 perturbation, in MPC tracking scales
+
+    def validate(self) -> None:
+        if self.steps < 1:
+            raise InputError(f"--steps {self.steps}: walk at least one step")
+        if self.mpc not in ("qp", "nmpc"):
+            raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
+        if self.initial_noise < 0:
+            raise InputError("--initial-noise must be >= 0")
+
+
+@dataclass
+class WalkResult:
+    summary: dict[str, Any]
+    trajectory: dict[str, np.ndarray]
+
+    def save(self, out: str | Path) -> Path:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(self.summary, indent=1))
+        np.savez_compressed(out / "trajectory.npz", **self.trajectory)
+        return out
+
+    @classmethod
+    def load(cls, out: str | Path) -> WalkResult:
+        out = Path(out)
+        summary = json.loads((out / "summary.json").read_text())
+        with np.load(out / "trajectory.npz") as data:
+            trajectory = {key: data[key] for key in data.files}
+        return cls(summary=summary, trajectory=trajectory)
+
+
+def _finite(value: float) -> float | None:
+    """JSON has no inf or NaN: absent values are null."""
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
+    ds_n, ds_mu = report.ds_min_normal_force, report.ds_max_friction_ratio
+    stance = report.stance
+    normal = {f"ds_{leg}": _finite(value) for leg, value in ds_n.items()}
+    normal["ss_stance"] = _finite(report.ss_min_normal_force)
+    ratio = {f"ds_{leg}": _finite(value) for leg, value in ds_mu.items()}
+    ratio["ss_stance"] = _finite(report.ss_max_friction_ratio)
+    values_n = [v for v in normal.values() if v is not None]
+    values_mu = [v for v in ratio.values() if v is not None]
+    normal["overall"] = min(values_n) if values_n else None
+    ratio["overall"] = max(values_mu) if values_mu else None
+    return {
+        "index": report.index, "stance": stance, "completed": report.completed,
+        "pushed": report.pushed,
+        "duration_s": _finite(report.ss_duration + ds_duration),
+        "ss_duration_s": _finite(report.ss_duration),
+        "step_length_m": _finite(report.step_length), "speed_mps": _finite(report.speed),
+        "invariance_error": _finite(report.invariance_error),
+        "invariance_y_rad": _finite(report.invariance_y),
+        "invariance_dy_rad_s": _finite(report.invariance_dy),
+        "post_impact_error": _finite(report.post_impact_error),
+        "impulses_ns": report.impulses, "energy_lost_j": _finite(report.energy_lost),
+        "max_friction_ratio": ratio, "min_normal_force_n": normal,
+        "peak_torque_nm": _finite(report.peak_torque),
+        "peak_requested_torque_nm": _finite(report.peak_requested_torque),
+        "saturated_samples": report.saturated_samples,
+        "peak_thrust_n": _finite(report.peak_thrust),
+        "mpc_step_us_median": _finite(report.mpc_step_us_median),
+        "mpc_step_us_max": _finite(report.mpc_step_us_max),
+        "mpc_fallbacks": report.mpc_fallbacks,
+        "erg_active_fraction": _finite(report.erg_active_fraction),
+        "min_swing_height_m": _finite(report.min_swing_height),
+    }
+
+
+def build_simulator(robot, gait: Gait, options: WalkOptions) -> HybridSimulator:
+    ss_controller = VlipErgController(robot, gait, use_erg=options.erg)
+    if options.mpc == "nmpc":
+        from harpy.control.ds_nmpc import NonlinearMpc
+
+        ds_controller = NonlinearMpc(robot, gait, use_thrust=options.thrust)
+    else:
+        ds_controller = LinearizedMpc(robot, gait, use_thrust=options.thrust)
+    disturbance = PushDisturbance(options.push) if options.push else None
+    return HybridSimulator(robot, gait, ss_controller, ds_controller, disturbance=disturbance)
+
+
+def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, np.ndarray]:
+    """x_s0, perturbed in its hip and torso rates by ``initial_noise`` tracking scales drawn
+    from ``seed`` (the feet stay down and at rest)."""
+    from harpy.control.ds_mpc import state_scales
+    from harpy.sim.poincare import section_coordinates, section_state
+
+    if options.initial_noise == 0.0:
+        return gait.q0.copy(), gait.v0.copy()
+    rng = np.random.default_rng(options.seed)
+    z = section_coordinates(robot, gait.q0, gait.v0)
+    z[3:6] += options.initial_noise * state_scales(robot.params.mpc)[3:] * rng.normal(size=3)
+    return section_state(robot, z)
+
+
+def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=None,
+             gait_source: str = "the packaged default gait") -> WalkResult:
+    options = options or WalkOptions()
+    options.validate()
+    simulator = build_simulator(robot, gait, options)
+    q0, v0 = initial_state(robot, gait, options)
+    started = time.perf_counter()
+    log = simulator.run(options.steps, q0, v0, progress=progress)
+    wall = time.perf_counter() - started
+    return WalkResult(summary=summarise(robot, gait, options, log, wall, gait_source),
+                      trajectory=log.arrays())
+
+
+def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
+              gait_source: str) -> dict[str, Any]:
+    limits = robot.params.limits
+    simulated = log.t[-1] if log.t else 0.0
+    option_values = asdict(options)
+    return {
+        "steps_completed": sum(r.completed for r in log.steps),
+        "steps_requested": options.steps,
+        "fell": log.fell, "fall_reason": log.fall_reason or None,
+        "fall_step": log.fall_step,
+        "wall_time_s": wall, "simulated_time_s": simulated,
+        "real_time_factor": simulated / wall if wall > 0 else None,
+        "mu_s": limits.mu_s, "torque_limit": limits.torque_limit,
+        "thrust_bounds": [limits.thrust_min, limits.thrust_max],
+        "options": option_values, "gait": gait_source,
+        "distance_m": float(log.q[-1][0] - log.q[0][0]) if log.q else 0.0,
+        "steps": [_step_summary(report, gait.ds_duration) for report in log.steps],
+    }
