@@ -205,6 +205,11 @@ class MpcSettings:
                                            " samples", "A seventh of the thrust bound.")
     slack_penalty: float = _param(1e6, "-", "weight of a violated state constraint in the"
                                   " fallback QP", "Large: violations only when unavoidable.")
+    input_resolution: float = _param(
+        1e-8, "N m, N", "resolution of the DS commands (torques and thrust)",
+        "Finer than any motor driver (a 24-bit command over +-2 N m steps by 2.4e-7 N m);"
+        " it also removes the last-bit run-to-run noise of the vectorised QP solver.",
+    )
     friction_margin: float = _param(
         0.98, "-", "the MPC plans with mu_s times this (and twice lambda_min)",
         "The linearised contact forces err by about 1e-6 of their size over a sample; 2%"
@@ -214,7 +219,8 @@ class MpcSettings:
     def _validate(self) -> None:
         for name in ("rate", "horizon", "scale_position", "scale_angle", "scale_velocity",
                      "scale_rate", "terminal_weight", "torque_increment_scale",
-                     "thrust_increment_scale", "slack_penalty", "friction_margin"):
+                     "thrust_increment_scale", "slack_penalty", "friction_margin",
+                     "input_resolution"):
             _require_positive(self, "mpc", name)
 
 

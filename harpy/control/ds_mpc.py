@@ -67,6 +67,16 @@ class MpcStats:
                 "mpc_fallbacks": len(self.fallbacks)}
 
 
+def command(eta: np.ndarray, low: np.ndarray, high: np.ndarray, resolution: float
+            ) -> np.ndarray:
+    """The input actually applied: inside its bounds exactly (solvers meet them only to
+    their tolerance) and quantised to the command resolution. The quantisation also makes
+    runs repeatable: ProxSuite's AVX-512 kernels return the same QP's solution with
+    last-bit differences from run to run (Eigen's vector loops depend on where each array
+    sits in memory), far below the resolution."""
+    return np.clip(np.round(eta / resolution) * resolution, low, high)
+
+
 class _ProxQp:
     """One ProxSuite dense QP object of fixed size, warm-started from its last solution."""
 
@@ -237,8 +247,8 @@ class LinearizedMpc:
         self.stats.solve_us.append((done - solve_started) * 1e6)
         self.stats.step_us.append((done - started) * 1e6)
         self.previous_plan = plan
-        # The solver meets the boxes to its tolerance; the applied input meets them exactly.
-        self.previous_input = np.clip(plan[:N_INPUTS], self.input_low, self.input_high)
+        self.previous_input = command(plan[:N_INPUTS], self.input_low, self.input_high,
+                                      self.settings.input_resolution)
         return self.previous_input[:4].copy(), float(self.previous_input[4])
 
     # ----------------------------------------------------------------- the QP

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.ds_model import DoubleSupportModel
-from harpy.control.ds_mpc import TRACKED, MpcStats, state_scales
+from harpy.control.ds_mpc import TRACKED, MpcStats, command, state_scales
 from harpy.control.gait import CANONICAL_SWING, Gait
 from harpy.params import MpcSettings
 
@@ -133,7 +133,8 @@ class NonlinearMpc:
         if not solver.stats()["success"]:
             self.stats.fallbacks.append(f"ipopt: {solver.stats()['return_status']}")
         self._warm[N] = values
-        eta = np.clip(values[6 * (N + 1):6 * (N + 1) + 5], self.input_low, self.input_high)
+        eta = command(values[6 * (N + 1):6 * (N + 1) + 5], self.input_low, self.input_high,
+                      self.settings.input_resolution)
         self.previous_input = eta.copy()
         elapsed = (time.perf_counter() - started) * 1e6
         self.stats.step_us.append(elapsed)

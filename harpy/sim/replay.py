@@ -38,7 +38,7 @@ _Y_TO_Z = tf.rotation_matrix(np.pi / 2, [1, 0, 0])  # meshcat cylinders lie alon
 
 
 def _colour(rgba) -> int:
-    r, g, b = (int(round(255 * c)) for c in rgba[:3])
+    r, g, b = (round(255 * c) for c in rgba[:3])
     return (r << 16) | (g << 8) | b
 
 

@@ -1,0 +1,167 @@
+"""The full walk: the default and a 20-step walk, limits at every sample, determinism, the
+thruster's role under a push, falls as results, the output folder, and the replay in a
+headless browser."""
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from harpy.cli import main
+from harpy.control.gait import load_gait
+from harpy.sim.hybrid import PHASE_DS
+from harpy.sim.walk import TIMING_FIELDS, Push, WalkOptions, WalkResult, run_walk
+
+PUSH = "impulse=0.15,step=2,phase=0.3"  # N s forward on the torso COM, 0.2 m/s for 0.7 kg
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return load_gait()
+
+
+@pytest.fixture(scope="module")
+def default_walk(robot, gait):
+    return run_walk(robot, gait, WalkOptions())
+
+
+def assert_within_limits(robot, result):
+    limits = robot.params.limits
+    trajectory = result.trajectory
+    assert np.abs(trajectory["u"]).max() <= limits.torque_limit
+    assert limits.thrust_min <= trajectory["thrust"].min()
+    assert trajectory["thrust"].max() <= limits.thrust_max
+    ds = trajectory["phase"] == PHASE_DS
+    forces = trajectory["forces"][ds]
+    assert np.all(forces[:, [1, 3]] > 0.0)
+    assert np.all(np.abs(forces[:, [0, 2]]) <= limits.mu_s * forces[:, [1, 3]])
+
+
+def test_default_walk_completes_within_every_limit(robot, default_walk):
+    summary = default_walk.summary
+    assert not summary["fell"] and summary["steps_completed"] == 5
+    assert_within_limits(robot, default_walk)
+    for step in summary["steps"]:
+        assert step["invariance_error"] < step["post_impact_error"]
+        assert step["mpc_fallbacks"] == 0
+        assert step["step_length_m"] == pytest.approx(0.20, abs=0.01)
+    for key in ("steps_completed", "fell", "fall_reason", "fall_step", "wall_time_s",
+                "simulated_time_s", "real_time_factor", "mu_s", "torque_limit",
+                "thrust_bounds", "steps"):
+        assert key in summary
+    for key in ("duration_s", "step_length_m", "speed_mps", "invariance_error",
+                "post_impact_error", "max_friction_ratio", "min_normal_force_n",
+                "peak_torque_nm", "peak_thrust_n", "mpc_step_us_median", "mpc_step_us_max",
+                "mpc_fallbacks", "erg_active_fraction"):
+        assert key in summary["steps"][0]
+
+
+def test_twenty_steps_are_stable(robot, gait):
+    result = run_walk(robot, gait, WalkOptions(steps=20))
+    assert not result.summary["fell"] and result.summary["steps_completed"] == 20
+    assert_within_limits(robot, result)
+    errors = [step["invariance_error"] for step in result.summary["steps"]]
+    assert max(errors[10:]) - min(errors[10:]) < 0.01  # settled on the orbit
+
+
+def _physics(summary):
+    """The summary without the numbers that measure the computer."""
+    if isinstance(summary, dict):
+        return {k: _physics(v) for k, v in summary.items() if k not in TIMING_FIELDS}
+    if isinstance(summary, list):
+        return [_physics(v) for v in summary]
+    return summary
+
+
+def test_same_seed_same_numbers(robot, gait):
+    options = WalkOptions(steps=2, seed=7, initial_noise=0.5)
+    first = run_walk(robot, gait, options).summary
+    second = run_walk(robot, gait, options).summary
+    assert _physics(first) == _physics(second)
+    other = run_walk(robot, gait, WalkOptions(steps=2, seed=8, initial_noise=0.5)).summary
+    assert _physics(other) != _physics(first)
+
+
+def test_the_thruster_is_what_survives_this_push(robot, gait):
+    """The numbers: with the thrust the walk survives a 0.15 N s push; without it the stance
+    foot lifts off in the step after, its DS having left a larger invariance error."""
+    with_thrust = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH))).summary
+    without = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH), thrust=False)).summary
+    assert not with_thrust["fell"] and with_thrust["steps_completed"] == 5
+    assert without["fell"] and without["fall_step"] == 3
+    pushed_with, pushed_without = with_thrust["steps"][2], without["steps"][2]
+    assert pushed_with["peak_thrust_n"] > 1.0 and pushed_without["peak_thrust_n"] == 0.0
+    assert pushed_with["invariance_error"] < pushed_without["invariance_error"]
+
+
+def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):
+    result = run_walk(robot, gait, WalkOptions(push=Push.parse("impulse=0.4,step=1,phase=0.3")))
+    summary = result.summary
+    assert summary["fell"] and summary["fall_step"] == 1 and summary["fall_reason"]
+    assert summary["steps_completed"] == 1
+    result.save(tmp_path)
+    again = WalkResult.load(tmp_path)
+    assert again.summary["fall_reason"] == summary["fall_reason"]
+    np.testing.assert_array_equal(again.trajectory["q"], result.trajectory["q"])
+    assert again.trajectory["t"][-1] > 0.5  # the samples up to the fall are kept
+
+
+def test_push_specs_are_checked():
+    from harpy.errors import InputError
+
+    assert Push.parse("force=2,duration=0.05,at=1.0,angle=90").vector()[1] == pytest.approx(2)
+    for bad in ("impulse=1", "impulse=1,force=2,at=1", "kick=1,at=1", "impulse=x,at=1",
+                "impulse=1,at=1,step=2,phase=0.5", "impulse=1,step=2"):
+        with pytest.raises(InputError):
+            Push.parse(bad)
+
+
+def test_cli_bad_push_is_a_user_error(tmp_path, capsys):
+    assert main(["walk", "--push", "kick=1", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "bad push" in capsys.readouterr().err
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    if os.environ.get("CI"):
+        pytest.fail("chromium is not installed; .ci/run installs the Debian package")
+    pytest.skip("chromium is not installed (apt-get install chromium)")
+
+
+def _screenshot(browser, html, png, budget_ms, profile):
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                    "--disable-background-networking", "--disable-component-update",
+                    "--disable-sync", "--no-first-run", "--disable-quic",
+                    f"--user-data-dir={profile}", "--window-size=640,480",
+                    f"--virtual-time-budget={budget_ms}", f"--screenshot={png}",
+                    f"file://{html}"], check=True, capture_output=True, timeout=120)
+    from matplotlib.image import imread
+
+    return imread(png)[..., :3]
+
+
+def test_walk_writes_the_folder_and_the_replay_draws_the_robot(tmp_path, capsys):
+    out = tmp_path / "walk"
+    assert main(["walk", "--steps", "2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "2/2 steps, no fall" in text and "inv. err" in text
+    for name in ("summary.json", "trajectory.npz", "replay.html", "joint_angles.png",
+                 "joint_velocities.png", "phase_portrait.png", "friction_ratio.png",
+                 "normal_force.png", "thrust.png", "vlip_force.png", "mapped_torques.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "summary.json").read_text())["steps_completed"] == 2
+    html = (out / "replay.html").read_text()
+    assert "http" not in html.split("<script")[0]  # nothing fetched before the scene loads
+
+    browser = _chromium()
+    early = _screenshot(browser, out / "replay.html", tmp_path / "a.png", 600, tmp_path / "p1")
+    late = _screenshot(browser, out / "replay.html", tmp_path / "b.png", 1300, tmp_path / "p2")
+    # A WebGL scene was drawn (not a blank page) and it moved between the two times.
+    assert early.std() > 0.05 and late.std() > 0.05
+    assert np.abs(early - late).mean() > 1e-3
