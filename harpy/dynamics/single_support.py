@@ -47,6 +47,7 @@ class SingleSupportModel:
         self.swing = next(f for f in robot.feet if f != stance)
         self.coordinate_names = robot.coordinate_names[2:]
         self._contact = robot.contacts((stance,))
+        self._basis = np.vstack([np.zeros((2, self.nq)), np.eye(self.nq)])
 
     def embed(self, q_s: np.ndarray, v_s: np.ndarray | None = None,
               stance_position: tuple[float, float] = (0.0, 0.0)
@@ -64,7 +65,9 @@ class SingleSupportModel:
     def basis(self, q_e: np.ndarray) -> np.ndarray:
         """Phi = d q_e / d q_s, (7, 5), at a 7-DOF configuration with the stance foot down."""
         jacobian = self.robot.foot_jacobian(q_e, self.stance)
-        return np.vstack([-jacobian[:, 2:], np.eye(self.nq)])
+        basis = self._basis.copy()
+        basis[:2] = -jacobian[:, 2:]
+        return basis
 
     def terms(self, q_s: np.ndarray, v_s: np.ndarray) -> SingleSupportTerms:
         q_e, v_e = self.embed(q_s, v_s)
