@@ -268,7 +268,7 @@ class HybridSimulator:
             self._log(log, t, PHASE_SS, report.index, report.stance, foot_x, q_e, v_e, u, 0.0,
                       {CANONICAL_STANCE: force}, output.terms.s)
             self._log_vlip(log, getattr(self.ss_controller, "last", None))
-            if push is not None:
+            if push is not None or impulse is not None:
                 report.pushed = True
             report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
             report.peak_requested_torque = max(report.peak_requested_torque,
