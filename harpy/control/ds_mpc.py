@@ -140,22 +140,92 @@ class _Osqp:
         return np.asarray(result.x)
 
 
+class DsProblem:
+    """What both DS controllers optimise (eq. 15): the weights, bounds and constraint data,
+    the shrinking horizon and the reference, from the parameters and the gait."""
+
+    def __init__(self, robot, gait: Gait, settings: MpcSettings, use_thrust: bool):
+        limits = robot.params.limits
+        self.settings = settings
+        self.dt = 1.0 / settings.rate
+        self.horizon = int(settings.horizon)
+        self.ds_samples = round(gait.ds_duration * settings.rate)
+        self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
+        self.weights = 1.0 / state_scales(settings) ** 2
+        thrust = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)
+        self.input_low = np.array([-limits.torque_limit] * 4 + [thrust[0]])
+        self.input_high = np.array([limits.torque_limit] * 4 + [thrust[1]])
+        increments = np.array([settings.torque_increment_scale] * 4
+                              + [settings.thrust_increment_scale])
+        self.increment_weights = 1.0 / increments**2
+        # Both controllers plan inside the cone by a margin: the linearised forces err by
+        # O(dt^2), and the NMPC's sampled forces miss what happens between samples.
+        self.mu = limits.mu_s * settings.friction_margin
+        self.min_force = 2.0 * limits.min_normal_force
+        self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
+        self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
+        self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def stage_count(self, k: int) -> int:
+        """The horizon from DS sample k: shrinking to the end of DS."""
+        return max(1, min(self.horizon, self.ds_samples - k))
+
+    def stage_weights(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tracking weights of stages 1..N from sample k, flattened (the terminal weight on
+        the last DS sample), and the reference fraction of each stage (N, 1)."""
+        cached = self._weights_cache.get(k)
+        if cached is None:
+            N = self.stage_count(k)
+            samples = k + np.arange(1, N + 1)
+            weights = np.tile(self.weights, (N, 1))
+            weights[samples == self.ds_samples] *= self.settings.terminal_weight
+            fraction = np.minimum(samples / self.ds_samples, 1.0)[:, None]
+            cached = self._weights_cache[k] = (weights.ravel(), fraction)
+        return cached
+
+    def command(self, eta: np.ndarray) -> np.ndarray:
+        return command(eta, self.input_low, self.input_high, self.settings.input_resolution)
+
+
+class DsPredictiveController:
+    """The DsController interface shared by the two MPCs: ``start`` a DS phase from the
+    relabelled post-impact state, then ``control`` at each sample."""
+
+    def __init__(self, robot, gait: Gait, settings: MpcSettings | None, use_thrust: bool):
+        self.robot, self.gait = robot, gait
+        self.settings = settings or robot.params.mpc
+        self.use_thrust = use_thrust
+        self.problem = DsProblem(robot, gait, self.settings, use_thrust)
+        self.stats = MpcStats()
+        self.start_state: np.ndarray | None = None
+        self.previous_input: np.ndarray | None = None
+
+    def start(self, q: np.ndarray, v: np.ndarray) -> None:
+        self.start_state = np.concatenate([q, v])[TRACKED]
+        u, thrust = self.gait.nominal_ds_input(0.0)
+        self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
+
+    def references(self, fraction: np.ndarray) -> np.ndarray:
+        """r_d at the stages: linear from the post-impact state to x_s0 over the DS."""
+        return self.start_state + fraction * (self.problem.x_s0 - self.start_state)
+
+
 class _Horizon:
     """The constant matrices and the (reused, warm-started) QP objects of one horizon N."""
 
-    def __init__(self, mpc: LinearizedMpc, N: int, solver: type):
+    def __init__(self, problem: DsProblem, force_rows: np.ndarray, N: int, solver: type):
         n = N_INPUTS
         self.N = N
         self.n_variables, self.n_constraints = n * N, 6 * N + 4
-        self.box_lower = np.tile(mpc.input_low, N)
-        self.box_upper = np.tile(mpc.input_high, N)
-        r_weights = np.tile(mpc.increment_weights, N)
+        self.box_lower = np.tile(problem.input_low, N)
+        self.box_upper = np.tile(problem.input_high, N)
+        r_weights = np.tile(problem.increment_weights, N)
         difference = np.eye(n * N) - np.eye(n * N, k=-n)
         self.increment_hessian = difference.T @ (r_weights[:, None] * difference) \
             + 1e-8 * np.eye(n * N)
         self.increment_gradient = -(difference.T * r_weights)[:, :n]  # times eta_{-1}
-        self.force_low = np.tile(mpc.force_low, N)
-        self.force_high = np.tile(mpc.force_high, N)
+        self.force_low = np.tile([problem.min_force, -np.inf, -np.inf] * 2, N)
+        self.force_high = np.tile([np.inf, 0.0, 0.0] * 2, N)
         self.C = np.empty((self.n_constraints, n * N))
         self.lower, self.upper = np.empty(self.n_constraints), np.empty(self.n_constraints)
         # block_power[j, i] = j - 1 - i for i < j, else N (the zero padding block).
@@ -165,7 +235,7 @@ class _Horizon:
         self.soft_qp = _ProxQp(n * N + self.n_constraints, 2 * self.n_constraints)
 
 
-class LinearizedMpc:
+class LinearizedMpc(DsPredictiveController):
     """The default DS controller: the linearised MPC on ProxSuite (``solver="osqp"`` for
     the benchmark). ``use_thrust=False`` forces the thrust to zero.
 
@@ -176,62 +246,35 @@ class LinearizedMpc:
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,
                  use_thrust: bool = True, solver: str = "proxsuite"):
-        self.robot, self.gait = robot, gait
-        self.settings = settings or robot.params.mpc
-        limits = robot.params.limits
-        self.dt = 1.0 / self.settings.rate
-        self.horizon = int(self.settings.horizon)
-        self.ds_samples = round(gait.ds_duration * self.settings.rate)
-        self.use_thrust = use_thrust
-        self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
-        self.weights = 1.0 / state_scales(self.settings) ** 2
-        thrust_bounds = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)
-        self.input_low = np.array([-limits.torque_limit] * 4 + [thrust_bounds[0]])
-        self.input_high = np.array([limits.torque_limit] * 4 + [thrust_bounds[1]])
-        increments = np.array([self.settings.torque_increment_scale] * 4
-                              + [self.settings.thrust_increment_scale])
-        self.increment_weights = 1.0 / increments**2
-        # The linearised forces err by O(dt^2): plan inside the cone by a small margin so that
-        # the true nonlinear forces stay inside it.
-        mu = limits.mu_s * self.settings.friction_margin
+        super().__init__(robot, gait, settings, use_thrust)
+        problem = self.problem
+        self.dt, self.horizon = problem.dt, problem.horizon
+        mu = problem.mu
         # Rows on lambda = [left t, left n, right t, right n]: normal, +friction, -friction.
         self.force_rows = np.array([[0, 1, 0, 0], [1, -mu, 0, 0], [-1, -mu, 0, 0],
                                     [0, 0, 0, 1], [0, 0, 1, -mu], [0, 0, -1, -mu]], float)
-        self.force_low = np.array([limits.min_normal_force * 2.0, -np.inf, -np.inf] * 2)
-        self.force_high = np.array([np.inf, 0.0, 0.0] * 2)
-        self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
-        self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
         backend = {"proxsuite": _ProxQp, "osqp": _Osqp}.get(solver)
         if backend is None:
             raise ValueError(f"unknown QP solver {solver!r}; valid solvers: proxsuite, osqp")
-        self._horizons = {N: _Horizon(self, N, backend) for N in range(1, self.horizon + 1)}
-        self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._horizons = {N: _Horizon(problem, self.force_rows, N, backend)
+                          for N in range(1, self.horizon + 1)}
         self._a_x, self._a_eta = np.empty((7, 14)), np.empty((7, N_INPUTS))
         self._f_x, self._f_eta = np.empty((4, 14)), np.empty((4, N_INPUTS))
         # x+ = A_base x + A_gain a: q+ = q + dt v + dt^2 a, v+ = v + dt a.
         self._A_base = np.eye(14)
         self._A_base[:7, 7:] = self.dt * np.eye(7)
         self._A_gain = np.vstack([self.dt**2 * np.eye(7), self.dt * np.eye(7)])
-        self.stats = MpcStats()
         self.previous_plan: np.ndarray | None = None
-        self.previous_input: np.ndarray | None = None
-        self.start_state: np.ndarray | None = None
 
     # ----------------------------------------------------------------- DsController
     def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        """A new DS phase from the relabelled post-impact state."""
-        self.start_state = np.concatenate([q, v])[TRACKED]
-        u, thrust = self.gait.nominal_ds_input(0.0)
-        self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
+        super().start(q, v)
         self.previous_plan = None
-
-    def stage_count(self, k: int) -> int:
-        return max(1, min(self.horizon, self.ds_samples - k))
 
     def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
         started = time.perf_counter()
         k = round(t / self.dt)
-        horizon = self._horizons[self.stage_count(k)]
+        horizon = self._horizons[self.problem.stage_count(k)]
         H, g, C, lower, upper = self.build(k, q, v)
         solve_started = time.perf_counter()
         plan = horizon.qp.solve(H, g, C, lower, upper, horizon.box_lower, horizon.box_upper)
@@ -247,15 +290,14 @@ class LinearizedMpc:
         self.stats.solve_us.append((done - solve_started) * 1e6)
         self.stats.step_us.append((done - started) * 1e6)
         self.previous_plan = plan
-        self.previous_input = command(plan[:N_INPUTS], self.input_low, self.input_high,
-                                      self.settings.input_resolution)
+        self.previous_input = self.problem.command(plan[:N_INPUTS])
         return self.previous_input[:4].copy(), float(self.previous_input[4])
 
     # ----------------------------------------------------------------- the QP
     def build(self, k: int, q: np.ndarray, v: np.ndarray):
         """H, g, C, lower, upper of the dense QP at sample k of the DS (boxes are fixed)."""
         dt, n = self.dt, N_INPUTS
-        horizon = self._horizons[self.stage_count(k)]
+        horizon = self._horizons[self.problem.stage_count(k)]
         N = horizon.N
         eta_bar = self.previous_input
         result, d = self.robot.double_support_derivatives(q, v, eta_bar[:4], eta_bar[4])
@@ -284,8 +326,8 @@ class LinearizedMpc:
 
         # Tracking cost on stages 1..N, the terminal weight on the last DS sample.
         tracked_G = G[1:, TRACKED].reshape(6 * N, n * N)
-        weights, fraction = self._stage_weights(k, N)
-        references = self.start_state + fraction * (self.x_s0 - self.start_state)
+        weights, fraction = self.problem.stage_weights(k)
+        references = self.references(fraction)
         residual = (P[1:, TRACKED] - references).ravel()
         H = tracked_G.T @ (weights[:, None] * tracked_G) + horizon.increment_hessian
         g = tracked_G.T @ (weights * residual) + horizon.increment_gradient @ eta_bar
@@ -303,21 +345,9 @@ class LinearizedMpc:
         lower[:6 * N] = horizon.force_low - bias
         upper[:6 * N] = horizon.force_high - bias
         C[6 * N:] = G[N, JOINTS]
-        lower[6 * N:] = self.joint_low - P[N, JOINTS]
-        upper[6 * N:] = self.joint_high - P[N, JOINTS]
+        lower[6 * N:] = self.problem.joint_low - P[N, JOINTS]
+        upper[6 * N:] = self.problem.joint_high - P[N, JOINTS]
         return H, g, C, lower, upper
-
-    def _stage_weights(self, k: int, N: int) -> tuple[np.ndarray, np.ndarray]:
-        """Tracking weights of stages 1..N from sample k (the terminal weight on the last
-        DS sample) and the reference fractions of those stages."""
-        cached = self._weights_cache.get(k)
-        if cached is None:
-            samples = k + np.arange(1, N + 1)
-            weights = np.tile(self.weights, (N, 1))
-            weights[samples == self.ds_samples] *= self.settings.terminal_weight
-            fraction = np.minimum(samples / self.ds_samples, 1.0)[:, None]
-            cached = self._weights_cache[k] = (weights.ravel(), fraction)
-        return cached
 
     def _soft_solve(self, horizon: _Horizon, H, g, C, lower, upper) -> np.ndarray | None:
         """The QP with every state constraint softened by a penalised slack s >= 0:

@@ -16,44 +16,23 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.ds_model import DoubleSupportModel
-from harpy.control.ds_mpc import TRACKED, MpcStats, command, state_scales
+from harpy.control.ds_mpc import TRACKED, DsPredictiveController
 from harpy.control.gait import CANONICAL_SWING, Gait
 from harpy.params import MpcSettings
 
 _JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
 
 
-class NonlinearMpc:
+class NonlinearMpc(DsPredictiveController):
     """DS controller: CasADi NMPC (IPOPT), one NLP per horizon length, warm-started."""
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,
                  use_thrust: bool = True, model: DoubleSupportModel | None = None):
-        self.robot, self.gait = robot, gait
-        self.settings = settings or robot.params.mpc
-        limits = robot.params.limits
-        self.dt = 1.0 / self.settings.rate
-        self.horizon = int(self.settings.horizon)
-        self.ds_samples = round(gait.ds_duration * self.settings.rate)
-        self.use_thrust = use_thrust
+        super().__init__(robot, gait, settings, use_thrust)
         self.model = model or DoubleSupportModel(robot)
-        self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
-        self.weights = 1.0 / state_scales(self.settings) ** 2
-        thrust = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)
-        self.input_low = np.array([-limits.torque_limit] * 4 + [thrust[0]])
-        self.input_high = np.array([limits.torque_limit] * 4 + [thrust[1]])
-        increments = np.array([self.settings.torque_increment_scale] * 4
-                              + [self.settings.thrust_increment_scale])
-        self.increment_weights = 1.0 / increments**2
-        self.mu = limits.mu_s * self.settings.friction_margin
-        self.min_force = 2.0 * limits.min_normal_force
         self.joint_index = [robot.index(name) for name in _JOINT_NAMES]
-        self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
-        self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
         self._solvers: dict[int, tuple] = {}
         self._warm: dict[int, np.ndarray] = {}
-        self.stats = MpcStats()
-        self.start_state: np.ndarray | None = None
-        self.previous_input: np.ndarray | None = None
         self.rear_x = 0.0
 
     def _solver(self, N: int):
@@ -61,6 +40,7 @@ class NonlinearMpc:
         rear_x]; variables [X_0..X_N (6 each), U_0..U_{N-1} (5 each)]."""
         if N in self._solvers:
             return self._solvers[N]
+        problem = self.problem
         X = ca.MX.sym("X", 6, N + 1)
         U = ca.MX.sym("U", 5, N)
         parameters = ca.MX.sym("parameters", 6 + 5 + 12 * N + 1)
@@ -75,55 +55,50 @@ class NonlinearMpc:
             u, thrust = U[:4, j], U[4, j]
             _, forces, _, _ = self.model.dynamics(p, dp, u, thrust, rear_x)
             for t, n in ((forces[0], forces[1]), (forces[2], forces[3])):
-                constraints += [n, t - self.mu * n, -t - self.mu * n]
-                low += [np.array([self.min_force]), np.array([-np.inf]), np.array([-np.inf])]
+                constraints += [n, t - problem.mu * n, -t - problem.mu * n]
+                low += [np.array([problem.min_force]), np.array([-np.inf]), np.array([-np.inf])]
                 high += [np.array([np.inf]), np.array([0.0]), np.array([0.0])]
-            p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, self.dt)
+            p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, problem.dt)
             constraints.append(X[:, j + 1] - ca.vertcat(p_next, dp_next))
             low.append(np.zeros(6))
             high.append(np.zeros(6))
             error = X[:, j + 1] - references[:, j]
             increment = U[:, j] - last
             cost += ca.sumsqr(ca.sqrt(weights[:, j]) * error) \
-                + ca.sumsqr(np.sqrt(self.increment_weights) * increment) \
+                + ca.sumsqr(np.sqrt(problem.increment_weights) * increment) \
                 + 1e-8 * ca.sumsqr(U[:, j])
             last = U[:, j]
         _, _, q_end, _ = self.model.dynamics(X[:3, N], X[3:, N], U[:4, N - 1], U[4, N - 1],
                                              rear_x)
         constraints.append(ca.vertcat(*[q_end[i] for i in self.joint_index]))
-        low.append(self.joint_low)
-        high.append(self.joint_high)
+        low.append(problem.joint_low)
+        high.append(problem.joint_high)
         variables = ca.vertcat(ca.vec(X), ca.vec(U))
         nlp = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
         solver = ca.nlpsol(f"ds_nmpc_{N}", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-9, "ipopt.max_iter": 200, "expand": True,
             "ipopt.warm_start_init_point": "yes"})
-        bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf), np.tile(self.input_low, N)])
-        bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf), np.tile(self.input_high, N)])
+        bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf), np.tile(problem.input_low, N)])
+        bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf), np.tile(problem.input_high, N)])
         self._solvers[N] = (solver, np.concatenate(low), np.concatenate(high), bounds_low,
                             bounds_high)
         return self._solvers[N]
 
     def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        self.start_state = np.concatenate([q, v])[TRACKED]
+        super().start(q, v)
         self.rear_x = float(self.robot.foot_position(q, CANONICAL_SWING)[0])
-        u, thrust = self.gait.nominal_ds_input(0.0)
-        self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
 
     def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
         started = time.perf_counter()
-        k = round(t / self.dt)
-        N = max(1, min(self.horizon, self.ds_samples - k))
+        problem = self.problem
+        k = round(t / problem.dt)
+        N = problem.stage_count(k)
         solver, g_low, g_high, x_low, x_high = self._solver(N)
-        samples = k + np.arange(1, N + 1)
-        fraction = np.minimum(samples / self.ds_samples, 1.0)[:, None]
-        references = self.start_state + fraction * (self.x_s0 - self.start_state)
-        weights = np.tile(self.weights, (N, 1))
-        weights[samples == self.ds_samples] *= self.settings.terminal_weight
+        weights, fraction = problem.stage_weights(k)
         x0 = np.concatenate([q, v])[TRACKED]
-        parameters = np.concatenate([x0, self.previous_input, references.ravel(),
-                                     weights.ravel(), [self.rear_x]])
+        parameters = np.concatenate([x0, self.previous_input, self.references(fraction).ravel(),
+                                     weights, [self.rear_x]])
         guess = self._warm.get(N)
         if guess is None:
             guess = np.concatenate([np.tile(x0, N + 1), np.tile(self.previous_input, N)])
@@ -133,8 +108,7 @@ class NonlinearMpc:
         if not solver.stats()["success"]:
             self.stats.fallbacks.append(f"ipopt: {solver.stats()['return_status']}")
         self._warm[N] = values
-        eta = command(values[6 * (N + 1):6 * (N + 1) + 5], self.input_low, self.input_high,
-                      self.settings.input_resolution)
+        eta = problem.command(values[6 * (N + 1):6 * (N + 1) + 5])
         self.previous_input = eta.copy()
         elapsed = (time.perf_counter() - started) * 1e6
         self.stats.step_us.append(elapsed)
