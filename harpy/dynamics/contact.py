@@ -88,6 +88,9 @@ class PointContacts:
         self.frame_ids = [model.getFrameId(name) for name in frames]
         self._rows = AXES[axes]
         self.size = len(frames) * len(axes)
+        # Rows of a vector stacked 3 per contact that the chosen axes keep.
+        self._stacked_rows = np.array([3 * k + r for k in range(len(frames))
+                                       for r in range(3)[self._rows]])
 
         self.constraint_models = pin.StdVec_RigidConstraintModel()
         for frame_id in self.frame_ids:
@@ -114,9 +117,8 @@ class PointContacts:
                 for k, label in enumerate(self.labels)}
 
     def _kept_rows(self, stacked: np.ndarray) -> np.ndarray:
-        """The chosen axes' rows of a (3 n_contacts, ...) array stacked contact after contact."""
-        per_contact = stacked.reshape(len(self.frames), 3, *stacked.shape[1:])[:, self._rows]
-        return per_contact.reshape(self.size, *stacked.shape[1:])
+        """The chosen axes' rows (a copy) of an array stacked 3 rows per contact."""
+        return stacked[self._stacked_rows]
 
     def positions(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """World position (m) of each contact point, along the contact's axes."""
@@ -165,8 +167,9 @@ class PointContacts:
         result = self.dynamics(q, v, tau)
         da_dq, da_dv, da_dtau, dl_dq, dl_dv, dl_dtau = pin.computeConstraintDynamicsDerivatives(
             self.model, self.data, self.constraint_models, self.constraint_datas, self.settings)
-        # The outputs alias Data's memory: copy before the next call overwrites them.
+        # The outputs alias Data's memory: copy before the next call overwrites them (the
+        # row selection of the force derivatives copies).
         return result, ConstrainedDynamicsDerivatives(
             da_dq=da_dq.copy(), da_dv=da_dv.copy(), da_dtau=da_dtau.copy(),
-            dforces_dq=self._kept_rows(dl_dq).copy(), dforces_dv=self._kept_rows(dl_dv).copy(),
-            dforces_dtau=self._kept_rows(dl_dtau).copy())
+            dforces_dq=self._kept_rows(dl_dq), dforces_dv=self._kept_rows(dl_dv),
+            dforces_dtau=self._kept_rows(dl_dtau))
