@@ -95,6 +95,9 @@ class Robot:
         self._B = np.eye(self.nq)[:, self.actuated_indices]
         self._B.flags.writeable = False
         self._zero_v = np.zeros(self.nq)
+        swapped = [n.replace("left", "#").replace("right", "left").replace("#", "right")
+                   for n in COORDINATE_NAMES]
+        self._swap_permutation = np.array([self.index(n) for n in swapped])
         # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
         thruster = model.frames[self._thruster_id]
         self._unit_thrust_forces = pin.StdVec_Force()
@@ -344,12 +347,6 @@ class Robot:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
         x = vector(x, self.nq, "q or v")
         return x[self._swap_permutation]
-
-    @property
-    def _swap_permutation(self) -> np.ndarray:
-        order = [n.replace("left", "#").replace("right", "left").replace("#", "right")
-                 for n in COORDINATE_NAMES]
-        return np.array([self.index(n) for n in order])
 
     def relabeling_matrix(self) -> np.ndarray:
         """R_s^d as a (14, 14) permutation acting on the state [q; v]."""

@@ -219,11 +219,6 @@ class HybridSimulator:
         log.forces.append(np.concatenate([physical["left"], physical["right"]]))
         log.s.append(s)
 
-    def _canonical_push(self, vector_xz, stance: str):
-        """Pushes are given in the world; the canonical frame only relabels legs, so a world
-        (x, z) vector is the same in both."""
-        return None if vector_xz is None else np.asarray(vector_xz, dtype=float)
-
     @staticmethod
     def _log_vlip(log: WalkLog, sample) -> None:
         if sample is None:
@@ -255,9 +250,8 @@ class HybridSimulator:
             push, impulse = None, None
             if self.disturbance is not None:
                 s_now = self.gait.phase(float(self.ss.embed(q_s)[0][0]))
+                # World (x, z) vectors: relabelling the legs leaves them as they are.
                 push, impulse = self.disturbance.at(t, report.index, s_now)
-                push, impulse = self._canonical_push(push, report.stance), self._canonical_push(
-                    impulse, report.stance)
                 if impulse is not None:
                     v_s = self.ss.torso_impulse(q_s, v_s, impulse)
             output = self.ss_controller.control(q_s, v_s)
