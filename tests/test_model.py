@@ -131,6 +131,10 @@ def test_swap_legs_is_an_involution_that_exchanges_feet(robot, rng):
     np.testing.assert_array_equal(robot.swap_legs(swapped), q)
     np.testing.assert_allclose(robot.foot_position(swapped, "left"),
                                robot.foot_position(q, "right"), atol=1e-15)
+    # The torques swap with the joints they act on.
+    u = rng.normal(size=4)
+    np.testing.assert_array_equal(robot.actuation_matrix() @ robot.swap_inputs(u),
+                                  robot.swap_legs(robot.actuation_matrix() @ u))
     relabel = robot.relabeling_matrix()
     np.testing.assert_array_equal(relabel @ np.concatenate([q, v]),
                                   np.concatenate([swapped, robot.swap_legs(v)]))

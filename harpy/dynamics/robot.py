@@ -98,6 +98,8 @@ class Robot:
         swapped = [n.replace("left", "#").replace("right", "left").replace("#", "right")
                    for n in COORDINATE_NAMES]
         self._swap_permutation = np.array([self.index(n) for n in swapped])
+        self._swap_inputs = np.array([ACTUATED_JOINT_NAMES.index(COORDINATE_NAMES[i])
+                                      for i in self._swap_permutation[self.actuated_indices]])
         # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
         thruster = model.frames[self._thruster_id]
         self._unit_thrust_forces = pin.StdVec_Force()
@@ -347,6 +349,11 @@ class Robot:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
         x = vector(x, self.nq, "q or v")
         return x[self._swap_permutation]
+
+    def swap_inputs(self, u: np.ndarray) -> np.ndarray:
+        """R_s^d on the joint torques u (B_e column order): left and right exchanged."""
+        u = vector(u, len(ACTUATED_JOINT_NAMES), "u")
+        return u[self._swap_inputs]
 
     def relabeling_matrix(self) -> np.ndarray:
         """R_s^d as a (14, 14) permutation acting on the state [q; v]."""

@@ -197,10 +197,7 @@ class HybridSimulator:
         return out
 
     def _physical_u(self, u: np.ndarray, stance: str) -> np.ndarray:
-        if stance == CANONICAL_STANCE:
-            return u.copy()
-        # B_e columns are [left_hip, left_knee, right_hip, right_knee]: swap the pairs.
-        return u[[2, 3, 0, 1]]
+        return u.copy() if stance == CANONICAL_STANCE else self.robot.swap_inputs(u)
 
     def _log(self, log: WalkLog, t, phase, step, stance, foot_x, q_e, v_e, u, thrust,
              forces_canonical: dict[str, np.ndarray], s: float) -> None:
