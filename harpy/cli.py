@@ -209,11 +209,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import warnings
+
+    # Warnings (a gait made for other parameters) read as one line, like errors.
+    plain = warnings.formatwarning
+    warnings.formatwarning = lambda message, category, *_: (
+        f"harpy {args.command}: warning: {message}\n")
     try:
         return args.run(args)
     except HarpyError as error:
         print(f"harpy {args.command}: error: {error}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = plain
 
 
 if __name__ == "__main__":
