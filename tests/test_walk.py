@@ -109,6 +109,19 @@ def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):
     assert again.trajectory["t"][-1] > 0.5  # the samples up to the fall are kept
 
 
+def test_a_controller_failure_is_a_result(robot, gait):
+    from harpy.control.hzd import HzdController
+    from harpy.sim.hybrid import HybridSimulator
+
+    class Singular(HzdController):
+        def control(self, q_s, v_s):
+            raise np.linalg.LinAlgError("Singular matrix")
+
+    log = HybridSimulator(robot, gait, Singular(robot, gait)).run(2)
+    assert log.fell and log.fall_step == 0
+    assert log.fall_reason.startswith("controller failure")
+
+
 def test_push_specs_are_checked():
     from harpy.errors import InputError
 

@@ -23,6 +23,7 @@ from scipy.optimize import brentq
 from harpy.control.ds_mpc import state_distance
 from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
 from harpy.control.hzd import ControlOutput
+from harpy.errors import SolverError
 
 PHASE_SS, PHASE_DS = 0, 1
 VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
@@ -375,6 +376,12 @@ class HybridSimulator:
                                                    stance)
             except FallError as fall:
                 log.fell, log.fall_reason, log.fall_step = True, str(fall), index
+                break
+            except (np.linalg.LinAlgError, SolverError) as failure:
+                # A controller that cannot compute (a singular decoupling matrix, a solver
+                # error) ends the walk as a result too.
+                log.fell, log.fall_step = True, index
+                log.fall_reason = f"controller failure: {failure}"
                 break
             report.speed = report.step_length / (report.ss_duration + self.gait.ds_duration)
             report.invariance_error = state_distance(q_e, v_e, self.gait.q0, self.gait.v0,
