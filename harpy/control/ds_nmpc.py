@@ -30,9 +30,17 @@ class NonlinearMpc(DsPredictiveController):
                  use_thrust: bool = True, model: DoubleSupportModel | None = None):
         super().__init__(robot, gait, settings, use_thrust)
         self.model = model or DoubleSupportModel(robot)
+        # One shooting interval as a compiled-once SX function; every horizon's NLP calls it
+        # (building each NLP by expanding the whole horizon took about 2 s per horizon).
+        p, dp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3)
+        u, thrust, rear_x = ca.SX.sym("u", 4), ca.SX.sym("thrust"), ca.SX.sym("rear_x")
+        _, forces, q, _ = self.model.dynamics(p, dp, u, thrust, rear_x)
+        p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, self.problem.dt)
+        self._stage = ca.Function("ds_stage", [p, dp, u, thrust, rear_x],
+                                  [p_next, dp_next, forces, q])
         self.joint_index = [robot.index(name) for name in _JOINT_NAMES]
         self._solvers: dict[int, tuple] = {}
-        self._warm: dict[int, np.ndarray] = {}
+        self._warm: dict[int, dict] = {}
         self.rear_x = 0.0
 
     def _solver(self, N: int):
@@ -53,12 +61,11 @@ class NonlinearMpc(DsPredictiveController):
         for j in range(N):
             p, dp = X[:3, j], X[3:, j]
             u, thrust = U[:4, j], U[4, j]
-            _, forces, _, _ = self.model.dynamics(p, dp, u, thrust, rear_x)
+            p_next, dp_next, forces, _ = self._stage(p, dp, u, thrust, rear_x)
             for t, n in ((forces[0], forces[1]), (forces[2], forces[3])):
                 constraints += [n, t - problem.mu * n, -t - problem.mu * n]
                 low += [np.array([problem.min_force]), np.array([-np.inf]), np.array([-np.inf])]
                 high += [np.array([np.inf]), np.array([0.0]), np.array([0.0])]
-            p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, problem.dt)
             constraints.append(X[:, j + 1] - ca.vertcat(p_next, dp_next))
             low.append(np.zeros(6))
             high.append(np.zeros(6))
@@ -68,8 +75,7 @@ class NonlinearMpc(DsPredictiveController):
                 + ca.sumsqr(np.sqrt(problem.increment_weights) * increment) \
                 + 1e-8 * ca.sumsqr(U[:, j])
             last = U[:, j]
-        _, _, q_end, _ = self.model.dynamics(X[:3, N], X[3:, N], U[:4, N - 1], U[4, N - 1],
-                                             rear_x)
+        _, _, _, q_end = self._stage(X[:3, N], X[3:, N], U[:4, N - 1], U[4, N - 1], rear_x)
         constraints.append(ca.vertcat(*[q_end[i] for i in self.joint_index]))
         low.append(problem.joint_low)
         high.append(problem.joint_high)
@@ -77,8 +83,9 @@ class NonlinearMpc(DsPredictiveController):
         nlp = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
         solver = ca.nlpsol(f"ds_nmpc_{N}", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.tol": 1e-9, "ipopt.max_iter": 200, "expand": True,
-            "ipopt.warm_start_init_point": "yes"})
+            "ipopt.tol": 1e-9, "ipopt.max_iter": 200,
+            "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+            "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9})
         bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf), np.tile(problem.input_low, N)])
         bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf), np.tile(problem.input_high, N)])
         self._solvers[N] = (solver, np.concatenate(low), np.concatenate(high), bounds_low,
@@ -99,15 +106,18 @@ class NonlinearMpc(DsPredictiveController):
         x0 = np.concatenate([q, v])[TRACKED]
         parameters = np.concatenate([x0, self.previous_input, self.references(fraction).ravel(),
                                      weights, [self.rear_x]])
-        guess = self._warm.get(N)
-        if guess is None:
-            guess = np.concatenate([np.tile(x0, N + 1), np.tile(self.previous_input, N)])
-        solution = solver(x0=guess, p=parameters, lbg=g_low, ubg=g_high, lbx=x_low,
-                          ubx=x_high)
+        # Warm start from this horizon's last solution (the previous DS phase), multipliers
+        # included, so that IPOPT starts near the optimum with a small barrier parameter.
+        warm = self._warm.get(N)
+        if warm is None:
+            guess = {"x0": np.concatenate([np.tile(x0, N + 1), np.tile(self.previous_input, N)])}
+        else:
+            guess = {"x0": warm["x"], "lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
+        solution = solver(p=parameters, lbg=g_low, ubg=g_high, lbx=x_low, ubx=x_high, **guess)
         values = np.array(solution["x"]).ravel()
         if not solver.stats()["success"]:
             self.stats.fallbacks.append(f"ipopt: {solver.stats()['return_status']}")
-        self._warm[N] = values
+        self._warm[N] = {key: solution[key] for key in ("x", "lam_x", "lam_g")}
         eta = problem.command(values[6 * (N + 1):6 * (N + 1) + 5])
         self.previous_input = eta.copy()
         elapsed = (time.perf_counter() - started) * 1e6
