@@ -114,11 +114,7 @@ class Limits:
             _require_positive(self, "limits", name)
         for low, high in (("thrust_min", "thrust_max"), ("hip_min", "hip_max"),
                           ("knee_min", "knee_max")):
-            if not getattr(self, low) < getattr(self, high):
-                raise ParameterError(
-                    f"limits.{low} = {getattr(self, low)} is not below limits.{high} ="
-                    f" {getattr(self, high)}: give a lower bound smaller than the upper bound."
-                )
+            _require_ordered(self, "limits", low, high)
 
 
 @dataclass(frozen=True)
@@ -169,12 +165,8 @@ class ErgSettings:
         for name in ("vlip_force_min", "vlip_force_max", "length_min", "length_max", "kappa",
                      "eta"):
             _require_positive(self, "erg", name)
-        if not self.vlip_force_min < self.vlip_force_max:
-            raise ParameterError(f"erg.vlip_force_min = {self.vlip_force_min} N is not below"
-                                 f" erg.vlip_force_max = {self.vlip_force_max} N")
-        if not self.length_min < self.length_max:
-            raise ParameterError(f"erg.length_min = {self.length_min} m is not below"
-                                 f" erg.length_max = {self.length_max} m")
+        for low, high in (("vlip_force_min", "vlip_force_max"), ("length_min", "length_max")):
+            _require_ordered(self, "erg", low, high)
 
 
 @dataclass(frozen=True)
@@ -310,4 +302,14 @@ def _require_positive(section: Any, section_name: str, name: str) -> None:
         raise ParameterError(
             f"{section_name}.{name} = {value!r} {_unit(type(section), name)} is not a positive"
             " finite number: masses, lengths, limits and durations must be > 0."
+        )
+
+
+def _require_ordered(section: Any, section_name: str, low: str, high: str) -> None:
+    lower, upper = getattr(section, low), getattr(section, high)
+    if not lower < upper:
+        unit = _unit(type(section), low)
+        raise ParameterError(
+            f"{section_name}.{low} = {lower} {unit} is not below {section_name}.{high} ="
+            f" {upper} {unit}: give a lower bound smaller than the upper bound."
         )
