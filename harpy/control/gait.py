@@ -32,6 +32,31 @@ CANONICAL_SWING = "left"
 GAIT_SECTIONS = ("body", "limits", "double_support")
 
 
+def other_leg(leg: str) -> str:
+    return "left" if leg == "right" else "right"
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """The reset map at a canonical touchdown: the two-point impact (eq. 3), then R_s^d."""
+
+    q: np.ndarray            # relabelled, the new stance (arriving) foot at the origin
+    v: np.ndarray            # relabelled post-impact velocity
+    impact: Any              # ImpactResult, pre-impact labels
+    step_length: float       # m, swing-foot x at touchdown
+
+
+def touchdown_reset(robot, q_minus: np.ndarray, v_minus: np.ndarray) -> Touchdown:
+    """Impact at the canonical touchdown state (stance foot at the origin), then the legs
+    relabelled so that the arriving foot is the stance foot, moved to the origin."""
+    impact = robot.impact(q_minus, v_minus)
+    step_length = float(robot.foot_position(q_minus, CANONICAL_SWING)[0])
+    q_plus = robot.swap_legs(q_minus)
+    q_plus[0] -= step_length
+    return Touchdown(q=q_plus, v=robot.swap_legs(impact.v_plus), impact=impact,
+                     step_length=step_length)
+
+
 class GaitFileError(HarpyError):
     """A gait file is missing, not JSON, of another format, or of an unknown version."""
 

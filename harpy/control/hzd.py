@@ -106,7 +106,7 @@ class HzdController:
         gait = self.gait
         width = gait.theta_range
         theta, dtheta = ss.q_e[0], ss.v_e[0]
-        s = (theta - gait.theta_start) / width
+        s = gait.phase(theta)
         ds = dtheta / width
         h, dh, ddh = self.desired.at(s)
         y = q_s[1:] - h

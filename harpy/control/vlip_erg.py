@@ -149,8 +149,7 @@ class VlipErgController:
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
         terms = self.measure(q_s, v_s)
-        s = self.hzd.phase(q_s)
-        s = (s - self.gait.theta_start) / self.gait.theta_range
+        s = self.gait.phase(self.hzd.phase(q_s))
         r = float(self.reference.value(s)[0])
         m = self.mass
         gravity_term = m * (self.gravity * np.cos(terms.angle)

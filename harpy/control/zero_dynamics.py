@@ -16,7 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from harpy.control.gait import CANONICAL_SWING
+from harpy.control.gait import touchdown_reset
 from harpy.control.hzd import HzdController
 
 
@@ -49,12 +49,8 @@ class HybridZeroDynamics:
         """dtheta at the next SS start from the touchdown rate: impact, relabel, nominal DS."""
         robot, gait = self.robot, self.gait
         q_s, v_s = self.controller.lift(gait.theta_end, dtheta_minus)
-        q, v = self.controller.ss.embed(q_s, v_s)
-        impact = robot.impact(q, v)
-        step = robot.foot_position(q, CANONICAL_SWING)[0]
-        q = robot.swap_legs(q)
-        q[0] -= step
-        v = robot.swap_legs(impact.v_plus)
+        touchdown = touchdown_reset(robot, *self.controller.ss.embed(q_s, v_s))
+        q, v = touchdown.q, touchdown.v
         anchors = robot.double_support_contacts.positions(q)
         dt = gait.ds_times[1] - gait.ds_times[0] if len(gait.ds_times) > 1 else gait.ds_duration
         for t in gait.ds_times:

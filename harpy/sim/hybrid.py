@@ -21,7 +21,13 @@ import numpy as np
 from scipy.optimize import brentq
 
 from harpy.control.ds_mpc import state_distance
-from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait
+from harpy.control.gait import (
+    CANONICAL_STANCE,
+    CANONICAL_SWING,
+    Gait,
+    other_leg,
+    touchdown_reset,
+)
 from harpy.control.hzd import ControlOutput
 from harpy.errors import SolverError
 
@@ -211,9 +217,8 @@ class HybridSimulator:
         log.v.append(self._physical(v_e, stance))
         log.u.append(self._physical_u(u, stance))
         log.thrust.append(thrust)
-        other = "left" if stance == "right" else "right"
         physical = {stance: forces_canonical.get(CANONICAL_STANCE, np.zeros(2)),
-                    other: forces_canonical.get(CANONICAL_SWING, np.zeros(2))}
+                    other_leg(stance): forces_canonical.get(CANONICAL_SWING, np.zeros(2))}
         log.forces.append(np.concatenate([physical["left"], physical["right"]]))
         log.s.append(s)
 
@@ -320,8 +325,7 @@ class HybridSimulator:
             report.mpc_step_us_median = float(np.median(times)) if times else math.nan
             report.mpc_step_us_max = float(np.max(times)) if times else math.nan
             report.mpc_fallbacks = len(stats.fallbacks) - first[1]
-        other = "left" if stance == "right" else "right"
-        names = {CANONICAL_STANCE: stance, CANONICAL_SWING: other}
+        names = {CANONICAL_STANCE: stance, CANONICAL_SWING: other_leg(stance)}
         report.ds_min_normal_force = {names[f]: value for f, value in minimum.items()}
         report.ds_max_friction_ratio = {names[f]: value for f, value in ratio.items()}
         if min(minimum.values()) <= 0.0:
@@ -356,24 +360,20 @@ class HybridSimulator:
             try:
                 q_s, v_s, t = self._single_support(log, report, q_e[2:], v_e[2:], t, foot_x)
                 q_minus, v_minus = self.ss.embed(q_s, v_s)
-                step_length = float(self.robot.foot_position(q_minus, CANONICAL_SWING)[0])
-                impact = self.robot.impact(q_minus, v_minus)
-                report.step_length = step_length
+                touchdown = touchdown_reset(self.robot, q_minus, v_minus)
+                impact = touchdown.impact
+                report.step_length = touchdown.step_length
                 report.energy_lost = (self.robot.energy(q_minus, v_minus).kinetic
                                       - self.robot.energy(q_minus, impact.v_plus).kinetic)
-                other = "left" if stance == "right" else "right"
                 report.impulses = {stance: impact.impulses[CANONICAL_STANCE].tolist(),
-                                   other: impact.impulses[CANONICAL_SWING].tolist()}
-                # Relabel: the arriving foot becomes the stance foot, at the origin.
-                q_plus = self.robot.swap_legs(q_minus)
-                q_plus[0] -= step_length
-                v_plus = self.robot.swap_legs(impact.v_plus)
-                foot_x += step_length
-                stance = other
-                report.post_impact_error = state_distance(q_plus, v_plus, self.gait.q0,
-                                                          self.gait.v0, self.mpc_settings)
-                q_e, v_e, t = self._double_support(log, report, q_plus, v_plus, t, foot_x,
-                                                   stance)
+                                   other_leg(stance): impact.impulses[CANONICAL_SWING].tolist()}
+                foot_x += touchdown.step_length
+                stance = other_leg(stance)
+                report.post_impact_error = state_distance(touchdown.q, touchdown.v,
+                                                          self.gait.q0, self.gait.v0,
+                                                          self.mpc_settings)
+                q_e, v_e, t = self._double_support(log, report, touchdown.q, touchdown.v, t,
+                                                   foot_x, stance)
             except FallError as fall:
                 log.fell, log.fall_reason, log.fall_step = True, str(fall), index
                 break

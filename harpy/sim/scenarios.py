@@ -4,18 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from harpy.control.gait import CANONICAL_SWING, Gait
+from harpy.control.gait import Gait, touchdown_reset
 
 
 def nominal_post_impact(robot, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
     """The relabelled post-impact state of the gait's own touchdown (canonical, the new
     stance foot at the origin): where every DS phase of the orbit starts."""
-    q, v = gait.ss_q[-1], gait.ss_v[-1]
-    impact = robot.impact(q, v)
-    step = robot.foot_position(q, CANONICAL_SWING)[0]
-    q_plus = robot.swap_legs(q)
-    q_plus[0] -= step
-    return q_plus, robot.swap_legs(impact.v_plus)
+    touchdown = touchdown_reset(robot, gait.ss_q[-1], gait.ss_v[-1])
+    return touchdown.q, touchdown.v
 
 
 def perturbed_post_impact(robot, gait: Gait, hip_velocity=(0.0, 0.0), torso_rate=0.0
