@@ -1,9 +1,15 @@
 """Median microseconds per call of the dynamics API next to the raw Pinocchio calls under it.
 
-    python benchmarks/dynamics.py [--repeat 7] [--number 2000]
+    python benchmarks/dynamics.py [--rounds 31] [--number 2000]
+
+The speed of this machine drifts by up to 2x within a minute, so each row alternates rounds
+of the harpy call and of the raw call: the ratio is the median of the per-round ratios, and
+the times are the medians of the rounds.
 
 Targets (issue 2): within 1.5x of raw Pinocchio for mass_matrix, bias and foot_jacobian;
-double_support plus its derivatives under 50 us.
+double_support plus its derivatives under 50 us. The raw call of a planar quantity includes
+the same (x, z) row selection. The "assume_finite" rows use ``harpy.load(assume_finite=True)``,
+which checks type and size but does not scan the arrays for NaN and inf.
 """
 
 from __future__ import annotations
@@ -18,20 +24,28 @@ import pinocchio as pin
 import harpy
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+PLANE_ROWS = slice(0, 3, 2)  # the raw calls select the same (x, z) rows as the API
 
 
-def median_us(function, repeat: int, number: int) -> float:
-    times = timeit.repeat(function, repeat=repeat, number=number)
-    return statistics.median(times) / number * 1e6
+def paired_medians(ours, raw, rounds: int, number: int) -> tuple[float, float, float]:
+    """Median us per call of ``ours`` and of ``raw``, and the median of their round ratios."""
+    ours_s, raw_s = [], []
+    for _ in range(rounds):
+        ours_s.append(timeit.timeit(ours, number=number))
+        raw_s.append(timeit.timeit(raw, number=number))
+    ratio = statistics.median(a / b for a, b in zip(ours_s, raw_s, strict=True))
+    return (statistics.median(ours_s) / number * 1e6, statistics.median(raw_s) / number * 1e6,
+            ratio)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=31)
     parser.add_argument("--number", type=int, default=2000)
     args = parser.parse_args()
 
     robot = harpy.load()
+    trusting = harpy.load(assume_finite=True)  # checks type and size, not NaN and inf
     model = robot.model
     # The contact calls need a Data initialised for the contacts: use the one they own.
     data = robot.double_support_contacts.data
@@ -78,7 +92,13 @@ def main() -> None:
         ("mass_matrix", lambda: robot.mass_matrix(q), lambda: pin.crba(model, data, q), 1.5),
         ("bias", lambda: robot.bias(q, v), lambda: pin.nonLinearEffects(model, data, q, v), 1.5),
         ("foot_jacobian", lambda: robot.foot_jacobian(q, "left"),
-         lambda: pin.computeFrameJacobian(model, data, q, foot, LWA), 1.5),
+         lambda: pin.computeFrameJacobian(model, data, q, foot, LWA)[PLANE_ROWS], 1.5),
+        ("mass_matrix, assume_finite", lambda: trusting.mass_matrix(q),
+         lambda: pin.crba(model, data, q), 1.5),
+        ("bias, assume_finite", lambda: trusting.bias(q, v),
+         lambda: pin.nonLinearEffects(model, data, q, v), 1.5),
+        ("foot_jacobian, assume_finite", lambda: trusting.foot_jacobian(q, "left"),
+         lambda: pin.computeFrameJacobian(model, data, q, foot, LWA)[PLANE_ROWS], 1.5),
         ("foot_position", lambda: robot.foot_position(q, "left"), raw_foot_position, None),
         ("foot_drift", lambda: robot.foot_drift(q, v, "left"), raw_drift, None),
         ("thrust_map", lambda: robot.thrust_map(q),
@@ -91,15 +111,14 @@ def main() -> None:
     ]
     print(f"{'call':<30}{'harpy us':>10}{'raw pin us':>12}{'ratio':>8}  target")
     for name, ours, raw, target in rows:
-        ours_us = median_us(ours, args.repeat, args.number)
-        raw_us = median_us(raw, args.repeat, args.number)
+        ours_us, raw_us, ratio = paired_medians(ours, raw, args.rounds, args.number)
         if target is not None:
-            verdict = f"<= {target}x: {'met' if ours_us / raw_us <= target else 'MISSED'}"
+            verdict = f"<= {target}x: {'met' if ratio <= target else 'MISSED'}"
         elif name == "double_support + derivatives":
             verdict = f"< 50 us: {'met' if ours_us < 50 else 'MISSED'}"
         else:
             verdict = ""
-        print(f"{name:<30}{ours_us:>10.2f}{raw_us:>12.2f}{ours_us / raw_us:>8.2f}  {verdict}")
+        print(f"{name:<30}{ours_us:>10.2f}{raw_us:>12.2f}{ratio:>8.2f}  {verdict}")
 
 
 if __name__ == "__main__":

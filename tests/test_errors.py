@@ -40,10 +40,17 @@ def test_unknown_names_list_the_valid_ones(robot):
     assert isinstance(UnknownNameError("x"), KeyError)
 
 
-@pytest.mark.parametrize("bad", [np.zeros(6), np.zeros(8), np.zeros((7, 2)), "abc"])
-def test_wrong_sizes(robot, bad):
-    with pytest.raises(InputError, match="q"):
-        robot.mass_matrix(bad)
+@pytest.fixture(scope="module")
+def trusting_robot():
+    return harpy.load(assume_finite=True)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(6), np.zeros(8), np.zeros((7, 2)), np.zeros((7, 7)),
+                                 np.zeros((1, 7)), "abc", 3.0])
+def test_wrong_sizes(robot, trusting_robot, bad):
+    for checked in (robot, trusting_robot):
+        with pytest.raises(InputError, match="q"):
+            checked.mass_matrix(bad)
 
 
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
@@ -55,6 +62,18 @@ def test_non_finite_inputs(robot, value):
         robot.bias(q, v)
     with pytest.raises(InputError, match="thrust"):
         robot.double_support(q, np.zeros(7), np.zeros(4), value)
+
+
+def test_assume_finite_skips_only_the_nan_scan(robot, trusting_robot):
+    q = robot.neutral()
+    np.testing.assert_array_equal(trusting_robot.mass_matrix(q), robot.mass_matrix(q))
+    q[2] = np.nan
+    assert np.isnan(trusting_robot.mass_matrix(q)).any()
+    with pytest.raises(InputError, match="NaN or inf"):
+        robot.mass_matrix(q)
+    # Lists and integer arrays are still converted (and then checked).
+    with pytest.raises(InputError, match="NaN or inf"):
+        trusting_robot.mass_matrix(list(q))
 
 
 def test_lists_are_accepted(robot):

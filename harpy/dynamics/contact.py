@@ -45,17 +45,36 @@ class ConstrainedDynamics:
 
 @dataclass(frozen=True)
 class ConstrainedDynamicsDerivatives:
-    """Partial derivatives of eq. (6); q-derivatives are in the tangent space (nv columns).
+    """Partial derivatives of eq. (6), stacked: ``jacobian`` is d(a, forces)/d(q, v, tau),
+    rows a (nv) then the forces (frame after frame, each with the contact's axes in order),
+    columns q (nv, in the tangent space), v (nv), tau (nv). The named blocks are views."""
 
-    Force rows are stacked frame after frame, each with the contact's axes in order.
-    """
+    jacobian: np.ndarray
+    nv: int
 
-    da_dq: np.ndarray
-    da_dv: np.ndarray
-    da_dtau: np.ndarray
-    dforces_dq: np.ndarray
-    dforces_dv: np.ndarray
-    dforces_dtau: np.ndarray
+    @property
+    def da_dq(self) -> np.ndarray:
+        return self.jacobian[:self.nv, :self.nv]
+
+    @property
+    def da_dv(self) -> np.ndarray:
+        return self.jacobian[:self.nv, self.nv:2 * self.nv]
+
+    @property
+    def da_dtau(self) -> np.ndarray:
+        return self.jacobian[:self.nv, 2 * self.nv:]
+
+    @property
+    def dforces_dq(self) -> np.ndarray:
+        return self.jacobian[self.nv:, :self.nv]
+
+    @property
+    def dforces_dv(self) -> np.ndarray:
+        return self.jacobian[self.nv:, self.nv:2 * self.nv]
+
+    @property
+    def dforces_dtau(self) -> np.ndarray:
+        return self.jacobian[self.nv:, 2 * self.nv:]
 
 
 class PointContacts:
@@ -111,9 +130,10 @@ class PointContacts:
         self.settings = pin.ProximalSettings(1e-12, 1e-12, 1e-10, 50)
 
     def _split(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
-        """Per-contact arrays (copies) from a vector stacked contact after contact."""
+        """Per-contact views of ``stacked``, a vector stacked contact after contact (pass a
+        fresh array: the views share its memory)."""
         per_frame = len(self.axes)
-        return {label: stacked[per_frame * k:per_frame * (k + 1)].copy()
+        return {label: stacked[per_frame * k:per_frame * (k + 1)]
                 for k, label in enumerate(self.labels)}
 
     def _kept_rows(self, stacked: np.ndarray) -> np.ndarray:
@@ -149,7 +169,7 @@ class PointContacts:
         jacobian = self.jacobian(q)
         v = vector(v, self.model.nv, "v")
         v_plus = pin.impulseDynamics(self.model, self.data, q, v, jacobian, 0.0, 0.0).copy()
-        return ImpactResult(v_plus=v_plus, impulses=self._split(self.data.impulse_c))
+        return ImpactResult(v_plus=v_plus, impulses=self._split(self.data.impulse_c.copy()))
 
     def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> ConstrainedDynamics:
         """Constrained forward dynamics, eq. (6), with the damping of eq. (5)."""
@@ -167,9 +187,10 @@ class PointContacts:
         result = self.dynamics(q, v, tau)
         da_dq, da_dv, da_dtau, dl_dq, dl_dv, dl_dtau = pin.computeConstraintDynamicsDerivatives(
             self.model, self.data, self.constraint_models, self.constraint_datas, self.settings)
-        # The outputs alias Data's memory: copy before the next call overwrites them (the
-        # row selection of the force derivatives copies).
-        return result, ConstrainedDynamicsDerivatives(
-            da_dq=da_dq.copy(), da_dv=da_dv.copy(), da_dtau=da_dtau.copy(),
-            dforces_dq=self._kept_rows(dl_dq), dforces_dv=self._kept_rows(dl_dv),
-            dforces_dtau=self._kept_rows(dl_dtau))
+        # The outputs alias Data's memory, which the next call overwrites: stack them into a
+        # fresh array (the force rows keep the contact axes only).
+        nv = self.model.nv
+        jacobian = np.empty((nv + self.size, 3 * nv))
+        np.concatenate((da_dq, da_dv, da_dtau), axis=1, out=jacobian[:nv])
+        jacobian[nv:] = np.concatenate((dl_dq, dl_dv, dl_dtau), axis=1)[self._stacked_rows]
+        return result, ConstrainedDynamicsDerivatives(jacobian=jacobian, nv=nv)

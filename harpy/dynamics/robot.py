@@ -28,7 +28,7 @@ from harpy.dynamics.contact import (
     PointContacts,
 )
 from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
-from harpy.dynamics.validation import scalar, vector
+from harpy.dynamics.validation import scalar, sized_vector, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
 
@@ -61,23 +61,51 @@ class Energy:
 
 @dataclass(frozen=True)
 class DoubleSupportDerivatives:
-    """Derivatives of the DS accelerations and forces; force rows are
-    ``[left tangential, left normal, right tangential, right normal]``."""
+    """Derivatives of the DS accelerations and forces, stacked: ``jacobian`` is
+    d(a, forces)/d(q, v, u, thrust), (11, 19), rows a (7) then the forces
+    ``[left tangential, left normal, right tangential, right normal]``, columns q (7, tangent
+    space), v (7), u (4), thrust (1). The named blocks are views."""
 
-    da_dq: np.ndarray       # (7, 7)
-    da_dv: np.ndarray       # (7, 7)
-    da_du: np.ndarray       # (7, 4)
-    da_dthrust: np.ndarray  # (7,)
-    dforces_dq: np.ndarray  # (4, 7)
-    dforces_dv: np.ndarray  # (4, 7)
-    dforces_du: np.ndarray  # (4, 4)
-    dforces_dthrust: np.ndarray  # (4,)
+    jacobian: np.ndarray
+
+    @property
+    def da_dq(self) -> np.ndarray:
+        return self.jacobian[:7, :7]
+
+    @property
+    def da_dv(self) -> np.ndarray:
+        return self.jacobian[:7, 7:14]
+
+    @property
+    def da_du(self) -> np.ndarray:
+        return self.jacobian[:7, 14:18]
+
+    @property
+    def da_dthrust(self) -> np.ndarray:
+        return self.jacobian[:7, 18]
+
+    @property
+    def dforces_dq(self) -> np.ndarray:
+        return self.jacobian[7:, :7]
+
+    @property
+    def dforces_dv(self) -> np.ndarray:
+        return self.jacobian[7:, 7:14]
+
+    @property
+    def dforces_du(self) -> np.ndarray:
+        return self.jacobian[7:, 14:18]
+
+    @property
+    def dforces_dthrust(self) -> np.ndarray:
+        return self.jacobian[7:, 18]
 
 
 class Robot:
     """Harpy's dynamics: mass matrix, bias, feet, COM, energy, impact and double support."""
 
-    def __init__(self, model: pin.Model, params: Parameters, source: str):
+    def __init__(self, model: pin.Model, params: Parameters, source: str,
+                 assume_finite: bool = False):
         self.model = model
         self.data = model.createData()
         self.params = params
@@ -88,6 +116,8 @@ class Robot:
         self.foot_frames = {foot: f"{foot}_foot" for foot in FEET}
         self._check_structure()
         self.nq = model.nq
+        self.assume_finite = assume_finite
+        self._vector = sized_vector if assume_finite else vector
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
         self._torso_com_id = model.getFrameId(TORSO_COM_FRAME)
@@ -107,6 +137,9 @@ class Robot:
             self._unit_thrust_forces.append(pin.Force.Zero())
         self._unit_thrust_forces[thruster.parentJoint] = thruster.placement.act(
             pin.Force(np.array([0.0, 0.0, 1.0]), np.zeros(3)))
+        self._weightless_model = pin.Model(model)
+        self._weightless_model.gravity.linear = np.zeros(3)
+        self._weightless_data = self._weightless_model.createData()
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
@@ -133,7 +166,7 @@ class Robot:
 
     def named(self, q: np.ndarray) -> dict[str, float]:
         """``{coordinate name: value}`` for a configuration or velocity."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return dict(zip(COORDINATE_NAMES, q.tolist(), strict=True))
 
     def _foot_id(self, foot: str) -> int:
@@ -153,11 +186,8 @@ class Robot:
                 labels=feet)
         return self._contacts[key]
 
-    def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
-        return vector(q, self.nq, "q"), vector(v, self.nq, "v")
-
     def _inputs(self, u: object, thrust: object) -> tuple[np.ndarray, float]:
-        return vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
+        return self._vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
 
     # ----------------------------------------------------------------- configurations
     def neutral(self, stance_width: float = 0.16, hip_height: float = 0.44) -> np.ndarray:
@@ -187,12 +217,12 @@ class Robot:
     # ----------------------------------------------------------------- dynamics terms
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:
@@ -201,13 +231,13 @@ class Robot:
 
     def thrust_map(self, q: np.ndarray) -> np.ndarray:
         """Generalized force (7,) of a unit thrust (1 N) along the torso axis, hip to head."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         # The thrust is fixed in the torso frame: its LOCAL z row is the force direction.
         return pin.computeFrameJacobian(self.model, self.data, q, self._thruster_id, LOCAL)[2]
 
     def torso_force_map(self, q: np.ndarray) -> np.ndarray:
         """(7, 2): generalized force of a world force (x, z) in N applied at the torso COM."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return pin.computeFrameJacobian(self.model, self.data, q, self._torso_com_id,
                                         LWA)[PLANE_ROWS].T
 
@@ -221,7 +251,7 @@ class Robot:
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                          thrust: float = 0.0) -> np.ndarray:
         """Accelerations of the free (flight) 7-DOF model, no contact."""
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         tau = self.generalized_force(q, u, thrust)
         return pin.aba(self.model, self.data, q, v, tau)
 
@@ -229,42 +259,48 @@ class Robot:
     def foot_position(self, q: np.ndarray, foot: str) -> np.ndarray:
         """World (x, z) of a foot (m)."""
         frame_id = self._foot_id(foot)
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, frame_id).translation[PLANE_ROWS]
 
     def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
         frame_id = self._foot_id(foot)
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return pin.computeFrameJacobian(self.model, self.data, q, frame_id, LWA)[PLANE_ROWS]
 
     def foot_drift(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
         """dJ/dt v of a foot (m/s^2): its classical acceleration when the joints do not
         accelerate. (The spatial acceleration is a different quantity.)"""
         frame_id = self._foot_id(foot)
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         pin.forwardKinematics(self.model, self.data, q, v, self._zero_v)
         return pin.getFrameClassicalAcceleration(self.model, self.data, frame_id,
                                                  LWA).linear[PLANE_ROWS]
 
     def foot_velocity(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
         """World (dx, dz) of a foot (m/s)."""
-        return self.foot_jacobian(q, foot) @ vector(v, self.nq, "v")
+        return self.foot_jacobian(q, foot) @ self._vector(v, self.nq, "v")
 
     def com(self, q: np.ndarray) -> np.ndarray:
         """Centre of mass (x, z), m."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return pin.centerOfMass(self.model, self.data, q, False)[PLANE_ROWS]
 
     def com_jacobian(self, q: np.ndarray) -> np.ndarray:
         """d(COM x, z)/dq, (2, 7)."""
-        q = vector(q, self.nq, "q")
+        q = self._vector(q, self.nq, "q")
         return pin.jacobianCenterOfMass(self.model, self.data, q, False)[PLANE_ROWS]
+
+    def com_drift(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """d(J_com)/dt v (m/s^2): the COM acceleration when the joints do not accelerate."""
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        pin.centerOfMass(self.model, self.data, q, v, self._zero_v, False)
+        return self.data.acom[0][PLANE_ROWS].copy()
 
     def energy(self, q: np.ndarray, v: np.ndarray) -> Energy:
         """Kinetic and potential energy (J)."""
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         kinetic = pin.computeKineticEnergy(self.model, self.data, q, v)
         potential = pin.computePotentialEnergy(self.model, self.data, q)
         return Energy(kinetic=float(kinetic), potential=float(potential))
@@ -284,42 +320,37 @@ class Robot:
                        thrust: float) -> ConstrainedDynamics:
         """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
         ``forces[foot]`` = (tangential, normal) in N."""
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         return self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
 
     def double_support_derivatives(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
     ) -> tuple[ConstrainedDynamics, DoubleSupportDerivatives]:
         """Eq. (6) and its analytical derivatives with respect to q, v, u and thrust."""
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         u, thrust = self._inputs(u, thrust)
         unit_thrust = self.thrust_map(q)
         tau = unit_thrust * thrust
         tau[self.actuated_indices] += u
         result, raw = self.double_support_contacts.dynamics_derivatives(q, v, tau)
-        # Chain rule through tau = B u + thrust_map(q) F_th.
-        dtau_dq = self._thrust_map_derivative(q) * thrust
-        return result, DoubleSupportDerivatives(
-            da_dq=raw.da_dq + raw.da_dtau @ dtau_dq,
-            da_dv=raw.da_dv,
-            da_du=raw.da_dtau[:, self.actuated_indices],
-            da_dthrust=raw.da_dtau @ unit_thrust,
-            dforces_dq=raw.dforces_dq + raw.dforces_dtau @ dtau_dq,
-            dforces_dv=raw.dforces_dv,
-            dforces_du=raw.dforces_dtau[:, self.actuated_indices],
-            dforces_dthrust=raw.dforces_dtau @ unit_thrust,
-        )
+        # Chain rule through tau = B u + thrust_map(q) F_th: d tau/d(u, thrust) = [B, thrust
+        # map], and d tau/dq = F_th d(thrust map)/dq.
+        by_tau = raw.jacobian[:, 14:]
+        jacobian = np.empty((11, 19))
+        jacobian[:, :14] = raw.jacobian[:, :14]
+        jacobian[:, :7] += by_tau @ (self._thrust_map_derivative(q) * thrust)
+        jacobian[:, 14:18] = by_tau[:, self.actuated_indices]
+        jacobian[:, 18] = by_tau @ unit_thrust
+        return result, DoubleSupportDerivatives(jacobian=jacobian)
 
     def _thrust_map_derivative(self, q: np.ndarray) -> np.ndarray:
         """d(thrust_map(q))/dq, (7, 7), from Pinocchio's static-torque derivatives.
 
-        The static torque is g(q) - sum J^T f_ext, so the derivative of the thrust's
-        generalized force is the gravity derivative minus the static-torque derivative.
+        The static torque is g(q) - sum J^T f_ext; on a copy of the model without gravity it
+        is minus the thrust's generalized force, so one call gives the derivative.
         """
-        gravity = pin.computeGeneralizedGravityDerivatives(self.model, self.data, q).copy()
-        static = pin.computeStaticTorqueDerivatives(self.model, self.data, q,
-                                                    self._unit_thrust_forces)
-        return gravity - static
+        return -pin.computeStaticTorqueDerivatives(self._weightless_model, self._weightless_data,
+                                                   q, self._unit_thrust_forces)
 
     def double_support_step(self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float,
                             dt: float, anchors: dict[str, np.ndarray] | None = None
@@ -329,7 +360,7 @@ class Robot:
         at the start; feet at rest) so that the feet stay on the ground to round-off."""
         from harpy.dynamics.kinematics import project_on_contacts
 
-        q, v = self._state(q, v)
+        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
         dt = scalar(dt, "dt")
         if dt <= 0.0:
             raise InputError(f"dt = {dt} s must be positive")
@@ -347,12 +378,12 @@ class Robot:
     # ----------------------------------------------------------------- legs
     def swap_legs(self, x: np.ndarray) -> np.ndarray:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
-        x = vector(x, self.nq, "q or v")
+        x = self._vector(x, self.nq, "q or v")
         return x[self._swap_permutation]
 
     def swap_inputs(self, u: np.ndarray) -> np.ndarray:
         """R_s^d on the joint torques u (B_e column order): left and right exchanged."""
-        u = vector(u, len(ACTUATED_JOINT_NAMES), "u")
+        u = self._vector(u, len(ACTUATED_JOINT_NAMES), "u")
         return u[self._swap_inputs]
 
     def relabeling_matrix(self) -> np.ndarray:
@@ -386,6 +417,7 @@ class Robot:
             f" {limits.thrust_max}] N, mu_s = {limits.mu_s}, hip in [{limits.hip_min},"
             f" {limits.hip_max}] rad, knee in [{limits.knee_min}, {limits.knee_max}] rad",
             f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
+            "  input checks: type and size" + ("" if self.assume_finite else ", NaN and inf"),
         ]
         return "\n".join(lines)
 
@@ -408,13 +440,18 @@ def _rk4(model: pin.Model, q: np.ndarray, v: np.ndarray, dt: float, acceleration
     return q_next, v_next
 
 
-def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:
+def load(urdf: str | Path | None = None, params: Parameters | None = None,
+         assume_finite: bool = False) -> Robot:
     """Load Harpy.
 
     With no arguments: the packaged URDF (made from the default parameters). With
     ``params`` only: a URDF generated in memory from them. With ``urdf``: that file, whose
     joints and frames must be those of ``urdf/harpy.urdf``; ``params`` then supplies the
     limits and DS settings (the masses and lengths come from the file).
+
+    Every call checks the type and size of its arrays. By default it also scans them for
+    NaN and inf (about 0.2 us per array); ``assume_finite=True`` skips that scan, for loops
+    whose inputs are known to be finite.
     """
     params = params or Parameters()
     if urdf is None and params == Parameters():
@@ -436,4 +473,4 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
         except (RuntimeError, ValueError) as error:
             raise ModelError(f"URDF file {path} is malformed: {error}") from None
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
-    return Robot(model, params, source)
+    return Robot(model, params, source, assume_finite)

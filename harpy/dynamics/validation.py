@@ -17,12 +17,34 @@ _FLOAT64 = np.dtype(np.float64)
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of length ``size``, or an InputError naming ``name``."""
-    # Fast path: a float64 vector of the right size whose sum is finite (a NaN or an inf
-    # anywhere makes the sum non-finite); summing a list beats any numpy reduction here.
-    if (value.__class__ is np.ndarray and value.shape == (size,)  # type: ignore[attr-defined]
-            and value.dtype is _FLOAT64
-            and math.isfinite(sum(value.tolist()))):  # type: ignore[attr-defined]
-        return value  # type: ignore[return-value]
+    # Fast path for a float64 array of the right length whose elements sum to a finite
+    # number (a NaN or an inf anywhere makes the sum non-finite). ``tolist`` of a 2-D array
+    # gives lists, which ``sum`` rejects, so the length test is enough for the shape; a
+    # list or a scalar has no ``dtype``. Summing the list beats every numpy reduction here.
+    try:
+        if (value.dtype is _FLOAT64 and len(value) == size  # type: ignore[attr-defined]
+                and math.isfinite(sum(value.tolist()))):  # type: ignore[attr-defined]
+            return value  # type: ignore[return-value]
+    except (AttributeError, TypeError):
+        pass
+    return _converted(value, size, name)
+
+
+def sized_vector(value: object, size: int, name: str) -> np.ndarray:
+    """As `vector`, but a float64 array of the right shape is trusted to be finite.
+
+    The check of ``harpy.load(assume_finite=True)``, for tight loops whose inputs come from
+    code that is known to be finite (scikit-learn's ``assume_finite`` is the same trade).
+    """
+    try:
+        if value.dtype is _FLOAT64 and value.shape == (size,):  # type: ignore[attr-defined]
+            return value  # type: ignore[return-value]
+    except AttributeError:
+        pass
+    return _converted(value, size, name)
+
+
+def _converted(value: object, size: int, name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
