@@ -1,11 +1,13 @@
 """The DS predictive controllers: feasibility on the true dynamics, the QP against the
 NMPC, the fallback path, and the reduction of a post-impact deviation."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import harpy
-from harpy.control.ds_mpc import LinearizedMpc, state_distance
+from harpy.control.ds_mpc import JOINTS, TRACKED, LinearizedMpc, state_distance
 from harpy.control.ds_nmpc import NonlinearMpc
 from harpy.control.gait import load_gait
 from harpy.control.hzd import HzdController
@@ -59,16 +61,23 @@ def test_ds_reduces_a_perturbed_post_impact_deviation(robot, gait, perturbation)
                                    robot.foot_position(q, foot), atol=1e-10)
 
 
-def test_linearised_mpc_agrees_with_the_nmpc(robot, gait):
-    """Same problem, two solvers: on a perturbed post-impact state the first inputs agree
-    to 0.01 N m and 0.05 N, and the DS end states to 0.05 of a tracking scale."""
+@pytest.mark.parametrize(("input_block", "input_tolerance"), [(1, (0.01, 0.05)),
+                                                            (5, (0.05, 0.1))])
+def test_linearised_mpc_agrees_with_the_nmpc(robot, gait, input_block, input_tolerance):
+    """Same problem, two solvers: on a perturbed post-impact state the DS end states agree
+    to 0.05 of a tracking scale. The first inputs agree to
+    0.01 N m and 0.05 N with one input per sample; a 5-sample block holds the linearisation
+    made at its first sample for 5 ms, so its inputs agree to 0.05 N m and 0.1 N."""
+    settings = dataclasses.replace(robot.params.mpc, input_block=input_block)
     q, v = perturbed_post_impact(robot, gait, hip_velocity=(0.05, 0.0))
-    qp, nmpc = LinearizedMpc(robot, gait), NonlinearMpc(robot, gait)
+    qp, nmpc = LinearizedMpc(robot, gait, settings), NonlinearMpc(robot, gait, settings)
     end_qp = ds_phase(robot, gait, qp, q, v)
     end_nmpc = ds_phase(robot, gait, nmpc, q, v)
     inputs_qp, inputs_nmpc = end_qp[3].arrays(), end_nmpc[3].arrays()
-    np.testing.assert_allclose(inputs_qp["u"][0], inputs_nmpc["u"][0], atol=0.01)
-    assert inputs_qp["thrust"][0] == pytest.approx(inputs_nmpc["thrust"][0], abs=0.05)
+    torque_tolerance, thrust_tolerance = input_tolerance
+    np.testing.assert_allclose(inputs_qp["u"][0], inputs_nmpc["u"][0], atol=torque_tolerance)
+    assert inputs_qp["thrust"][0] == pytest.approx(inputs_nmpc["thrust"][0],
+                                                   abs=thrust_tolerance)
     assert state_distance(end_qp[0], end_qp[1], end_nmpc[0], end_nmpc[1],
                           robot.params.mpc) < 0.05
     assert nmpc.stats.summary()["mpc_fallbacks"] == 0
@@ -99,3 +108,64 @@ def test_no_thrust_means_zero_thrust(robot, gait):
     # The thruster is used when the state is far off, and it helps there.
     assert with_thrust.peak_thrust > 1.0
     assert with_thrust.invariance_error < report.invariance_error
+
+
+@pytest.mark.parametrize("k", [0, 3, 9])
+def test_condensed_qp_matches_a_stage_by_stage_rollout(robot, gait, rng, k):
+    """The dense QP (states eliminated, inputs blocked) against the obvious reference: the
+    one-sample linear model rolled forward stage by stage, for random input blocks."""
+    controller = LinearizedMpc(robot, gait)
+    q, v = perturbed_post_impact(robot, gait, hip_velocity=(0.05, -0.02), torso_rate=0.5)
+    controller.start(q, v)
+    problem = controller.problem
+    H, g, C, lower, upper = controller.build(k, q, v)
+
+    # The linearisation, written out: x+ = x + dt [v; 0] + [dt^2/2; dt] a(x, eta).
+    dt, eta_bar = problem.dt, controller.previous_input
+    result, derivatives = robot.double_support_derivatives(q, v, eta_bar[:4], eta_bar[4])
+    z_bar = np.concatenate([q, v, eta_bar])
+    outputs_bar = np.concatenate([result.a, result.forces["left"], result.forces["right"]])
+
+    def linear_outputs(x, eta):  # a (7) and lambda (4), linearised
+        return outputs_bar + derivatives.jacobian @ (np.concatenate([x, eta]) - z_bar)
+
+    def rollout(blocks):
+        N = problem.stage_count(k)
+        etas = blocks.reshape(-1, 5)[problem.stage_blocks(N)]
+        x, states, forces = np.concatenate([q, v]), [], []
+        for eta in etas:
+            out = linear_outputs(x, eta)
+            forces.append(out[7:])
+            x = x + np.concatenate([dt * x[7:] + 0.5 * dt**2 * out[:7], dt * out[:7]])
+            states.append(x)
+        return np.array(states), np.array(forces), etas
+
+    def rollout_cost(blocks):
+        states, _, etas = rollout(blocks)
+        weights, fraction = problem.stage_weights(k)
+        residual = (states[:, TRACKED] - controller.references(fraction)).ravel()
+        increments = np.diff(np.vstack([eta_bar, etas]), axis=0)
+        return (weights @ residual**2 + (problem.increment_weights * increments**2).sum()
+                + 1e-8 * (etas**2).sum())
+
+    def qp_objective(blocks):
+        return 0.5 * blocks @ H @ blocks + g @ blocks
+
+    first, second = rng.normal(0, 0.5, (2, len(g)))
+    assert qp_objective(first) - qp_objective(second) == pytest.approx(
+        0.5 * (rollout_cost(first) - rollout_cost(second)), rel=1e-9)
+
+    # Constraint rows: C eta minus the bounds' offsets are the rolled-out force rows and
+    # last-stage joints.
+    states, forces, _ = rollout(first)
+    N = len(forces)
+    force_values = (forces @ controller.force_rows.T).ravel()
+    normal_rows = np.tile([True, False, False], 2 * N)
+    low, high = np.tile([problem.min_force, 0, 0] * 2, N), np.tile([0, 0.0, 0.0] * 2, N)
+    predicted = C[:6 * N] @ first
+    np.testing.assert_allclose(predicted[normal_rows] + (low - lower[:6 * N])[normal_rows],
+                               force_values[normal_rows], atol=1e-9)
+    np.testing.assert_allclose(predicted[~normal_rows] + (high - upper[:6 * N])[~normal_rows],
+                               force_values[~normal_rows], atol=1e-9)
+    np.testing.assert_allclose(C[6 * N:] @ first + problem.joint_low - lower[6 * N:],
+                               states[-1, JOINTS], atol=1e-9)

@@ -2,8 +2,10 @@
 
 At every sample (1 kHz) the DS dynamics (eq. 6 with the damping of eq. 5) are linearised
 at the current state and the last input with Pinocchio's analytical derivatives, and
-discretised by semi-implicit Euler over the horizon. The inputs eta = [u (4), F_th] of the
-horizon are the decision variables of a dense QP (states eliminated by prediction):
+discretised over the horizon with the acceleration held over each sample (the inputs are
+held: q+ = q + dt v + dt^2 / 2 a, v+ = v + dt a). The inputs eta = [u (4), F_th] of the
+horizon are the decision variables of a dense QP (states eliminated by prediction), held
+over ``input_block`` samples each (move blocking: eta_j = eta_{floor(j / block)}):
 
     min  sum_j |S x_j - r_j|^2_Q(j) + sum_j |eta_j - eta_{j-1}|^2_R + eps |eta|^2
     s.t. |u| <= torque limit, thrust_min <= F_th <= thrust_max,
@@ -84,7 +86,14 @@ class _ProxQp:
         # PrimalDualLDLT: measured twice as fast here as the automatic choice.
         self.qp = proxsuite.proxqp.dense.QP(
             n, 0, n_in, True, dense_backend=proxsuite.proxqp.dense.DenseBackend.PrimalDualLDLT)
-        self.qp.settings.eps_abs = 1e-6
+        self.qp.settings.eps_abs = 1e-5
+        self.qp.settings.eps_rel = 0.0
+        # Primal and dual residuals alone pass warm-started multipliers of the wrong active
+        # set: plans 0.1 N m away from the optimum were returned as solved. The duality gap
+        # test rejects them (measured: inputs within 4e-6 of a 1e-12 solve).
+        self.qp.settings.check_duality_gap = True
+        self.qp.settings.eps_duality_gap_abs = 1e-8
+        self.qp.settings.eps_duality_gap_rel = 0.0
         self.qp.settings.initial_guess = (
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
         self.qp.settings.max_iter = 200
@@ -95,15 +104,13 @@ class _ProxQp:
         self.initialised = False
 
     def solve(self, H, g, C, lower, upper, box_lower, box_upper) -> np.ndarray | None:
-        # The cost is normalised instead of equilibrated: the Ruiz preconditioner would
-        # have to be recomputed at every sample (it doubles the solve time) as H changes.
-        scale = 1.0 / np.abs(H.diagonal()).max()
+        # No Ruiz preconditioner: it would have to be recomputed at every sample as H
+        # changes, which doubles the solve time; the cost is in its own units (scales).
         if self.initialised:
-            self.qp.update(H * scale, g * scale, None, None, C, lower, upper, box_lower,
-                           box_upper)
+            self.qp.update(H, g, None, None, C, lower, upper, box_lower, box_upper)
         else:
-            self.qp.init(H * scale, g * scale, None, None, C, lower, upper, box_lower,
-                         box_upper, compute_preconditioner=False)
+            self.qp.init(H, g, None, None, C, lower, upper, box_lower, box_upper,
+                         compute_preconditioner=False)
             self.initialised = True
         self.qp.solve()
         if self.qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
@@ -149,6 +156,7 @@ class DsProblem:
         self.settings = settings
         self.dt = 1.0 / settings.rate
         self.horizon = int(settings.horizon)
+        self.input_block = int(settings.input_block)
         self.ds_samples = round(gait.ds_duration * settings.rate)
         self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
         self.weights = 1.0 / state_scales(settings) ** 2
@@ -169,6 +177,14 @@ class DsProblem:
     def stage_count(self, k: int) -> int:
         """The horizon from DS sample k: shrinking to the end of DS."""
         return max(1, min(self.horizon, self.ds_samples - k))
+
+    def stage_blocks(self, N: int) -> np.ndarray:
+        """The input block that each of the N stages applies (move blocking)."""
+        return np.arange(N) // self.input_block
+
+    def block_count(self, N: int) -> int:
+        """The number of input blocks over N stages: the plan's free inputs."""
+        return -(-N // self.input_block)
 
     def stage_weights(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Tracking weights of stages 1..N from sample k, flattened (the terminal weight on
@@ -216,23 +232,31 @@ class _Horizon:
     def __init__(self, problem: DsProblem, force_rows: np.ndarray, N: int, solver: type):
         n = N_INPUTS
         self.N = N
-        self.n_variables, self.n_constraints = n * N, 6 * N + 4
-        self.box_lower = np.tile(problem.input_low, N)
-        self.box_upper = np.tile(problem.input_high, N)
+        n_blocks = problem.block_count(N)
+        # The stages' inputs from the blocks' (n N x n n_blocks, ones and zeros).
+        self.stage_block = np.eye(n_blocks)[problem.stage_blocks(N)]  # (N, n_blocks), one-hot
+        self.expand = np.kron(self.stage_block, np.eye(n))
+        self.n_variables, self.n_constraints = n * n_blocks, 6 * N + 4
+        self.box_lower = np.tile(problem.input_low, n_blocks)
+        self.box_upper = np.tile(problem.input_high, n_blocks)
         r_weights = np.tile(problem.increment_weights, N)
-        difference = np.eye(n * N) - np.eye(n * N, k=-n)
+        difference = (np.eye(n * N) - np.eye(n * N, k=-n)) @ self.expand
         self.increment_hessian = difference.T @ (r_weights[:, None] * difference) \
-            + 1e-8 * np.eye(n * N)
+            + 1e-8 * self.expand.T @ self.expand
         self.increment_gradient = -(difference.T * r_weights)[:, :n]  # times eta_{-1}
         self.force_low = np.tile([problem.min_force, -np.inf, -np.inf] * 2, N)
         self.force_high = np.tile([np.inf, 0.0, 0.0] * 2, N)
-        self.C = np.empty((self.n_constraints, n * N))
+        self.C = np.empty((self.n_constraints, self.n_variables))
         self.lower, self.upper = np.empty(self.n_constraints), np.empty(self.n_constraints)
-        # block_power[j, i] = j - 1 - i for i < j, else N (the zero padding block).
-        j, i = np.meshgrid(np.arange(N + 1), np.arange(N), indexing="ij")
-        self.block_power = np.where(i < j, j - 1 - i, N)
-        self.qp = solver(n * N, self.n_constraints)
-        self.soft_qp = _ProxQp(n * N + self.n_constraints, 2 * self.n_constraints)
+        # Per stage j (rows) and input block (columns): j minus the block's first stage and
+        # j minus its end, floored at 0 (indices into the cumulative powers S of ``build``).
+        first = np.arange(n_blocks) * problem.input_block
+        end = np.minimum(first + problem.input_block, N)
+        stage = np.arange(N + 1)[:, None]
+        self.since_start = np.maximum(stage - first, 0)
+        self.since_end = np.maximum(stage - end, 0)
+        self.qp = solver(self.n_variables, self.n_constraints)
+        self.soft_qp = _ProxQp(self.n_variables + self.n_constraints, 2 * self.n_constraints)
 
 
 class LinearizedMpc(DsPredictiveController):
@@ -258,12 +282,15 @@ class LinearizedMpc(DsPredictiveController):
             raise ValueError(f"unknown QP solver {solver!r}; valid solvers: proxsuite, osqp")
         self._horizons = {N: _Horizon(problem, self.force_rows, N, backend)
                           for N in range(1, self.horizon + 1)}
-        self._a_x, self._a_eta = np.empty((7, 14)), np.empty((7, N_INPUTS))
-        self._f_x, self._f_eta = np.empty((4, 14)), np.empty((4, N_INPUTS))
-        # x+ = A_base x + A_gain a: q+ = q + dt v + dt^2 a, v+ = v + dt a.
+        # Rows of the state that the QP sees: tracked (6), force rows (6, set per sample),
+        # joints (4).
+        self._outputs = np.zeros((16, 14))
+        self._outputs[np.arange(6), TRACKED] = 1.0
+        self._outputs[np.arange(12, 16), JOINTS] = 1.0
+        # x+ = A_base x + A_gain a: q+ = q + dt v + dt^2 / 2 a, v+ = v + dt a.
         self._A_base = np.eye(14)
         self._A_base[:7, 7:] = self.dt * np.eye(7)
-        self._A_gain = np.vstack([self.dt**2 * np.eye(7), self.dt * np.eye(7)])
+        self._A_gain = np.vstack([0.5 * self.dt**2 * np.eye(7), self.dt * np.eye(7)])
         self.previous_plan: np.ndarray | None = None
 
     # ----------------------------------------------------------------- DsController
@@ -277,15 +304,17 @@ class LinearizedMpc(DsPredictiveController):
         horizon = self._horizons[self.problem.stage_count(k)]
         H, g, C, lower, upper = self.build(k, q, v)
         solve_started = time.perf_counter()
-        plan = horizon.qp.solve(H, g, C, lower, upper, horizon.box_lower, horizon.box_upper)
-        if plan is None:
-            plan = self._soft_solve(horizon, H, g, C, lower, upper)
-            if plan is None:
-                self.stats.fallbacks.append("previous plan")
-                plan = (self.previous_plan[N_INPUTS:] if self.previous_plan is not None
-                        and len(self.previous_plan) > N_INPUTS else self.previous_input)
-            else:
+        blocks = horizon.qp.solve(H, g, C, lower, upper, horizon.box_lower, horizon.box_upper)
+        if blocks is None:
+            blocks = self._soft_solve(horizon, H, g, C, lower, upper)
+            if blocks is not None:
                 self.stats.fallbacks.append("softened constraints")
+        if blocks is not None:
+            plan = horizon.expand @ blocks  # the input of every stage
+        else:
+            self.stats.fallbacks.append("previous plan")
+            plan = (self.previous_plan[N_INPUTS:] if self.previous_plan is not None
+                    and len(self.previous_plan) > N_INPUTS else self.previous_input)
         done = time.perf_counter()
         self.stats.solve_us.append((done - solve_started) * 1e6)
         self.stats.step_us.append((done - started) * 1e6)
@@ -296,57 +325,58 @@ class LinearizedMpc(DsPredictiveController):
     # ----------------------------------------------------------------- the QP
     def build(self, k: int, q: np.ndarray, v: np.ndarray):
         """H, g, C, lower, upper of the dense QP at sample k of the DS (boxes are fixed)."""
-        dt, n = self.dt, N_INPUTS
+        n = N_INPUTS
         horizon = self._horizons[self.problem.stage_count(k)]
-        N = horizon.N
+        N, n_variables = horizon.N, horizon.n_variables
         eta_bar = self.previous_input
-        result, d = self.robot.double_support_derivatives(q, v, eta_bar[:4], eta_bar[4])
-        a_x, a_eta, f_x, f_eta = self._a_x, self._a_eta, self._f_x, self._f_eta
-        a_x[:, :7], a_x[:, 7:] = d.da_dq, d.da_dv                 # (7, 14)
-        a_eta[:, :4], a_eta[:, 4] = d.da_du, d.da_dthrust         # (7, 5)
-        f_x[:, :7], f_x[:, 7:] = d.dforces_dq, d.dforces_dv       # (4, 14)
-        f_eta[:, :4], f_eta[:, 4] = d.dforces_du, d.dforces_dthrust  # (4, 5)
-        forces_bar = np.concatenate([result.forces["left"], result.forces["right"]])
-        x_bar = np.concatenate([q, v])
-        # Semi-implicit Euler: v+ = v + dt a, q+ = q + dt v+.
-        A = self._A_base + self._A_gain @ a_x
-        B = self._A_gain @ a_eta
-        c = np.concatenate([q + dt * v, v]) + self._A_gain @ result.a - A @ x_bar - B @ eta_bar
+        result, derivatives = self.robot.double_support_derivatives(q, v, eta_bar[:4],
+                                                                    eta_bar[4])
+        # The linearisation about z_bar = (q, v, eta_bar): [a; lambda] = J z + affine.
+        J = derivatives.jacobian                                   # (11, 19)
+        x_bar = np.concatenate((q, v))
+        affine = (np.concatenate((result.a, result.forces["left"], result.forces["right"]))
+                  - J @ np.concatenate((x_bar, eta_bar)))
+        # One sample with the acceleration held: x+ = A x + B eta + c.
+        AB = self._A_gain @ J[:7]                                  # (14, 19)
+        A = self._A_base + AB[:, :14]
+        step = np.column_stack((self._A_gain @ affine[:7], AB[:, 14:]))  # [c, B]
 
-        # Prediction X_j = P_j + G_j eta (j = 0..N): G_j's block i is A^(j-1-i) B for i < j.
-        P = np.empty((N + 1, 14))
-        P[0] = x_bar
-        powers = np.empty((N + 1, 14, n))
-        powers[0] = B
+        # Prediction X_j = P_j + G_j eta (j = 0..N), eta the input blocks. With
+        # S_m = sum_{i<m} A^i B, a block of stages [s, e) moves X_j by S_{j-s} - S_{j-min(e, j)};
+        # W[j] = [P_j, S_j] runs W[j+1] = A W[j] + [c, B].
+        W = np.empty((N + 1, 14, 1 + n))
+        W[0, :, 0], W[0, :, 1:] = x_bar, 0.0
         for j in range(N):
-            P[j + 1] = A @ P[j] + c
-            powers[j + 1] = A @ powers[j]
-        powers[N] = 0.0  # the padding block for i >= j
-        G = powers[horizon.block_power].transpose(0, 2, 1, 3).reshape(N + 1, 14, n * N)
+            np.matmul(A, W[j], out=W[j + 1])
+            W[j + 1] += step
+        # What the QP sees of each X_j: tracked coordinates (6), the force-constraint rows'
+        # state part (6), the joints (4); Y_j = P^Y_j + G^Y_j eta.
+        force_rows = self.force_rows @ J[7:]                       # (6, 19)
+        self._outputs[6:12] = force_rows[:, :14]
+        Y = self._outputs @ W                                      # (N + 1, 16, 1 + n)
+        P_Y, S_Y = Y[:, :, 0], Y[:, :, 1:]
+        G_Y = (S_Y[horizon.since_start] - S_Y[horizon.since_end]).transpose(0, 2, 1, 3).reshape(
+            N + 1, 16, n_variables)
 
         # Tracking cost on stages 1..N, the terminal weight on the last DS sample.
-        tracked_G = G[1:, TRACKED].reshape(6 * N, n * N)
+        tracked_G = G_Y[1:, :6].reshape(6 * N, n_variables)
         weights, fraction = self.problem.stage_weights(k)
-        references = self.references(fraction)
-        residual = (P[1:, TRACKED] - references).ravel()
+        residual = (P_Y[1:, :6] - self.references(fraction)).ravel()
         H = tracked_G.T @ (weights[:, None] * tracked_G) + horizon.increment_hessian
         g = tracked_G.T @ (weights * residual) + horizon.increment_gradient @ eta_bar
 
-        # Forces at stages 0..N-1 with that stage's input; joint limits on the last stage.
-        rows_x = self.force_rows @ f_x                           # (6, 14)
-        offset = self.force_rows @ (forces_bar - f_x @ x_bar - f_eta @ eta_bar)
+        # Forces at stages 0..N-1 with that stage's input (its block's, entering directly);
+        # joint limits on the last stage.
         C, lower, upper = horizon.C, horizon.lower, horizon.upper
-        force_C = C[:6 * N].reshape(N, 6, n * N)
-        np.matmul(rows_x, G[:N], out=force_C)
-        # Stage j's own input enters its forces directly: the diagonal blocks.
-        diagonal = np.arange(N)
-        force_C.reshape(N, 6, N, n)[diagonal, :, diagonal, :] += self.force_rows @ f_eta
-        bias = (P[:N] @ rows_x.T + offset).ravel()
-        lower[:6 * N] = horizon.force_low - bias
-        upper[:6 * N] = horizon.force_high - bias
-        C[6 * N:] = G[N, JOINTS]
-        lower[6 * N:] = self.problem.joint_low - P[N, JOINTS]
-        upper[6 * N:] = self.problem.joint_high - P[N, JOINTS]
+        np.add(G_Y[:N, 6:12].reshape(N, 6, -1, n),
+               horizon.stage_block[:, None, :, None] * force_rows[None, :, None, 14:],
+               out=C[:6 * N].reshape(N, 6, -1, n))
+        bias = (P_Y[:N, 6:12] + self.force_rows @ affine[7:]).ravel()
+        np.subtract(horizon.force_low, bias, out=lower[:6 * N])
+        np.subtract(horizon.force_high, bias, out=upper[:6 * N])
+        C[6 * N:] = G_Y[N, 12:]
+        np.subtract(self.problem.joint_low, P_Y[N, 12:], out=lower[6 * N:])
+        np.subtract(self.problem.joint_high, P_Y[N, 12:], out=upper[6 * N:])
         return H, g, C, lower, upper
 
     def _soft_solve(self, horizon: _Horizon, H, g, C, lower, upper) -> np.ndarray | None:

@@ -5,7 +5,8 @@ shooting with one RK4 step per sample and the inputs held.
 Same cost (tracking of hip x, hip z, torso pitch and rates with the same weights and
 terminal weight, input increments), same constraints (input and thrust bounds, friction
 cone and normal force with the same margin at both feet, joint limits at the last stage),
-same shrinking horizon. It is the reference the linearised MPC is tested against.
+same shrinking horizon and the same move blocking. It is the reference the linearised MPC is
+tested against.
 """
 
 from __future__ import annotations
@@ -45,12 +46,13 @@ class NonlinearMpc(DsPredictiveController):
 
     def _solver(self, N: int):
         """The NLP of horizon N: parameters [x0 (6), eta_prev (5), refs (6N), weights (6N),
-        rear_x]; variables [X_0..X_N (6 each), U_0..U_{N-1} (5 each)]."""
+        rear_x]; variables [X_0..X_N (6 each), then the input blocks (5 each)]."""
         if N in self._solvers:
             return self._solvers[N]
         problem = self.problem
+        blocks, n_blocks = problem.stage_blocks(N), problem.block_count(N)
         X = ca.MX.sym("X", 6, N + 1)
-        U = ca.MX.sym("U", 5, N)
+        U = ca.MX.sym("U", 5, n_blocks)
         parameters = ca.MX.sym("parameters", 6 + 5 + 12 * N + 1)
         x0, previous = parameters[:6], parameters[6:11]
         references = ca.reshape(parameters[11:11 + 6 * N], 6, N)
@@ -60,7 +62,8 @@ class NonlinearMpc(DsPredictiveController):
         last = previous
         for j in range(N):
             p, dp = X[:3, j], X[3:, j]
-            u, thrust = U[:4, j], U[4, j]
+            eta = U[:, int(blocks[j])]
+            u, thrust = eta[:4], eta[4]
             p_next, dp_next, forces, _ = self._stage(p, dp, u, thrust, rear_x)
             for t, n in ((forces[0], forces[1]), (forces[2], forces[3])):
                 constraints += [n, t - problem.mu * n, -t - problem.mu * n]
@@ -70,12 +73,12 @@ class NonlinearMpc(DsPredictiveController):
             low.append(np.zeros(6))
             high.append(np.zeros(6))
             error = X[:, j + 1] - references[:, j]
-            increment = U[:, j] - last
+            increment = eta - last
             cost += ca.sumsqr(ca.sqrt(weights[:, j]) * error) \
                 + ca.sumsqr(np.sqrt(problem.increment_weights) * increment) \
-                + 1e-8 * ca.sumsqr(U[:, j])
-            last = U[:, j]
-        _, _, _, q_end = self._stage(X[:3, N], X[3:, N], U[:4, N - 1], U[4, N - 1], rear_x)
+                + 1e-8 * ca.sumsqr(eta)
+            last = eta
+        _, _, _, q_end = self._stage(X[:3, N], X[3:, N], last[:4], last[4], rear_x)
         constraints.append(ca.vertcat(*[q_end[i] for i in self.joint_index]))
         low.append(problem.joint_low)
         high.append(problem.joint_high)
@@ -86,8 +89,10 @@ class NonlinearMpc(DsPredictiveController):
             "ipopt.tol": 1e-9, "ipopt.max_iter": 200,
             "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
             "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9})
-        bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf), np.tile(problem.input_low, N)])
-        bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf), np.tile(problem.input_high, N)])
+        bounds_low = np.concatenate([np.full(6 * (N + 1), -np.inf),
+                                     np.tile(problem.input_low, n_blocks)])
+        bounds_high = np.concatenate([np.full(6 * (N + 1), np.inf),
+                                      np.tile(problem.input_high, n_blocks)])
         self._solvers[N] = (solver, np.concatenate(low), np.concatenate(high), bounds_low,
                             bounds_high)
         return self._solvers[N]
@@ -110,7 +115,8 @@ class NonlinearMpc(DsPredictiveController):
         # included, so that IPOPT starts near the optimum with a small barrier parameter.
         warm = self._warm.get(N)
         if warm is None:
-            guess = {"x0": np.concatenate([np.tile(x0, N + 1), np.tile(self.previous_input, N)])}
+            guess = {"x0": np.concatenate([np.tile(x0, N + 1),
+                                           np.tile(self.previous_input, problem.block_count(N))])}
         else:
             guess = {"x0": warm["x"], "lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
         solution = solver(p=parameters, lbg=g_low, ubg=g_high, lbx=x_low, ubx=x_high, **guess)
