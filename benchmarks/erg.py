@@ -1,4 +1,5 @@
-"""Microseconds per ERG update (the generic governor, four VLIP constraints).
+"""Microseconds per ERG update (the generic governor, four VLIP constraints) and per sample of
+the SS controller, standard and with the ERG, next to the plain HZD controller.
 
     python benchmarks/erg.py [--number 20000]
 """
@@ -11,32 +12,48 @@ import timeit
 
 import numpy as np
 
-from harpy.control.erg import ExplicitReferenceGovernor, LinearConstraints
+import harpy
+from harpy.control.erg import ExplicitReferenceGovernor
+from harpy.control.gait import load_gait
+from harpy.control.hzd import Gains, HzdController
+from harpy.control.vlip_erg import VlipErgController, vlip_constraints
+
+
+def median_us(function, number: int) -> float:
+    return statistics.median(timeit.repeat(function, repeat=7, number=number)) / number * 1e6
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--number", type=int, default=20000)
     args = parser.parse_args()
-    mass, kp, kd = 0.7, 1600.0, 80.0
-    erg = ExplicitReferenceGovernor(np.diag([mass * kp, mass]), kappa=2000.0, eta=0.002,
+    mass, gains, gravity_force = 0.7, Gains.critically_damped(), 6.6
+    erg = ExplicitReferenceGovernor(np.diag([mass * gains.kp, mass]), kappa=2000.0, eta=0.002,
                                     dt=1e-3)
-    constraints = LinearConstraints(
-        c_x=np.array([[mass * kp, mass * kd], [-mass * kp, -mass * kd], [-1.0, 0.0],
-                      [1.0, 0.0]]),
-        c_w=np.array([-mass * kp, mass * kp, 0.0, 0.0]),
-        c_lim=np.array([5.4, 5.6, 0.50, -0.30]))
+    constraints = vlip_constraints(mass, gains, (1.0 - gravity_force, 12.0 - gravity_force),
+                                   (0.30, 0.50))
     x = np.array([0.478, 0.0])
     cases = {"reference reached (no move)": 0.478, "moving toward r": 0.49,
              "constraint active (halving)": 0.60}
-    print(f"{'ERG update':<32}{'median us':>10}")
+    print(f"{'call':<40}{'median us':>10}")
     for name, r in cases.items():
         def update(r=r):
             erg.reset(0.478)
             erg.update(x, r, constraints)
 
-        times = timeit.repeat(update, repeat=7, number=args.number)
-        print(f"{name:<32}{statistics.median(times) / args.number * 1e6:>10.1f}")
+        print(f"{'ERG update, ' + name:<40}{median_us(update, args.number):>10.1f}")
+
+    robot, gait = harpy.load(), load_gait()
+    q_s, v_s = gait.ss_q[20][2:], gait.ss_v[20][2:]
+    number = max(args.number // 20, 100)
+    hzd = HzdController(robot, gait)
+    baseline = median_us(lambda: hzd.control(q_s, v_s), number)
+    print(f"{'SS sample, plain HZD (baseline)':<40}{baseline:>10.1f}")
+    for name, use_erg in (("standard (w = r)", False), ("with the ERG", True)):
+        controller = VlipErgController(robot, gait, use_erg=use_erg)
+        controller.start_single_support(q_s, v_s)
+        us = median_us(lambda c=controller: c.control(q_s, v_s), number)
+        print(f"{'SS sample, ' + name:<40}{us:>10.1f}   {us / baseline:.2f}x the baseline")
 
 
 if __name__ == "__main__":

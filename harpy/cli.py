@@ -156,6 +156,25 @@ def _walk(args: argparse.Namespace) -> int:
     return 0
 
 
+def _erg_compare(args: argparse.Namespace) -> int:
+    import harpy
+    from harpy.control.gait import load_gait
+    from harpy.sim.erg_comparison import compare_standard_and_erg
+    from harpy.sim.figures import write_erg_comparison_figures
+
+    params = _load_params(args.params)
+    robot, gait = harpy.load(params=params), load_gait(args.gait, params)
+    hip_velocity = (args.hip_velocity_x, args.hip_velocity_z)
+    print(f"post-impact hip velocity + {hip_velocity} m/s, torso rate + {args.torso_rate}"
+          " rad/s: DS, then one step with each SS controller ...", flush=True)
+    comparison = compare_standard_and_erg(robot, gait, hip_velocity, args.torso_rate)
+    print(comparison.table())
+    comparison.save(args.out)
+    paths = write_erg_comparison_figures(comparison, args.out)
+    print(f"wrote {args.out}/ ({', '.join(p.name for p in paths)} and the data)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="harpy", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -189,6 +208,20 @@ def build_parser() -> argparse.ArgumentParser:
     urdf.add_argument("--params", help="TOML file of parameter overrides")
     urdf.add_argument("--out", help="output path (default: standard output)")
     urdf.set_defaults(run=_urdf)
+
+    erg = commands.add_parser(
+        "erg-compare", help="standard SS control against the ERG from one perturbed"
+        " post-impact state (set the limits with --params)")
+    erg.add_argument("--hip-velocity-x", type=float, default=0.0,
+                     help="m/s added to the post-impact hip velocity (default 0)")
+    erg.add_argument("--hip-velocity-z", type=float, default=-0.15,
+                     help="m/s added, negative lands harder (default -0.15)")
+    erg.add_argument("--torso-rate", type=float, default=0.0, help="rad/s added (default 0)")
+    erg.add_argument("--out", default="harpy-erg", help="output folder (default harpy-erg)")
+    erg.add_argument("--gait", help="gait JSON (default: the packaged gait)")
+    erg.add_argument("--params", help="TOML file of parameter overrides, e.g. [erg]"
+                     " vlip_force_max = 9.0")
+    erg.set_defaults(run=_erg_compare)
 
     gait = commands.add_parser("gait", help="offline gait design and checking")
     gait_commands = gait.add_subparsers(dest="gait_command", required=True)

@@ -2,8 +2,13 @@
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 import harpy
+
+# Same examples on every run: a property test that fails, fails again.
+settings.register_profile("harpy", derandomize=True)
+settings.load_profile("harpy")
 
 
 @pytest.fixture(scope="session")

@@ -64,8 +64,9 @@ def test_no_constraint_is_ever_violated(data, w0, r, kappa):
 @settings(max_examples=15, deadline=None)
 @given(data=st.data(), w0=st.floats(0.34, 0.46), r=st.floats(0.34, 0.46))
 def test_w_converges_to_a_feasible_constant_reference(data, w0, r):
-    # The stiff force constraint (m Kp = 1120 N/m) lets w move about 5 mm per 0.1 s.
-    history = run(inside_start(data, w0), w0, r, steps=3000, kappa=1e5)
+    # The stiff force constraint (m Kp = 1120 N/m) lets w move about 4 mm per 0.1 s: the
+    # longest move (0.12 m) takes 3.1 s.
+    history = run(inside_start(data, w0), w0, r, steps=4000, kappa=1e5)
     assert history[-1][1].w == pytest.approx(r, abs=1e-6)
 
 

@@ -15,7 +15,9 @@ from harpy.control.gait import load_gait
 from harpy.sim.hybrid import PHASE_DS
 from harpy.sim.walk import TIMING_FIELDS, Push, WalkOptions, WalkResult, run_walk
 
-PUSH = "impulse=0.15,step=2,phase=0.3"  # N s forward on the torso COM, 0.2 m/s for 0.7 kg
+# N s forward on the torso COM late in step 2 (0.36 m/s for 0.7 kg): its touchdown comes
+# early and fast, so the DS phase that follows decides.
+PUSH = "impulse=0.25,step=2,phase=0.9"
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +88,8 @@ def test_same_seed_same_numbers(robot, gait):
 
 
 def test_the_thruster_is_what_survives_this_push(robot, gait):
-    """The numbers: with the thrust the walk survives a 0.15 N s push; without it the stance
-    foot lifts off in the step after, its DS having left a larger invariance error."""
+    """The numbers: with the thrust the walk survives a 0.25 N s push; without it the robot
+    falls in the step after, its DS having left a larger invariance error."""
     with_thrust = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH))).summary
     without = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH), thrust=False)).summary
     assert not with_thrust["fell"] and with_thrust["steps_completed"] == 5

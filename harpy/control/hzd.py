@@ -126,7 +126,11 @@ class HzdController:
     def control(self, q_s: np.ndarray, v_s: np.ndarray,
                 extra_v: np.ndarray | None = None) -> ControlOutput:
         """u = (LgLf h)^-1 (-Lf^2 h + v), v = -Kp y - Kd y' (+ ``extra_v``)."""
-        terms = self.output_terms(q_s, v_s)
+        return self.linearising_control(self.output_terms(q_s, v_s), extra_v)
+
+    def linearising_control(self, terms: OutputTerms,
+                            extra_v: np.ndarray | None = None) -> ControlOutput:
+        """The I/O linearising torques of the outputs in ``terms``, saturated and reported."""
         v = -self.gains.kp * terms.y - self.gains.kd * terms.dy
         if extra_v is not None:
             v = v + extra_v

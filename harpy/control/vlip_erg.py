@@ -1,45 +1,91 @@
 """The ERG on the VLIP equivalent of single support, combined with the HZD controller.
 
-What the ERG governs: the COM-distance reference w (m), the length l of the VLIP leg from
-the stance foot to the COM. The nominal reference r(s) is the gait's COM distance at phase
-s on the zero-dynamics manifold.
+The VLIP (section II-E): a point mass m_v (the robot's mass) at the COM on a leg of length
+l from the stance foot, at the angle phi from the vertical, pushed along its length by the
+force u_v (N, positive pushes the COM away from the foot). For the whole robot, Newton's law
+along the leg gives exactly
 
-The VLIP model: a point mass m_v (the robot's mass) at the COM, its leg force u_v (N,
-positive pushes the COM away from the foot). The standard VLIP control tracks w with the
-radial dynamics the HZD gains give every output,
+    u_v = m_v (l'' - l phi'^2 + g cos phi):                                       (VLIP)
 
-    u_v = m_v (g cos(phi) - l phi'^2) + m_v (-Kp (l - w) - Kd l'),   P = diag(m_v Kp, m_v),
+u_v is the component along the leg of the ground force on the stance foot.
 
-so V = (x - x_w)^T P (x - x_w), x = [l, l'], x_w = [w, 0], does not grow while w is held.
+What the ERG governs: the reference w = r(s) + e (m) of the COM distance l, through its
+offset e from the gait's COM distance r(s) on the zero-dynamics manifold (desired offset 0).
+The SS controller is the HZD I/O linearisation of the gait's virtual constraints with the
+stance knee's (the joint that sets the leg length) replaced by the COM distance,
 
-Where the limits are enforced: at every sample the ERG keeps V <= Gamma(w) for the linear
-constraints (eq. 7) vlip_force_min <= u_v <= vlip_force_max and |Upsilon(u_v)| <=
-torque_limit (its joint torques mapped by Upsilon, eq. 14, u = (dl/dq_b)^T u_v) and
-length_min <= l <= length_max, with the gravity and centripetal term measured at the sample.
+    y = [q_b - h_d(s) without the stance knee;  l - r(s) - e],
 
-What the other outputs do: the HZD outputs y = q_b - h(s) are shifted along the leg-length
-direction so that the robot tracks w instead of r: h = h_d(s) + b(s) (w - r),
-b = (dl/dq_b)^T / |dl/dq_b|^2 on the orbit (the least joint motion that changes l by
-w - r). The I/O linearisation tracks those outputs; its joint torques are what the robot
-applies (saturated at the torque limit and reported). With the ERG off ("standard"),
-w = r and the controller is the plain HZD controller; u_v and Upsilon(u_v) are then the
-VLIP-equivalent quantities the standard control asks for.
+e held over a sample. With e = 0 (the "standard" control) these outputs vanish on the gait's
+own orbit. The linearised l-loop, with the gains of every output, is the VLIP loop about the
+gait: in x = [l - r(s), l' - r'] (r' = r_s s', r'' = r_ss s'^2 + r_s s'' along the measured
+phase),
+
+    x_1'' = -Kp (x_1 - e) - Kd x_2,   u_v = f_0 + m_v (-Kp (x_1 - e) - Kd x_2),
+    f_0 = m_v (r'' - l phi'^2 + g cos phi),
+
+f_0 the force of a leg that follows r(s) exactly. V = (x - x_e)^T P (x - x_e), x_e = [e, 0],
+P = diag(m_v Kp, m_v), does not grow while e is held.
+
+What the other outputs do: the three other joints track the gait's h_d(s), unchanged.
+
+Where the limits are enforced: at every sample the ERG keeps V <= Gamma(e) for the linear
+constraints (eq. 7) vlip_force_min <= u_v <= vlip_force_max, |Upsilon(u_v)| <= torque_limit
+(the VLIP force's joint torques by virtual work, eq. 14, u = (dl/dq_b)^T u_v) and
+length_min <= l <= length_max (l = r(s) + x_1, with this sample's r(s)). f_0 moves along
+the step, so the force rows take it at its worst from here to touchdown: the measured f_0
+(r'' as r_ss s'^2: the r_s s'' term depends on this sample's torques) plus the nominal
+gait's largest rise (or fall) of f_0 ahead. Each SS phase starts with w = l, the measured
+COM distance, so that only the velocity error counts in V. The torques the robot applies are
+those of the I/O linearisation, saturated at the torque limit and reported;
+``VlipSample.force`` is the u_v they produce.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from harpy.control.bezier import Bezier
 from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
 from harpy.control.gait import CANONICAL_STANCE, Gait
-from harpy.control.hzd import ControlOutput, Gains, HzdController
+from harpy.control.hzd import ControlOutput, Gains, HzdController, OutputTerms
 from harpy.dynamics.vlip import vlip_terms
 
-_FIT_SAMPLES = 60
-_FIT_DEGREE = 9
+_FIT_SAMPLES = 80
+_FIT_DEGREE = 12
+
+
+def vlip_constraints(mass: float, gains: Gains, control_force: tuple[float, float],
+                     position: tuple[float, float]) -> LinearConstraints:
+    """Eq. (7) rows on x = [x_1, x_2] and w for the VLIP loop's control force
+    m (-Kp (x_1 - w) - Kd x_2) within ``control_force`` (N) and x_1 within ``position`` (m)."""
+    m, kp, kd = mass, gains.kp, gains.kd
+    low, high = control_force
+    return LinearConstraints(
+        c_x=np.array([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]]),
+        c_w=np.array([-m * kp, m * kp, 0.0, 0.0]),
+        c_lim=np.array([high, -low, position[1], -position[0]]),
+        names=("u_v <= highest", "u_v >= lowest", "l <= length_max", "l >= length_min"))
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """f_0 along the nominal step and, at each phase, its extremes from there to touchdown."""
+
+    phases: np.ndarray
+    force: np.ndarray       # f_0 of the gait, N
+    force_max: np.ndarray   # max of f_0 over [s, 1], N
+    force_min: np.ndarray
+
+    def rise_and_fall(self, s: float) -> tuple[float, float]:
+        """How far f_0 rises and falls ahead of phase s on the nominal step (N)."""
+        now = np.interp(s, self.phases, self.force)
+        return (float(np.interp(s, self.phases, self.force_max) - now),
+                float(now - np.interp(s, self.phases, self.force_min)))
 
 
 @dataclass(frozen=True)
@@ -48,9 +94,9 @@ class VlipSample:
 
     length: float          # l, m
     length_rate: float     # l', m/s
-    reference: float       # r, m
-    governed: float        # w, m
-    force: float           # u_v, N
+    reference: float       # r = r(s), the gait's COM distance, m
+    governed: float        # w = r + e, m
+    force: float           # u_v the applied torques produce, N
     standard_force: float  # u_v the standard control (w = r) asks at this state, N
     mapped_torques: np.ndarray  # Upsilon(u_v), N m (B_e column order)
     mapped_standard_torques: np.ndarray  # Upsilon(standard u_v), N m
@@ -63,122 +109,159 @@ class VlipSample:
         return self.erg is not None and self.erg.active
 
 
-class GovernedOutputs:
-    """h(s, t) = h_d(s) + b(s) e(t), e = w - r the governor's offset of the COM distance,
-    held over a sample and moving at e'; e = 0 (the ERG inactive) gives the gait's h_d."""
+@dataclass(frozen=True)
+class _VlipTerms:
+    """The VLIP quantities at one SS state, and the standard control's outputs."""
 
-    def __init__(self, h_d: Bezier, b: Bezier):
-        self.h_d, self.b = h_d, b
-        self.offset, self.offset_rate = 0.0, 0.0
-
-    def at(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        e = self.offset
-        return (self.h_d.value(s) + self.b.value(s) * e, self.h_d.first(s) + self.b.first(s) * e,
-                self.h_d.second(s) + self.b.second(s) * e)
-
-    def time_terms(self, s: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
-        # y' gains -b e'; y'' gains -2 b' s' e' (e'' = 0 within a sample).
-        return -self.b.value(s) * self.offset_rate, -2.0 * self.b.first(s) * ds * self.offset_rate
+    outputs: OutputTerms    # the HZD outputs with the stance-knee row l - r(s)
+    x: np.ndarray           # [l - r(s), l' - r'], m and m/s
+    nominal_length: float   # r(s), m
+    length: float           # l, m
+    length_rate: float      # l', m/s
+    gravity_force: float    # m (g cos phi - l phi'^2), N
+    free_force: float       # f_0 = gravity_force + m r_ss s'^2, N
+    length_row: np.ndarray  # (5,): l'' = length_row a_s + length_drift
+    length_drift: float     # m/s^2
+    dl_dq_b: np.ndarray     # (4,) m/rad
 
 
-class VlipErgController:
-    """The SS controller of the walk: HZD I/O linearisation with the ERG on the VLIP.
+class VlipErgController(HzdController):
+    """The SS controller of the walk: the HZD I/O linearisation with the stance knee's
+    virtual constraint replaced by the COM distance l - r(s) - e, e governed by the ERG.
 
     ``use_erg=False`` is the standard control (w = r). ``control`` has the interface of
-    ``HzdController.control``; ``start_single_support`` resets w to the measured length.
+    ``HzdController.control``; ``output_terms`` stays the gait's four virtual constraints
+    (the zero-dynamics manifold, on which hybrid invariance is measured).
     """
 
     def __init__(self, robot, gait: Gait, gains: Gains | None = None, use_erg: bool = True,
                  control_period: float = 1e-3):
-        self.robot, self.gait, self.use_erg = robot, gait, use_erg
-        limits, erg = robot.params.limits, robot.params.erg
-        self.settings = erg
-        self.torque_limit = limits.torque_limit
+        super().__init__(robot, gait, gains)
+        self.use_erg = use_erg
+        self.settings = robot.params.erg
         self.mass = robot.total_mass()
         self.gravity = robot.params.body.gravity
-        self.hzd = HzdController(robot, gait, gains)
-        self.gains = self.hzd.gains
-        self.reference, b = self._fit_orbit()
-        self.outputs = GovernedOutputs(gait.bezier, b)
-        if use_erg:
-            self.hzd.desired = self.outputs
+        self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
+        self.nominal_length = self._fit_nominal_length()
+        self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
-        self.erg = ExplicitReferenceGovernor(P, kappa=erg.kappa, eta=erg.eta, dt=control_period)
-        self.control_period = control_period
+        self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
+                                             dt=control_period)
         self.last: VlipSample | None = None
-        self.ss = self.hzd.ss
 
-    def _fit_orbit(self) -> tuple[Bezier, Bezier]:
-        """r(s) and b(s) on the zero-dynamics manifold, as Bezier fits over s in [0, 1]."""
+    def _fit_nominal_length(self) -> Bezier:
+        """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]."""
         gait = self.gait
         phases = np.linspace(0.0, 1.0, _FIT_SAMPLES)
-        lengths, directions = [], []
+        lengths = []
         for s in phases:
-            q_s, v_s = self.hzd.lift(gait.theta_start + s * gait.theta_range, 0.0)
-            q_e, v_e = self.hzd.ss.embed(q_s, v_s)
-            terms = vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
-            lengths.append(terms.length)
-            directions.append(terms.dl_dq_b / (terms.dl_dq_b @ terms.dl_dq_b))
-        reference = Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
-        return reference, Bezier.fit(phases, np.array(directions).T, _FIT_DEGREE)
+            q_s, v_s = self.lift(gait.theta_start + s * gait.theta_range, 0.0)
+            q_e, v_e = self.ss.embed(q_s, v_s)
+            lengths.append(vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE).length)
+        return Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
 
-    def measure(self, q_s: np.ndarray, v_s: np.ndarray):
-        q_e, v_e = self.ss.embed(q_s, v_s)
-        return vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
+    def _free_force_ahead(self) -> _Ahead:
+        """f_0 along the gait's own SS samples, and its extremes ahead."""
+        phases, forces = [], []
+        for q_e, v_e in zip(self.gait.ss_q, self.gait.ss_v, strict=True):
+            terms = self.vlip_terms(q_e[2:], v_e[2:])
+            phases.append(terms.outputs.s)
+            forces.append(terms.free_force)
+        forces = np.array(forces)
+        return _Ahead(phases=np.array(phases), force=forces,
+                      force_max=np.maximum.accumulate(forces[::-1])[::-1],
+                      force_min=np.minimum.accumulate(forces[::-1])[::-1])
 
     def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None:
-        """w starts on the nominal reference r(0): the outputs start as the gait's h_d."""
-        self.erg.reset(float(self.reference.value(0.0)[0]))
-        self.outputs.offset, self.outputs.offset_rate = 0.0, 0.0
+        """w starts at the measured COM distance: e = l - r(s)."""
+        self.erg.reset(float(self.vlip_terms(q_s, v_s).x[0]))
 
-    def constraints(self, gravity_term: float, dl_dq_b: np.ndarray
-                    ) -> tuple[LinearConstraints, tuple[float, float]]:
-        """Eq. (7) rows on x = [l, l'] and w, with this sample's gravity term and mapping:
-        u_v within the VLIP force range and within the torque limit once mapped."""
-        m, kp, kd = self.mass, self.gains.kp, self.gains.kd
-        settings = self.settings
+    def nominal(self, s: float) -> tuple[float, float, float]:
+        """r(s), r_s, r_ss; outside [0, 1] the fit is continued by its tangent (a
+        high-degree fit diverges quickly outside the samples)."""
+        curve = self.nominal_length
+        if 0.0 <= s <= 1.0:
+            return float(curve.value(s)[0]), float(curve.first(s)[0]), float(curve.second(s)[0])
+        end = min(max(s, 0.0), 1.0)
+        slope = float(curve.first(end)[0])
+        return float(curve.value(end)[0]) + slope * (s - end), slope, 0.0
+
+    def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
+        """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
+        stance-knee row replaced by l - r(s)."""
+        terms = self.output_terms(q_s, v_s)
+        ss, robot = terms.ss, self.robot
+        vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
+        # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
+        # a_e = Phi a_s + [-stance drift; 0]: l'' = row a_s + drift.
+        p = robot.com(ss.q_e) - robot.foot_position(ss.q_e, CANONICAL_STANCE)
+        jacobian = robot.com_jacobian(ss.q_e)
+        velocity = jacobian @ ss.v_e
+        com_drift = robot.com_drift(ss.q_e, ss.v_e) - jacobian[:, :2] @ ss.drift
+        length_row = p @ jacobian @ ss.Phi / vlip.length
+        length_drift = float(p @ com_drift + velocity @ velocity
+                             - vlip.length_rate**2) / vlip.length
+        # y = l - r(s) - e: y'' = l'' - r_ss s'^2 - r_s s'', s'' = (Phi[0] a_s - (dJ v)_x) / width.
+        width, ds = self.gait.theta_range, terms.dtheta / self.gait.theta_range
+        r, r_s, r_ss = self.nominal(terms.s)
+        row = length_row - r_s * ss.Phi[0] / width
+        inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
+        i = self.length_row
+        y, dy = terms.y.copy(), terms.dy.copy()
+        LgLfh, Lf2h = terms.LgLfh.copy(), terms.Lf2h.copy()
+        x = np.array([vlip.length - r, vlip.length_rate - r_s * ds])
+        y[i], dy[i] = x
+        LgLfh[i] = row @ inverse_d[:, :4]
+        Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * ss.drift[0] / width
+                   - r_ss * ds**2)
+        gravity_force = self.mass * (self.gravity * np.cos(vlip.angle)
+                                     - vlip.length * vlip.angle_rate**2)
+        return _VlipTerms(
+            outputs=dataclasses.replace(terms, y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
+            nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
+            gravity_force=float(gravity_force),
+            free_force=float(gravity_force + self.mass * r_ss * ds**2),
+            length_row=length_row, length_drift=length_drift, dl_dq_b=vlip.dl_dq_b)
+
+    def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
+        """The u_v range this sample: the VLIP force range and |Upsilon(u_v)| <= limit."""
         mapped = self.torque_limit / max(float(np.abs(dl_dq_b).max()), 1e-9)
-        low, high = max(settings.vlip_force_min, -mapped), min(settings.vlip_force_max, mapped)
-        # u_v = gravity_term + m (-kp (l - w) - kd l')
-        c_x = np.array([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]])
-        c_w = np.array([-m * kp, m * kp, 0.0, 0.0])
-        c_lim = np.array([high - gravity_term, gravity_term - low, settings.length_max,
-                          -settings.length_min])
-        names = ("u_v <= highest", "u_v >= lowest", "l <= length_max", "l >= length_min")
-        return LinearConstraints(c_x, c_w, c_lim, names), (low, high)
+        return (max(self.settings.vlip_force_min, -mapped),
+                min(self.settings.vlip_force_max, mapped))
+
+    def constraints(self, terms: _VlipTerms) -> LinearConstraints:
+        """Eq. (7) on x and e: f_0 at its worst over the rest of the step, l = r(s) + x_1."""
+        low, high = self.force_bounds(terms.dl_dq_b)
+        rise, fall = self.ahead.rise_and_fall(terms.outputs.s)
+        f_0, r = terms.free_force, terms.nominal_length
+        return vlip_constraints(self.mass, self.gains, (low - f_0 + fall, high - f_0 - rise),
+                                (self.settings.length_min - r, self.settings.length_max - r))
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
-        terms = self.measure(q_s, v_s)
-        s = self.gait.phase(self.hzd.phase(q_s))
-        r = float(self.reference.value(s)[0])
-        m = self.mass
-        gravity_term = m * (self.gravity * np.cos(terms.angle)
-                            - terms.length * terms.angle_rate**2)
-        constraints, bounds = self.constraints(gravity_term, terms.dl_dq_b)
-        x = np.array([terms.length, terms.length_rate])
+        terms = self.vlip_terms(q_s, v_s)
         step = None
+        offset = 0.0
         if self.use_erg:
             if self.erg.w is None:
                 self.start_single_support(q_s, v_s)
-            step = self.erg.update(x, r, constraints)
-            w = step.w
-            offset = w - r
-            self.outputs.offset_rate = (offset - self.outputs.offset) / self.control_period
-            self.outputs.offset = offset
-        else:
-            w = r  # standard control: the HZD outputs h_d themselves
-        force = gravity_term + m * (-self.gains.kp * (terms.length - w)
-                                    - self.gains.kd * terms.length_rate)
-        standard = force + m * self.gains.kp * (r - w)
-        self.last = VlipSample(length=terms.length, length_rate=terms.length_rate, reference=r,
-                               governed=w, force=float(force), standard_force=float(standard),
-                               mapped_torques=terms.dl_dq_b * force,
-                               mapped_standard_torques=terms.dl_dq_b * standard,
-                               force_bounds=bounds, erg=step)
-        return self.hzd.control(q_s, v_s)
-
-    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray):
-        return self.hzd.output_terms(q_s, v_s)
+            step = self.erg.update(terms.x, 0.0, self.constraints(terms))
+            offset = step.w
+            terms.outputs.y[self.length_row] -= offset
+        output = self.linearising_control(terms.outputs)
+        # What the applied torques do: a_s, hence l'' and u_v (VLIP).
+        ss = terms.outputs.ss
+        a_s = np.linalg.solve(ss.D_s, ss.B_s @ output.u - ss.H_s)
+        kp, kd = self.gains.kp, self.gains.kd
+        force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
+        standard = terms.free_force + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
+        self.last = VlipSample(
+            length=terms.length, length_rate=terms.length_rate,
+            reference=terms.nominal_length, governed=terms.nominal_length + offset,
+            force=float(force), standard_force=float(standard),
+            mapped_torques=terms.dl_dq_b * force,
+            mapped_standard_torques=terms.dl_dq_b * standard,
+            force_bounds=self.force_bounds(terms.dl_dq_b), erg=step)
+        return output
 
 
 @dataclass(frozen=True)
@@ -207,8 +290,6 @@ def simulate_vlip(mass: float, gains: Gains, settings, reference, gravity_term, 
     x = np.array(x0, dtype=float)
     erg.reset(float(reference(0.0)))
     # Closed loop with w held: x' = A x + B w, discretised exactly.
-    from scipy.linalg import expm
-
     A = np.array([[0.0, 1.0], [-kp, -kd]])
     augmented = np.zeros((3, 3))
     augmented[:2, :2], augmented[1, 2] = A, kp
@@ -216,11 +297,9 @@ def simulate_vlip(mass: float, gains: Gains, settings, reference, gravity_term, 
     record = {key: [] for key in ("length", "reference", "governed", "force")}
     for t in times:
         r, u_g = float(reference(t)), float(gravity_term(t))
-        c_x = np.array([[mass * kp, mass * kd], [-mass * kp, -mass * kd], [-1.0, 0.0],
-                        [1.0, 0.0]])
-        c_w = np.array([-mass * kp, mass * kp, 0.0, 0.0])
-        c_lim = np.array([high - u_g, u_g - low, settings.length_max, -settings.length_min])
-        w = erg.update(x, r, LinearConstraints(c_x, c_w, c_lim)).w if use_erg else r
+        constraints = vlip_constraints(mass, gains, (low - u_g, high - u_g),
+                                       (settings.length_min, settings.length_max))
+        w = erg.update(x, r, constraints).w if use_erg else r
         force = u_g + mass * (-kp * (x[0] - w) - kd * x[1])
         for key, value in zip(record, (x[0], r, w, force), strict=True):
             record[key].append(value)

@@ -143,3 +143,44 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
         figure.suptitle("SS control actions mapped from the VLIP model (ERG applied)")
         paths.append(_save(figure, out, "mapped_torques"))
     return paths
+
+
+def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
+    """The paper's two ERG figures from an ``ErgComparison``: u_v under the standard control
+    and the ERG with the force range, and the ERG's Upsilon(u_v) per joint (standard dashed)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    column = {name: i for i, name in enumerate(VLIP_COLUMNS)}
+    runs = (("standard control (w = r)", comparison.standard, "gray"),
+            ("ERG", comparison.erg, "tab:blue"))
+    figure, axis = plt.subplots(figsize=(8, 4))
+    for label, run, colour in runs:
+        vlip = run.vlip
+        axis.plot(vlip[:, column["t"]], vlip[:, column["force"]], color=colour, lw=1.2,
+                  label=label)
+    for bound in comparison.force_bounds:
+        axis.axhline(bound, color="k", ls="--", lw=0.8)
+    axis.set_xlabel("SS time (s)")
+    axis.set_ylabel("u_v (N)")
+    axis.set_title("Control input in the VLIP model: ERG vs standard control")
+    axis.legend(fontsize=8)
+    axis.grid(alpha=0.3)
+    paths = [_save(figure, out, "vlip_force_comparison")]
+
+    figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
+        for label, run, colour in runs:
+            vlip = run.vlip
+            axis.plot(vlip[:, column["t"]], vlip[:, column[f"mapped_{j}"]], color=colour,
+                      lw=1, ls="--" if run is comparison.standard else "-", label=label)
+        for sign in (1, -1):
+            axis.axhline(sign * comparison.torque_limit, color="k", ls=":", lw=0.8)
+        axis.set_title(f"Upsilon(u_v): {name} (canonical labels)")
+        axis.set_ylabel("torque (N m)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    for axis in axes[1]:
+        axis.set_xlabel("SS time (s)")
+    figure.suptitle("SS phase control actions mapped from the VLIP model")
+    paths.append(_save(figure, out, "mapped_torques_comparison"))
+    return paths

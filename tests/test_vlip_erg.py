@@ -1,0 +1,85 @@
+"""The SS controller with the ERG on the VLIP: its u_v is the ground force along the leg, its
+standard control is the gait's HZD control on the orbit, and, from a perturbed landing, the
+ERG keeps u_v inside a force limit that the standard control exceeds."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import harpy
+from harpy.control.gait import CANONICAL_STANCE, load_gait
+from harpy.control.hzd import HzdController
+from harpy.control.vlip_erg import VlipErgController
+from harpy.params import Parameters
+from harpy.sim.erg_comparison import ErgComparison, compare_standard_and_erg
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return load_gait()
+
+
+def near_orbit_states(gait, rng, count=8):
+    for index in rng.choice(len(gait.ss_q), count, replace=False):
+        q_e, v_e = gait.ss_q[index], gait.ss_v[index]
+        yield q_e[2:] + rng.normal(0, 0.02, 5), v_e[2:] + rng.normal(0, 0.2, 5)
+
+
+@pytest.mark.parametrize("use_erg", [False, True])
+def test_vlip_force_is_the_ground_force_along_the_leg(robot, gait, rng, use_erg):
+    """u_v = m (l'' - l phi'^2 + g cos phi) from the controller's l'' against the stance
+    force of the 7-DOF dynamics (hip rows of eq. 2), projected on the foot-to-COM line."""
+    controller = VlipErgController(robot, gait, use_erg=use_erg)
+    ss = controller.ss
+    for q_s, v_s in near_orbit_states(gait, rng):
+        controller.start_single_support(q_s, v_s)
+        output = controller.control(q_s, v_s)
+        q_e, _ = ss.embed(q_s, v_s)
+        leg = robot.com(q_e) - robot.foot_position(q_e, CANONICAL_STANCE)
+        ground = ss.stance_force(q_s, v_s, output.u)
+        assert controller.last.force == pytest.approx(ground @ leg / np.linalg.norm(leg),
+                                                      rel=1e-9, abs=1e-9)
+
+
+def test_the_length_output_has_the_model_second_derivative(robot, gait, rng):
+    """y'' = LgLf u + Lf^2 of the COM-distance row against a finite difference of y' along
+    the SS dynamics with the torques held."""
+    controller = VlipErgController(robot, gait, use_erg=False)
+    row, h = controller.length_row, 1e-6
+    for q_s, v_s in near_orbit_states(gait, rng, count=4):
+        u = rng.normal(0, 0.3, 4)
+        terms = controller.vlip_terms(q_s, v_s).outputs
+        a_s, _ = controller.ss.forward_dynamics(q_s, v_s, u)
+
+        def rate(q, v):
+            return controller.vlip_terms(q, v).outputs.dy[row]
+
+        ahead, behind = rate(q_s + h * v_s, v_s + h * a_s), rate(q_s - h * v_s, v_s - h * a_s)
+        numeric = (ahead - behind) / (2 * h)
+        assert terms.LgLfh[row] @ u + terms.Lf2h[row] == pytest.approx(numeric, rel=1e-5,
+                                                                         abs=1e-6)
+
+
+def test_standard_control_on_the_orbit_is_the_gaits_hzd_control(robot, gait):
+    """With w = r the COM-distance output vanishes where the stance knee's does: on the
+    gait's own samples both controllers ask the same torques (to the r(s) fit)."""
+    standard, hzd = VlipErgController(robot, gait, use_erg=False), HzdController(robot, gait)
+    for q_e, v_e in zip(gait.ss_q[5:-5:7], gait.ss_v[5:-5:7], strict=True):
+        np.testing.assert_allclose(standard.control(q_e[2:], v_e[2:]).u_requested,
+                                   hzd.control(q_e[2:], v_e[2:]).u_requested, atol=2e-3)
+
+
+def test_erg_keeps_u_v_inside_a_limit_the_standard_control_exceeds(robot, gait, tmp_path):
+    params = Parameters()
+    tight = harpy.load(params=dataclasses.replace(
+        params, erg=dataclasses.replace(params.erg, vlip_force_max=9.0)))
+    comparison = compare_standard_and_erg(tight, gait, hip_velocity=(0.0, -0.15))
+    bounds, limit = comparison.force_bounds, comparison.torque_limit
+    assert comparison.standard.max_force > bounds[1]
+    assert comparison.erg.within(bounds, limit)
+    assert comparison.standard.steps_completed == comparison.erg.steps_completed == 1
+    assert comparison.erg.rms_offset > 0.0 == comparison.standard.rms_offset
+    reloaded = ErgComparison.load(comparison.save(tmp_path))
+    assert reloaded.table() == comparison.table()
+    np.testing.assert_array_equal(reloaded.erg.vlip, comparison.erg.vlip)
