@@ -30,7 +30,7 @@ def run(robot, gait, controller, phases: int, seed: int = 0):
                                      torso_rate=rng.normal(0, 0.5))
         report = simulator.double_support_phase(q, v)[2]
         errors.append(report.invariance_error)
-    return controller.stats, np.median(errors)
+    return controller.stats, np.array(errors)
 
 
 def main() -> None:
@@ -50,18 +50,20 @@ def main() -> None:
         run(robot, gait, controller, 1, seed=99)
         controller.stats.step_us.clear()
         controller.stats.solve_us.clear()
-        stats, error = run(robot, gait, controller, phases)
+        stats, errors = run(robot, gait, controller, phases)
         rows.append((name, np.median(stats.step_us), np.max(stats.step_us),
-                     np.median(stats.solve_us), len(stats.fallbacks), error))
+                     np.median(stats.solve_us), len(stats.fallbacks), np.median(errors),
+                     np.median(errors[:args.nmpc_phases])))
     base = rows[0][1]
     print(f"{'DS controller step':<28}{'median us':>11}{'max us':>11}{'solve us':>10}"
-          f"{'ratio':>9}{'fallbacks':>10}{'end error':>10}")
-    for name, median, worst, solve, fallbacks, error in rows:
+          f"{'ratio':>9}{'fallbacks':>10}{'end error':>10}{'common':>8}")
+    for name, median, worst, solve, fallbacks, error, common in rows:
         print(f"{name:<28}{median:>11.0f}{worst:>11.0f}{solve:>10.0f}{median / base:>9.2f}"
-              f"{fallbacks:>10d}{error:>10.3f}")
+              f"{fallbacks:>10d}{error:>10.3f}{common:>8.3f}")
     verdict = "met" if base <= 300 else "MISSED"
     print(f"\ntarget: ProxSuite step <= 300 us median: {verdict}")
-    print("end error: median distance to x_s0 at the end of DS, in tracking scales")
+    print("end error: median distance to x_s0 at the end of DS, in tracking scales, over each"
+          f" row's phases; common: over the first {args.nmpc_phases}, which every row ran")
 
 
 if __name__ == "__main__":

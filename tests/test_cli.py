@@ -36,3 +36,15 @@ def test_gait_design_from_scratch_with_another_step_length(tmp_path, capsys):
     assert gait["step_length"] == pytest.approx(0.16)
     assert gait["design"]["ipopt_status"] == "Solve_Succeeded"
     assert gait["design"]["wall_time_s"] < 60.0
+
+
+def test_erg_compare_writes_the_table_figures_and_data(tmp_path, capsys):
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "tight_leg_force.toml"
+    assert main(["erg-compare", "--params", str(example), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "max u_v (N)" in out and "<= 9" in out
+    for name in ("vlip_force_comparison.png", "mapped_torques_comparison.png",
+                 "erg_comparison.json", "erg_comparison.npz"):
+        assert (tmp_path / name).stat().st_size > 0

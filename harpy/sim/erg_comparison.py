@@ -10,7 +10,6 @@ limit), so a tightened force range is a parameter file away.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait
 from harpy.control.vlip_erg import VlipErgController
+from harpy.sim import storage
 from harpy.sim.hybrid import PHASE_SS, VLIP_COLUMNS, HybridSimulator
 from harpy.sim.scenarios import perturbed_post_impact
 
@@ -72,23 +72,18 @@ class ErgComparison:
         return "\n".join(rows)
 
     def save(self, out: str | Path) -> Path:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
+        """``out/erg_comparison.json`` and the two VLIP logs in ``out/erg_comparison.npz``."""
         summary = asdict(self)
         for name in ("standard", "erg"):
             summary[name].pop("vlip")
-        (out / "erg_comparison.json").write_text(json.dumps(summary, indent=1))
-        np.savez_compressed(out / "erg_comparison.npz", standard=self.standard.vlip,
-                            erg=self.erg.vlip)
-        return out
+        return storage.save(out, "erg_comparison.json", summary, "erg_comparison.npz",
+                            {"standard": self.standard.vlip, "erg": self.erg.vlip})
 
     @classmethod
     def load(cls, out: str | Path) -> ErgComparison:
-        out = Path(out)
-        summary = json.loads((out / "erg_comparison.json").read_text())
-        with np.load(out / "erg_comparison.npz") as logs:
-            runs = {name: ControllerRun(**summary.pop(name), vlip=logs[name])
-                    for name in ("standard", "erg")}
+        summary, logs = storage.load(out, "erg_comparison.json", "erg_comparison.npz")
+        runs = {name: ControllerRun(**summary.pop(name), vlip=logs[name])
+                for name in ("standard", "erg")}
         return cls(hip_velocity=tuple(summary["hip_velocity"]),
                    torso_rate=summary["torso_rate"],
                    force_bounds=tuple(summary["force_bounds"]),

@@ -9,7 +9,6 @@ everything computed until then is kept.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -22,6 +21,7 @@ from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
+from harpy.sim import storage
 from harpy.sim.hybrid import HybridSimulator, StepReport, WalkLog
 
 # Summary fields that measure the computer, not the walk (left out of determinism checks).
@@ -129,18 +129,12 @@ class WalkResult:
     trajectory: dict[str, np.ndarray]
 
     def save(self, out: str | Path) -> Path:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "summary.json").write_text(json.dumps(self.summary, indent=1))
-        np.savez_compressed(out / "trajectory.npz", **self.trajectory)
-        return out
+        """``out/summary.json`` and ``out/trajectory.npz``."""
+        return storage.save(out, "summary.json", self.summary, "trajectory.npz", self.trajectory)
 
     @classmethod
     def load(cls, out: str | Path) -> WalkResult:
-        out = Path(out)
-        summary = json.loads((out / "summary.json").read_text())
-        with np.load(out / "trajectory.npz") as data:
-            trajectory = {key: data[key] for key in data.files}
+        summary, trajectory = storage.load(out, "summary.json", "trajectory.npz")
         return cls(summary=summary, trajectory=trajectory)
 
 
