@@ -70,14 +70,19 @@ def test_standard_control_on_the_orbit_is_the_gaits_hzd_control(robot, gait):
                                    hzd.control(q_e[2:], v_e[2:]).u_requested, atol=2e-3)
 
 
-def test_erg_keeps_u_v_inside_a_limit_the_standard_control_exceeds(robot, gait, tmp_path):
+@pytest.mark.parametrize(("landing", "limit"), [
+    (-0.15, {"vlip_force_max": 9.0}),  # 0.15 m/s harder: the leg is loaded above 9 N
+    (0.1, {"vlip_force_min": 4.5}),    # 0.1 m/s softer: the leg unloads below 4.5 N
+])
+def test_erg_keeps_u_v_inside_a_limit_the_standard_control_exceeds(gait, tmp_path, landing,
+                                                                   limit):
     params = Parameters()
     tight = harpy.load(params=dataclasses.replace(
-        params, erg=dataclasses.replace(params.erg, vlip_force_max=9.0)))
-    comparison = compare_standard_and_erg(tight, gait, hip_velocity=(0.0, -0.15))
-    bounds, limit = comparison.force_bounds, comparison.torque_limit
-    assert comparison.standard.max_force > bounds[1]
-    assert comparison.erg.within(bounds, limit)
+        params, erg=dataclasses.replace(params.erg, **limit)))
+    comparison = compare_standard_and_erg(tight, gait, hip_velocity=(0.0, landing))
+    bounds, torque_limit = comparison.force_bounds, comparison.torque_limit
+    assert not comparison.standard.within(bounds, torque_limit)
+    assert comparison.erg.within(bounds, torque_limit)
     assert comparison.standard.steps_completed == comparison.erg.steps_completed == 1
     assert comparison.erg.rms_offset > 0.0 == comparison.standard.rms_offset
     reloaded = ErgComparison.load(comparison.save(tmp_path))

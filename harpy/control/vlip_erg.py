@@ -34,11 +34,13 @@ constraints (eq. 7) vlip_force_min <= u_v <= vlip_force_max, |Upsilon(u_v)| <= t
 (the VLIP force's joint torques by virtual work, eq. 14, u = (dl/dq_b)^T u_v) and
 length_min <= l <= length_max (l = r(s) + x_1, with this sample's r(s)). f_0 moves along
 the step, so the force rows take it at its worst from here to touchdown: the measured f_0
-(r'' as r_ss s'^2: the r_s s'' term depends on this sample's torques) plus the nominal
-gait's largest rise (or fall) of f_0 ahead. Each SS phase starts with w = l, the measured
-COM distance, so that only the velocity error counts in V. The torques the robot applies are
-those of the I/O linearisation, saturated at the torque limit and reported;
-``VlipSample.force`` is the u_v they produce.
+(with the last sample's s'', since s'' depends on the torques about to be chosen) plus the
+nominal gait's largest rise (or fall) of f_0 ahead. Each SS phase starts with w = l, the
+measured COM distance, so that only the velocity error counts in V; a landing whose velocity
+error alone puts V above Gamma leaves w where it is until V <= Gamma again, and the limits
+are not guaranteed meanwhile. The torques the robot applies are those of the I/O
+linearisation, saturated at the torque limit and reported; ``VlipSample.force`` is the u_v
+they produce.
 """
 
 from __future__ import annotations
@@ -119,7 +121,8 @@ class _VlipTerms:
     length: float           # l, m
     length_rate: float      # l', m/s
     gravity_force: float    # m (g cos phi - l phi'^2), N
-    free_force: float       # f_0 = gravity_force + m r_ss s'^2, N
+    known_force: float      # gravity_force + m r_ss s'^2: f_0 without m r_s s'', N
+    r_s: float              # dr/ds, m
     length_row: np.ndarray  # (5,): l'' = length_row a_s + length_drift
     length_drift: float     # m/s^2
     dl_dq_b: np.ndarray     # (4,) m/rad
@@ -147,6 +150,7 @@ class VlipErgController(HzdController):
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
                                              dt=control_period)
+        self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
         self.last: VlipSample | None = None
 
     def _fit_nominal_length(self) -> Bezier:
@@ -161,12 +165,13 @@ class VlipErgController(HzdController):
         return Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
 
     def _free_force_ahead(self) -> _Ahead:
-        """f_0 along the gait's own SS samples, and its extremes ahead."""
+        """f_0 along the gait's own SS samples (the u_v of the standard control there), and
+        its extremes ahead."""
         phases, forces = [], []
         for q_e, v_e in zip(self.gait.ss_q, self.gait.ss_v, strict=True):
             terms = self.vlip_terms(q_e[2:], v_e[2:])
             phases.append(terms.outputs.s)
-            forces.append(terms.free_force)
+            forces.append(self._effect(terms, self.linearising_control(terms.outputs).u)[0])
         forces = np.array(forces)
         return _Ahead(phases=np.array(phases), force=forces,
                       force_max=np.maximum.accumulate(forces[::-1])[::-1],
@@ -175,6 +180,7 @@ class VlipErgController(HzdController):
     def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None:
         """w starts at the measured COM distance: e = l - r(s)."""
         self.erg.reset(float(self.vlip_terms(q_s, v_s).x[0]))
+        self._phase_acceleration = 0.0
 
     def nominal(self, s: float) -> tuple[float, float, float]:
         """r(s), r_s, r_ss; outside [0, 1] the fit is continued by its tangent (a
@@ -220,7 +226,7 @@ class VlipErgController(HzdController):
             outputs=dataclasses.replace(terms, y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
             nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
             gravity_force=float(gravity_force),
-            free_force=float(gravity_force + self.mass * r_ss * ds**2),
+            known_force=float(gravity_force + self.mass * r_ss * ds**2), r_s=r_s,
             length_row=length_row, length_drift=length_drift, dl_dq_b=vlip.dl_dq_b)
 
     def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
@@ -229,31 +235,44 @@ class VlipErgController(HzdController):
         return (max(self.settings.vlip_force_min, -mapped),
                 min(self.settings.vlip_force_max, mapped))
 
-    def constraints(self, terms: _VlipTerms) -> LinearConstraints:
+    def constraints(self, terms: _VlipTerms, f_0: float) -> LinearConstraints:
         """Eq. (7) on x and e: f_0 at its worst over the rest of the step, l = r(s) + x_1."""
         low, high = self.force_bounds(terms.dl_dq_b)
         rise, fall = self.ahead.rise_and_fall(terms.outputs.s)
-        f_0, r = terms.free_force, terms.nominal_length
+        r = terms.nominal_length
         return vlip_constraints(self.mass, self.gains, (low - f_0 + fall, high - f_0 - rise),
                                 (self.settings.length_min - r, self.settings.length_max - r))
 
+    def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
+        """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
+        ss = terms.outputs.ss
+        a_s = np.linalg.solve(ss.D_s, ss.B_s @ u - ss.H_s)
+        force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
+        return float(force), float(ss.Phi[0] @ a_s - ss.drift[0]) / self.gait.theta_range
+
+    def _control_at(self, terms: _VlipTerms, offset: float) -> ControlOutput:
+        """The I/O linearisation with the COM-distance output l - r(s) - offset."""
+        outputs = terms.outputs
+        y = outputs.y.copy()
+        y[self.length_row] -= offset
+        return self.linearising_control(dataclasses.replace(outputs, y=y))
+
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
         terms = self.vlip_terms(q_s, v_s)
+        # f_0 with r'' = r_ss s'^2 + r_s s'', s'' from the last sample (it depends on the
+        # torques about to be chosen).
+        f_0 = terms.known_force + self.mass * terms.r_s * self._phase_acceleration
         step = None
         offset = 0.0
         if self.use_erg:
             if self.erg.w is None:
                 self.start_single_support(q_s, v_s)
-            step = self.erg.update(terms.x, 0.0, self.constraints(terms))
+            step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0))
             offset = step.w
-            terms.outputs.y[self.length_row] -= offset
-        output = self.linearising_control(terms.outputs)
-        # What the applied torques do: a_s, hence l'' and u_v (VLIP).
-        ss = terms.outputs.ss
-        a_s = np.linalg.solve(ss.D_s, ss.B_s @ output.u - ss.H_s)
+        output = self._control_at(terms, offset)
+        force, self._phase_acceleration = self._effect(terms, output.u)
         kp, kd = self.gains.kp, self.gains.kd
-        force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
-        standard = terms.free_force + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
+        standard = f_0 + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
         self.last = VlipSample(
             length=terms.length, length_rate=terms.length_rate,
             reference=terms.nominal_length, governed=terms.nominal_length + offset,
