@@ -116,9 +116,9 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
         column = {name: i for i, name in enumerate(VLIP_COLUMNS)}
         figure, axis = plt.subplots(figsize=(8, 4))
         axis.plot(vlip[:, column["t"]], vlip[:, column["standard_force"]], color="gray",
-                  lw=1, label="standard control (w = r)")
+                  lw=1, label="what the standard control (w = r) asks")
         axis.plot(vlip[:, column["t"]], vlip[:, column["force"]], color="tab:blue", lw=1,
-                  label="ERG")
+                  label="applied (ERG on unless --no-erg)")
         axis.plot(vlip[:, column["t"]], vlip[:, column["force_high"]], "k--", lw=0.8,
                   label="limits")
         axis.plot(vlip[:, column["t"]], vlip[:, column["force_low"]], "k--", lw=0.8)
