@@ -229,7 +229,7 @@ class DsPredictiveController:
 class _Horizon:
     """The constant matrices and the (reused, warm-started) QP objects of one horizon N."""
 
-    def __init__(self, problem: DsProblem, force_rows: np.ndarray, N: int, solver: type):
+    def __init__(self, problem: DsProblem, N: int, solver: type):
         n = N_INPUTS
         self.N = N
         n_blocks = problem.block_count(N)
@@ -280,7 +280,7 @@ class LinearizedMpc(DsPredictiveController):
         backend = {"proxsuite": _ProxQp, "osqp": _Osqp}.get(solver)
         if backend is None:
             raise ValueError(f"unknown QP solver {solver!r}; valid solvers: proxsuite, osqp")
-        self._horizons = {N: _Horizon(problem, self.force_rows, N, backend)
+        self._horizons = {N: _Horizon(problem, N, backend)
                           for N in range(1, self.horizon + 1)}
         # Rows of the state that the QP sees: tracked (6), force rows (6, set per sample),
         # joints (4).
