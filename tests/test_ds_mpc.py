@@ -169,3 +169,10 @@ def test_condensed_qp_matches_a_stage_by_stage_rollout(robot, gait, rng, k):
                                force_values[~normal_rows], atol=1e-9)
     np.testing.assert_allclose(C[6 * N:] @ first + problem.joint_low - lower[6 * N:],
                                states[-1, JOINTS], atol=1e-9)
+
+
+def test_unknown_qp_solver_lists_the_valid_ones(robot, gait):
+    from harpy.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="proxsuite, osqp"):
+        LinearizedMpc(robot, gait, solver="gurobi")

@@ -33,6 +33,7 @@ import numpy as np
 import proxsuite
 
 from harpy.control.gait import Gait
+from harpy.errors import unknown_name
 from harpy.params import MpcSettings
 
 # Rows of the 14-dim DS state [q; v] that the tracking cost sees.
@@ -277,9 +278,10 @@ class LinearizedMpc(DsPredictiveController):
         # Rows on lambda = [left t, left n, right t, right n]: normal, +friction, -friction.
         self.force_rows = np.array([[0, 1, 0, 0], [1, -mu, 0, 0], [-1, -mu, 0, 0],
                                     [0, 0, 0, 1], [0, 0, 1, -mu], [0, 0, -1, -mu]], float)
-        backend = {"proxsuite": _ProxQp, "osqp": _Osqp}.get(solver)
-        if backend is None:
-            raise ValueError(f"unknown QP solver {solver!r}; valid solvers: proxsuite, osqp")
+        backends = {"proxsuite": _ProxQp, "osqp": _Osqp}
+        if solver not in backends:
+            raise unknown_name("QP solver", solver, tuple(backends))
+        backend = backends[solver]
         self._horizons = {N: _Horizon(problem, N, backend)
                           for N in range(1, self.horizon + 1)}
         # Rows of the state that the QP sees: tracked (6), force rows (6, set per sample),
