@@ -256,8 +256,15 @@ class Parameters:
                         f"{section_field.name}.{name} = {value!r} is not a number; give it in"
                         f" {_unit(section_type, name)}."
                     )
-                given[name] = int(value) if section_type.__dataclass_fields__[name].type in (
-                    "int", int) else float(value)
+                if section_type.__dataclass_fields__[name].type not in ("int", int):
+                    given[name] = float(value)
+                elif float(value).is_integer():
+                    given[name] = int(value)
+                else:
+                    raise ParameterError(
+                        f"{section_field.name}.{name} = {value!r} is not a whole number; give"
+                        f" a count of {_unit(section_type, name)}."
+                    )
             sections[section_field.name] = section_type(**given)
         unknown_sections = sorted(set(values) - set(sections))
         if unknown_sections:

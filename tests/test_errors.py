@@ -87,6 +87,8 @@ def test_lists_are_accepted(robot):
     ("limits", "thrust_min", 9.0, "lower bound"),
     ("double_support", "damping", -1.0, "negative"),
     ("body", "l_2b", 0.3, "parallelogram"),
+    ("mpc", "input_block", 2.5, "whole number"),
+    ("mpc", "horizon", 0, "positive"),
 ])
 def test_non_physical_parameters(section, name, value, match):
     with pytest.raises(ParameterError, match=match):
