@@ -148,7 +148,7 @@ class ErgSettings:
     vlip_force_max: float = _param(
         12.0, "N", "highest VLIP leg force u_v",
         "About 1.75 body weights: walking gaits peak near 1.2 to 1.5 body weights of leg"
-        " force, and the default gait asks for at most 10.1 N.",
+        " force, and the default gait's stance leg pushes at most 8.7 N.",
     )
     length_min: float = _param(0.30, "m", "shortest COM distance from the stance foot",
                                "A deep crouch: knees bent about 100 degrees.")

@@ -90,7 +90,7 @@ class _ProxQp:
         self.qp.settings.eps_abs = 1e-5
         self.qp.settings.eps_rel = 0.0
         # Primal and dual residuals alone pass warm-started multipliers of the wrong active
-        # set: plans 0.1 N m away from the optimum were returned as solved. The duality gap
+        # set: plans up to 0.25 N m from the optimum were returned as solved. The duality gap
         # test rejects them (measured: inputs within 4e-6 of a 1e-12 solve).
         self.qp.settings.check_duality_gap = True
         self.qp.settings.eps_duality_gap_abs = 1e-8

@@ -15,35 +15,12 @@ defined by the stance leg and torso alone, and its rate is the walking speed.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from scipy.optimize import brentq
 
 from harpy.control.gait import CANONICAL_STANCE, Gait
 from harpy.dynamics.single_support import SingleSupportTerms
-
-
-class DesiredOutputs(Protocol):
-    """h(s, t) of the virtual constraints y = q_b - h: its value and s-derivatives at s, and
-    the explicit time-derivative terms (added to y' and y'') when h also moves in time."""
-
-    def at(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
-
-    def time_terms(self, s: float, ds: float) -> tuple[np.ndarray, np.ndarray] | None: ...
-
-
-class BezierOutputs:
-    """The gait's own h_d(s): a Bezier polynomial, fixed in time."""
-
-    def __init__(self, bezier):
-        self.bezier = bezier
-
-    def at(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.bezier.value(s), self.bezier.first(s), self.bezier.second(s)
-
-    def time_terms(self, s: float, ds: float) -> None:
-        return None
 
 
 @dataclass(frozen=True)
@@ -58,6 +35,11 @@ class OutputTerms:
     LgLfh: np.ndarray      # (4, 4) decoupling matrix
     Lf2h: np.ndarray       # (4,)
     ss: SingleSupportTerms
+    inverse_d: np.ndarray  # (5, 5): D_s^-1 [B_s, H_s]
+
+    def acceleration(self, u: np.ndarray) -> np.ndarray:
+        """q_s'' of eq. (1) under torques u: D_s^-1 (B_s u - H_s)."""
+        return self.inverse_d[:, :4] @ u - self.inverse_d[:, 4]
 
 
 @dataclass(frozen=True)
@@ -87,11 +69,9 @@ class Gains:
 class HzdController:
     """Input-output linearisation of the virtual constraints of ``gait`` on ``robot``."""
 
-    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True,
-                 desired: DesiredOutputs | None = None):
+    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True):
         self.robot = robot
         self.gait = gait
-        self.desired = desired or BezierOutputs(gait.bezier)
         self.gains = gains or Gains.critically_damped()
         self.saturate = saturate
         self.ss = robot.single_support(CANONICAL_STANCE)
@@ -108,7 +88,8 @@ class HzdController:
         theta, dtheta = ss.q_e[0], ss.v_e[0]
         s = gait.phase(theta)
         ds = dtheta / width
-        h, dh, ddh = self.desired.at(s)
+        bezier = gait.bezier
+        h, dh, ddh = bezier.value(s), bezier.first(s), bezier.second(s)
         y = q_s[1:] - h
         dy = v_s[1:] - dh * ds
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
@@ -116,12 +97,8 @@ class HzdController:
         inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
         LgLfh = jh @ inverse_d[:, :4]
         Lf2h = -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2
-        time_terms = self.desired.time_terms(s, ds)
-        if time_terms is not None:
-            dy = dy + time_terms[0]
-            Lf2h = Lf2h + time_terms[1]
         return OutputTerms(y=y, dy=dy, s=float(s), theta=float(theta), dtheta=float(dtheta),
-                           LgLfh=LgLfh, Lf2h=Lf2h, ss=ss)
+                           LgLfh=LgLfh, Lf2h=Lf2h, ss=ss, inverse_d=inverse_d)
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray,
                 extra_v: np.ndarray | None = None) -> ControlOutput:
@@ -162,6 +139,5 @@ class HzdController:
         """theta'' on Z under u* (y = y' = 0): the 2-D restricted dynamics f_z."""
         q_s, v_s = self.lift(theta, dtheta)
         terms = self.output_terms(q_s, v_s)
-        u_star = np.linalg.solve(terms.LgLfh, -terms.Lf2h)
-        a_s = np.linalg.solve(terms.ss.D_s, terms.ss.B_s @ u_star - terms.ss.H_s)
+        a_s = terms.acceleration(np.linalg.solve(terms.LgLfh, -terms.Lf2h))
         return float(terms.ss.Phi[0] @ a_s - terms.ss.drift[0])

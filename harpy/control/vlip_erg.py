@@ -200,8 +200,7 @@ class VlipErgController(HzdController):
         vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
         # a_e = Phi a_s + [-stance drift; 0]: l'' = row a_s + drift.
-        p = robot.com(ss.q_e) - robot.foot_position(ss.q_e, CANONICAL_STANCE)
-        jacobian = robot.com_jacobian(ss.q_e)
+        p, jacobian = vlip.com_from_foot, vlip.com_jacobian
         velocity = jacobian @ ss.v_e
         com_drift = robot.com_drift(ss.q_e, ss.v_e) - jacobian[:, :2] @ ss.drift
         length_row = p @ jacobian @ ss.Phi / vlip.length
@@ -211,7 +210,7 @@ class VlipErgController(HzdController):
         width, ds = self.gait.theta_range, terms.dtheta / self.gait.theta_range
         r, r_s, r_ss = self.nominal(terms.s)
         row = length_row - r_s * ss.Phi[0] / width
-        inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
+        inverse_d = terms.inverse_d
         i = self.length_row
         y, dy = terms.y.copy(), terms.dy.copy()
         LgLfh, Lf2h = terms.LgLfh.copy(), terms.Lf2h.copy()
@@ -246,7 +245,7 @@ class VlipErgController(HzdController):
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
         ss = terms.outputs.ss
-        a_s = np.linalg.solve(ss.D_s, ss.B_s @ u - ss.H_s)
+        a_s = terms.outputs.acceleration(u)
         force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
         return float(force), float(ss.Phi[0] @ a_s - ss.drift[0]) / self.gait.theta_range
 

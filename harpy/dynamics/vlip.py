@@ -28,11 +28,14 @@ class VlipTerms:
     angle_rate: float    # rad/s
     dl_dq: np.ndarray    # (7,) gradient of l; zero on the hip position
     dl_dq_b: np.ndarray  # (4,) gradient on the actuated joints, in B_e column order
+    com_from_foot: np.ndarray  # (2,) COM minus stance foot (x, z), m
+    com_jacobian: np.ndarray   # (2, 7) d(COM x, z)/dq
 
 
 def vlip_terms(robot, q: np.ndarray, v: np.ndarray, stance: str) -> VlipTerms:
     com_from_foot = robot.com(q) - robot.foot_position(q, stance)
-    jacobian = robot.com_jacobian(q) - robot.foot_jacobian(q, stance)
+    com_jacobian = robot.com_jacobian(q)
+    jacobian = com_jacobian - robot.foot_jacobian(q, stance)
     length = float(np.hypot(*com_from_foot))
     dl_dq = com_from_foot @ jacobian / length
     velocity = jacobian @ v
@@ -41,7 +44,8 @@ def vlip_terms(robot, q: np.ndarray, v: np.ndarray, stance: str) -> VlipTerms:
     return VlipTerms(
         length=length, length_rate=float(dl_dq @ v), angle=float(np.arctan2(x, z)),
         angle_rate=float(angle_rate), dl_dq=dl_dq,
-        dl_dq_b=robot.actuation_matrix().T @ dl_dq)
+        dl_dq_b=robot.actuation_matrix().T @ dl_dq, com_from_foot=com_from_foot,
+        com_jacobian=com_jacobian)
 
 
 def vlip_joint_torques(robot, q: np.ndarray, stance: str, u_v: float) -> np.ndarray:
