@@ -8,8 +8,7 @@ the times are the medians of the rounds.
 
 Targets (issue 2): within 1.5x of raw Pinocchio for mass_matrix, bias and foot_jacobian;
 double_support plus its derivatives under 50 us. The raw call of a planar quantity includes
-the same (x, z) row selection. The "assume_finite" rows use ``harpy.load(assume_finite=True)``,
-which checks type and size but does not scan the arrays for NaN and inf.
+the same (x, z) row selection. Every harpy call checks its inputs (size, NaN and inf).
 """
 
 from __future__ import annotations
@@ -45,10 +44,11 @@ def main() -> None:
     args = parser.parse_args()
 
     robot = harpy.load()
-    trusting = harpy.load(assume_finite=True)  # checks type and size, not NaN and inf
     model = robot.model
-    # The contact calls need a Data initialised for the contacts: use the one they own.
-    data = robot.double_support_contacts.data
+    contacts = robot.double_support_contacts
+    # Each raw call works on the Data its harpy call uses: the robot's, and for the contact
+    # calls the one the contacts own (initialised for them).
+    data, contact_data = robot.data, contacts.data
     rng = np.random.default_rng(0)
     q = robot.neutral()
     v = rng.normal(size=7)
@@ -57,7 +57,6 @@ def main() -> None:
     zero = np.zeros(7)
     foot = model.getFrameId("left_foot")
     thruster = model.getFrameId("thruster")
-    contacts = robot.double_support_contacts
     jacobian = contacts.jacobian(q)
     tau = robot.generalized_force(q, u, thrust)
     cm, cd, settings = contacts.constraint_models, contacts.constraint_datas, contacts.settings
@@ -75,15 +74,15 @@ def main() -> None:
                 pin.computePotentialEnergy(model, data, q))
 
     def raw_impact():
-        pin.computeJointJacobians(model, data, q)
-        return pin.impulseDynamics(model, data, q, v, jacobian, 0.0, 0.0)
+        pin.computeJointJacobians(model, contact_data, q)
+        return pin.impulseDynamics(model, contact_data, q, v, jacobian, 0.0, 0.0)
 
     def raw_ds():
-        return pin.constraintDynamics(model, data, q, v, tau, cm, cd, settings)
+        return pin.constraintDynamics(model, contact_data, q, v, tau, cm, cd, settings)
 
     def raw_ds_derivatives():
-        pin.constraintDynamics(model, data, q, v, tau, cm, cd, settings)
-        return pin.computeConstraintDynamicsDerivatives(model, data, cm, cd, settings)
+        pin.constraintDynamics(model, contact_data, q, v, tau, cm, cd, settings)
+        return pin.computeConstraintDynamicsDerivatives(model, contact_data, cm, cd, settings)
 
     def ds_and_derivatives():
         return robot.double_support_derivatives(q, v, u, thrust)
@@ -92,12 +91,6 @@ def main() -> None:
         ("mass_matrix", lambda: robot.mass_matrix(q), lambda: pin.crba(model, data, q), 1.5),
         ("bias", lambda: robot.bias(q, v), lambda: pin.nonLinearEffects(model, data, q, v), 1.5),
         ("foot_jacobian", lambda: robot.foot_jacobian(q, "left"),
-         lambda: pin.computeFrameJacobian(model, data, q, foot, LWA)[PLANE_ROWS], 1.5),
-        ("mass_matrix, assume_finite", lambda: trusting.mass_matrix(q),
-         lambda: pin.crba(model, data, q), 1.5),
-        ("bias, assume_finite", lambda: trusting.bias(q, v),
-         lambda: pin.nonLinearEffects(model, data, q, v), 1.5),
-        ("foot_jacobian, assume_finite", lambda: trusting.foot_jacobian(q, "left"),
          lambda: pin.computeFrameJacobian(model, data, q, foot, LWA)[PLANE_ROWS], 1.5),
         ("foot_position", lambda: robot.foot_position(q, "left"), raw_foot_position, None),
         ("foot_drift", lambda: robot.foot_drift(q, v, "left"), raw_drift, None),

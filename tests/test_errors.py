@@ -40,40 +40,72 @@ def test_unknown_names_list_the_valid_ones(robot):
     assert isinstance(UnknownNameError("x"), KeyError)
 
 
-@pytest.fixture(scope="module")
-def trusting_robot():
-    return harpy.load(assume_finite=True)
+# Each call with the argument it checks filled by ``x``: the first three take the fast path
+# (validation.FAST_PATH_MISSES), com and double_support the full check.
+CHECKED_CALLS = {
+    "mass_matrix": lambda robot, x: robot.mass_matrix(x),
+    "bias q": lambda robot, x: robot.bias(x, np.zeros(7)),
+    "bias v": lambda robot, x: robot.bias(robot.neutral(), x),
+    "foot_jacobian": lambda robot, x: robot.foot_jacobian(x, "left"),
+    "com": lambda robot, x: robot.com(x),
+    "double_support v": lambda robot, x: robot.double_support(robot.neutral(), x, np.zeros(4), 0),
+}
 
 
+@pytest.mark.parametrize("call", CHECKED_CALLS)
 @pytest.mark.parametrize("bad", [np.zeros(6), np.zeros(8), np.zeros((7, 2)), np.zeros((7, 7)),
-                                 np.zeros((1, 7)), "abc", 3.0])
-def test_wrong_sizes(robot, trusting_robot, bad):
-    for checked in (robot, trusting_robot):
-        with pytest.raises(InputError, match="q"):
-            checked.mass_matrix(bad)
+                                 np.zeros((1, 7)), np.zeros((7, 1)), "abc", 3.0, None,
+                                 [0.0] * 6, np.array([None] * 7)],
+                         ids=repr)
+def test_wrong_sizes_and_types(robot, call, bad):
+    with pytest.raises(InputError, match=r"\b[qv]\b"):
+        CHECKED_CALLS[call](robot, bad)
 
 
+@pytest.mark.parametrize("call", CHECKED_CALLS)
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
-def test_non_finite_inputs(robot, value):
-    q = robot.neutral()
-    v = np.zeros(7)
-    v[3] = value
+def test_non_finite_inputs(robot, call, value):
+    # A NaN or an inf in any one element, in an array or a list; and two infinities that
+    # would cancel in a naive check of the sum.
+    for index in range(7):
+        x = np.zeros(7)
+        x[index] = value
+        for given in (x, list(x)):
+            with pytest.raises(InputError, match="NaN or inf"):
+                CHECKED_CALLS[call](robot, given)
     with pytest.raises(InputError, match="NaN or inf"):
-        robot.bias(q, v)
+        CHECKED_CALLS[call](robot, np.array([np.inf, -np.inf, 0, 0, 0, 0, 0]))
+
+
+def test_non_finite_thrust(robot):
     with pytest.raises(InputError, match="thrust"):
-        robot.double_support(q, np.zeros(7), np.zeros(4), value)
+        robot.double_support(robot.neutral(), np.zeros(7), np.zeros(4), np.nan)
 
 
-def test_assume_finite_skips_only_the_nan_scan(robot, trusting_robot):
-    q = robot.neutral()
-    np.testing.assert_array_equal(trusting_robot.mass_matrix(q), robot.mass_matrix(q))
-    q[2] = np.nan
-    assert np.isnan(trusting_robot.mass_matrix(q)).any()
-    with pytest.raises(InputError, match="NaN or inf"):
-        robot.mass_matrix(q)
-    # Lists and integer arrays are still converted (and then checked).
-    with pytest.raises(InputError, match="NaN or inf"):
-        trusting_robot.mass_matrix(list(q))
+@pytest.mark.parametrize("call", CHECKED_CALLS)
+def test_other_array_likes_give_the_same_numbers(robot, call):
+    rng = np.random.default_rng(3)
+    x = robot.neutral() + 0.1 * rng.normal(size=7)
+    def numbers(result):
+        return result.a if call.startswith("double_support") else result
+
+    expected = numbers(CHECKED_CALLS[call](robot, x))
+    for other in (list(x), tuple(x), np.repeat(x, 2)[::2], np.array(x, dtype=object)):
+        result = numbers(CHECKED_CALLS[call](robot, other))
+        np.testing.assert_allclose(result, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_finite_input_whose_sum_overflows_is_accepted(robot):
+    v = np.zeros(7)
+    v[:2] = 1e308  # finite, but the fast path's sum is inf: the full check lets it through
+    robot.bias(robot.neutral(), v)
+
+
+def test_unknown_foot_in_the_fast_path(robot):
+    with pytest.raises(UnknownNameError, match="valid feet: left, right"):
+        robot.foot_jacobian(robot.neutral(), "middle")
+    with pytest.raises(UnknownNameError, match="valid feet"):
+        robot.foot_jacobian(robot.neutral(), ["left"])
 
 
 def test_lists_are_accepted(robot):

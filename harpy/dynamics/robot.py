@@ -17,6 +17,7 @@ Every angle is a rotation about +y. Feet positions, Jacobians and contact forces
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import isfinite
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ from harpy.dynamics.contact import (
     PointContacts,
 )
 from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
-from harpy.dynamics.validation import scalar, sized_vector, vector
+from harpy.dynamics.validation import FAST_PATH_MISSES, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
 
@@ -104,8 +105,7 @@ class DoubleSupportDerivatives:
 class Robot:
     """Harpy's dynamics: mass matrix, bias, feet, COM, energy, impact and double support."""
 
-    def __init__(self, model: pin.Model, params: Parameters, source: str,
-                 assume_finite: bool = False):
+    def __init__(self, model: pin.Model, params: Parameters, source: str):
         self.model = model
         self.data = model.createData()
         self.params = params
@@ -116,8 +116,6 @@ class Robot:
         self.foot_frames = {foot: f"{foot}_foot" for foot in FEET}
         self._check_structure()
         self.nq = model.nq
-        self.assume_finite = assume_finite
-        self._vector = sized_vector if assume_finite else vector
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
         self._torso_com_id = model.getFrameId(TORSO_COM_FRAME)
@@ -166,13 +164,13 @@ class Robot:
 
     def named(self, q: np.ndarray) -> dict[str, float]:
         """``{coordinate name: value}`` for a configuration or velocity."""
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         return dict(zip(COORDINATE_NAMES, q.tolist(), strict=True))
 
     def _foot_id(self, foot: str) -> int:
         try:
             return self._foot_ids[foot]
-        except KeyError:
+        except (KeyError, TypeError):  # TypeError: an unhashable name, such as a list
             raise unknown_name("foot", foot, FEET) from None
 
     def contacts(self, feet: tuple[str, ...], damping: float = 0.0) -> PointContacts:
@@ -187,7 +185,7 @@ class Robot:
         return self._contacts[key]
 
     def _inputs(self, u: object, thrust: object) -> tuple[np.ndarray, float]:
-        return self._vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
+        return vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
 
     # ----------------------------------------------------------------- configurations
     def neutral(self, stance_width: float = 0.16, hip_height: float = 0.44) -> np.ndarray:
@@ -215,14 +213,27 @@ class Robot:
         return q
 
     # ----------------------------------------------------------------- dynamics terms
+    # The three cheapest calls take a fast path, so that the checks cost less than half the
+    # Pinocchio call: a finite sum of the elements rules out NaN and inf, and Pinocchio itself
+    # refuses a wrong size. What the fast path does not take goes through the full check,
+    # which names the problem (FAST_PATH_MISSES in validation.py).
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
-        q = self._vector(q, self.nq, "q")
-        return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
+        try:
+            if isfinite(sum(q.tolist(), 0.0)):
+                return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
+        except FAST_PATH_MISSES:
+            pass
+        return pin.crba(self.model, self.data, vector(q, self.nq, "q"))
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        try:
+            if isfinite(sum(q.tolist(), 0.0)) and isfinite(sum(v.tolist(), 0.0)):
+                return pin.nonLinearEffects(self.model, self.data, q, v)
+        except FAST_PATH_MISSES:
+            pass
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:
@@ -231,13 +242,13 @@ class Robot:
 
     def thrust_map(self, q: np.ndarray) -> np.ndarray:
         """Generalized force (7,) of a unit thrust (1 N) along the torso axis, hip to head."""
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         # The thrust is fixed in the torso frame: its LOCAL z row is the force direction.
         return pin.computeFrameJacobian(self.model, self.data, q, self._thruster_id, LOCAL)[2]
 
     def torso_force_map(self, q: np.ndarray) -> np.ndarray:
         """(7, 2): generalized force of a world force (x, z) in N applied at the torso COM."""
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         return pin.computeFrameJacobian(self.model, self.data, q, self._torso_com_id,
                                         LWA)[PLANE_ROWS].T
 
@@ -251,7 +262,7 @@ class Robot:
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                          thrust: float = 0.0) -> np.ndarray:
         """Accelerations of the free (flight) 7-DOF model, no contact."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         tau = self.generalized_force(q, u, thrust)
         return pin.aba(self.model, self.data, q, v, tau)
 
@@ -259,48 +270,53 @@ class Robot:
     def foot_position(self, q: np.ndarray, foot: str) -> np.ndarray:
         """World (x, z) of a foot (m)."""
         frame_id = self._foot_id(foot)
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, frame_id).translation[PLANE_ROWS]
 
     def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
-        frame_id = self._foot_id(foot)
-        q = self._vector(q, self.nq, "q")
+        try:
+            if isfinite(sum(q.tolist(), 0.0)):
+                return pin.computeFrameJacobian(self.model, self.data, q, self._foot_ids[foot],
+                                                LWA)[PLANE_ROWS]
+        except FAST_PATH_MISSES:
+            pass
+        frame_id, q = self._foot_id(foot), vector(q, self.nq, "q")
         return pin.computeFrameJacobian(self.model, self.data, q, frame_id, LWA)[PLANE_ROWS]
 
     def foot_drift(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
         """dJ/dt v of a foot (m/s^2): its classical acceleration when the joints do not
         accelerate. (The spatial acceleration is a different quantity.)"""
         frame_id = self._foot_id(foot)
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         pin.forwardKinematics(self.model, self.data, q, v, self._zero_v)
         return pin.getFrameClassicalAcceleration(self.model, self.data, frame_id,
                                                  LWA).linear[PLANE_ROWS]
 
     def foot_velocity(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:
         """World (dx, dz) of a foot (m/s)."""
-        return self.foot_jacobian(q, foot) @ self._vector(v, self.nq, "v")
+        return self.foot_jacobian(q, foot) @ vector(v, self.nq, "v")
 
     def com(self, q: np.ndarray) -> np.ndarray:
         """Centre of mass (x, z), m."""
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         return pin.centerOfMass(self.model, self.data, q, False)[PLANE_ROWS]
 
     def com_jacobian(self, q: np.ndarray) -> np.ndarray:
         """d(COM x, z)/dq, (2, 7)."""
-        q = self._vector(q, self.nq, "q")
+        q = vector(q, self.nq, "q")
         return pin.jacobianCenterOfMass(self.model, self.data, q, False)[PLANE_ROWS]
 
     def com_drift(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """d(J_com)/dt v (m/s^2): the COM acceleration when the joints do not accelerate."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         pin.centerOfMass(self.model, self.data, q, v, self._zero_v, False)
         return self.data.acom[0][PLANE_ROWS].copy()
 
     def energy(self, q: np.ndarray, v: np.ndarray) -> Energy:
         """Kinetic and potential energy (J)."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         kinetic = pin.computeKineticEnergy(self.model, self.data, q, v)
         potential = pin.computePotentialEnergy(self.model, self.data, q)
         return Energy(kinetic=float(kinetic), potential=float(potential))
@@ -320,14 +336,14 @@ class Robot:
                        thrust: float) -> ConstrainedDynamics:
         """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
         ``forces[foot]`` = (tangential, normal) in N."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         return self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
 
     def double_support_derivatives(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
     ) -> tuple[ConstrainedDynamics, DoubleSupportDerivatives]:
         """Eq. (6) and its analytical derivatives with respect to q, v, u and thrust."""
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         u, thrust = self._inputs(u, thrust)
         unit_thrust = self.thrust_map(q)
         tau = unit_thrust * thrust
@@ -360,7 +376,7 @@ class Robot:
         at the start; feet at rest) so that the feet stay on the ground to round-off."""
         from harpy.dynamics.kinematics import project_on_contacts
 
-        q, v = self._vector(q, self.nq, "q"), self._vector(v, self.nq, "v")
+        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
         dt = scalar(dt, "dt")
         if dt <= 0.0:
             raise InputError(f"dt = {dt} s must be positive")
@@ -378,12 +394,12 @@ class Robot:
     # ----------------------------------------------------------------- legs
     def swap_legs(self, x: np.ndarray) -> np.ndarray:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
-        x = self._vector(x, self.nq, "q or v")
+        x = vector(x, self.nq, "q or v")
         return x[self._swap_permutation]
 
     def swap_inputs(self, u: np.ndarray) -> np.ndarray:
         """R_s^d on the joint torques u (B_e column order): left and right exchanged."""
-        u = self._vector(u, len(ACTUATED_JOINT_NAMES), "u")
+        u = vector(u, len(ACTUATED_JOINT_NAMES), "u")
         return u[self._swap_inputs]
 
     def relabeling_matrix(self) -> np.ndarray:
@@ -417,7 +433,6 @@ class Robot:
             f" {limits.thrust_max}] N, mu_s = {limits.mu_s}, hip in [{limits.hip_min},"
             f" {limits.hip_max}] rad, knee in [{limits.knee_min}, {limits.knee_max}] rad",
             f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
-            "  input checks: type and size" + ("" if self.assume_finite else ", NaN and inf"),
         ]
         return "\n".join(lines)
 
@@ -440,8 +455,7 @@ def _rk4(model: pin.Model, q: np.ndarray, v: np.ndarray, dt: float, acceleration
     return q_next, v_next
 
 
-def load(urdf: str | Path | None = None, params: Parameters | None = None,
-         assume_finite: bool = False) -> Robot:
+def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:
     """Load Harpy.
 
     With no arguments: the packaged URDF (made from the default parameters). With
@@ -449,9 +463,8 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None,
     joints and frames must be those of ``urdf/harpy.urdf``; ``params`` then supplies the
     limits and DS settings (the masses and lengths come from the file).
 
-    Every call checks the type and size of its arrays. By default it also scans them for
-    NaN and inf (about 0.2 us per array); ``assume_finite=True`` skips that scan, for loops
-    whose inputs are known to be finite.
+    Every call checks the size of its arrays and that they are finite, and raises an
+    InputError naming the argument otherwise.
     """
     params = params or Parameters()
     if urdf is None and params == Parameters():
@@ -473,4 +486,4 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None,
         except (RuntimeError, ValueError) as error:
             raise ModelError(f"URDF file {path} is malformed: {error}") from None
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
-    return Robot(model, params, source, assume_finite)
+    return Robot(model, params, source)

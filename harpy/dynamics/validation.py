@@ -14,32 +14,26 @@ from harpy.errors import InputError
 
 _FLOAT64 = np.dtype(np.float64)
 
+# The fast path of a hot call (``Robot.mass_matrix``, ``bias``, ``foot_jacobian``) is
+# ``isfinite(sum(q.tolist()))`` and then the Pinocchio call: a NaN or an inf anywhere makes
+# the sum non-finite (an overflowing sum only sends a finite input the long way). The errors
+# it hands to the full check, which names the problem: no ``tolist`` (a list, a scalar),
+# nested or non-numeric elements (the sum fails), a size or type Pinocchio refuses
+# (ValueError; Boost's ArgumentError is a TypeError), an unknown foot (KeyError).
+FAST_PATH_MISSES = (AttributeError, TypeError, ValueError, KeyError)
+
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of length ``size``, or an InputError naming ``name``."""
     # Fast path for a float64 array of the right length whose elements sum to a finite
-    # number (a NaN or an inf anywhere makes the sum non-finite). ``tolist`` of a 2-D array
-    # gives lists, which ``sum`` rejects, so the length test is enough for the shape; a
-    # list or a scalar has no ``dtype``. Summing the list beats every numpy reduction here.
+    # number (see above). ``tolist`` of a 2-D array gives lists, which ``sum`` rejects, so
+    # the length test is enough for the shape; a list or a scalar has no ``dtype``. Summing
+    # the list beats every numpy reduction here.
     try:
         if (value.dtype is _FLOAT64 and len(value) == size  # type: ignore[attr-defined]
-                and math.isfinite(sum(value.tolist()))):  # type: ignore[attr-defined]
+                and math.isfinite(sum(value.tolist(), 0.0))):  # type: ignore[attr-defined]
             return value  # type: ignore[return-value]
     except (AttributeError, TypeError):
-        pass
-    return _converted(value, size, name)
-
-
-def sized_vector(value: object, size: int, name: str) -> np.ndarray:
-    """As `vector`, but a float64 array of the right shape is trusted to be finite.
-
-    The check of ``harpy.load(assume_finite=True)``, for tight loops whose inputs come from
-    code that is known to be finite (scikit-learn's ``assume_finite`` is the same trade).
-    """
-    try:
-        if value.dtype is _FLOAT64 and value.shape == (size,):  # type: ignore[attr-defined]
-            return value  # type: ignore[return-value]
-    except AttributeError:
         pass
     return _converted(value, size, name)
 
