@@ -45,6 +45,8 @@ def assert_within_limits(robot, result):
 def test_default_walk_completes_within_every_limit(robot, default_walk):
     summary = default_walk.summary
     assert not summary["fell"] and summary["steps_completed"] == 5
+    assert summary["slip_steps"] == []
+    assert summary["max_ss_friction_ratio"] < robot.params.limits.mu_s
     assert_within_limits(robot, default_walk)
     for step in summary["steps"]:
         assert step["invariance_error"] < step["post_impact_error"]
@@ -90,13 +92,25 @@ def test_same_seed_same_numbers(robot, gait):
 def test_the_thruster_is_what_survives_this_push(robot, gait):
     """The numbers: with the thrust the walk survives a 0.25 N s push; without it the robot
     falls in the step after, its DS having left a larger invariance error."""
-    with_thrust = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH))).summary
+    pushed = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH)))
+    with_thrust = pushed.summary
     without = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH), thrust=False)).summary
     assert not with_thrust["fell"] and with_thrust["steps_completed"] == 5
     assert without["fell"] and without["fall_step"] == 3
     pushed_with, pushed_without = with_thrust["steps"][2], without["steps"][2]
     assert pushed_with["peak_thrust_n"] > 1.0 and pushed_without["peak_thrust_n"] == 0.0
     assert pushed_with["invariance_error"] < pushed_without["invariance_error"]
+    # The pinned stance foot holds a friction ratio the ground could not: the summary names
+    # the steps, as the logged SS forces show them.
+    trajectory, mu_s = pushed.trajectory, with_thrust["mu_s"]
+    slipping = []
+    for step in range(5):
+        ss = (trajectory["step"] == step) & (trajectory["phase"] != PHASE_DS)
+        column = 0 if trajectory["stance_is_left"][ss][0] else 2
+        tangential, normal = trajectory["forces"][ss, column], trajectory["forces"][ss, column + 1]
+        if np.any(np.abs(tangential) > mu_s * normal):
+            slipping.append(step)
+    assert 2 in slipping and with_thrust["slip_steps"] == slipping
 
 
 def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):

@@ -222,11 +222,17 @@ def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float
     limits = robot.params.limits
     simulated = log.t[-1] if log.t else 0.0
     option_values = asdict(options)
+    # The SS model pins the stance foot (the paper's no-slip assumption, section II-A); these
+    # are the steps in which the real foot would have slipped.
+    slipped = [r.index for r in log.steps if r.ss_max_friction_ratio > limits.mu_s]
     return {
         "steps_completed": sum(r.completed for r in log.steps),
         "steps_requested": options.steps,
         "fell": log.fell, "fall_reason": log.fall_reason or None,
         "fall_step": log.fall_step,
+        "slip_steps": slipped,
+        "max_ss_friction_ratio": _finite(max((r.ss_max_friction_ratio for r in log.steps),
+                                             default=0.0)),
         "wall_time_s": wall, "simulated_time_s": simulated,
         "real_time_factor": simulated / wall if wall > 0 else None,
         "mu_s": limits.mu_s, "torque_limit": limits.torque_limit,
