@@ -1,6 +1,7 @@
 """Bad input raises the project's own exception types, with messages that help."""
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import harpy
@@ -86,6 +87,7 @@ def test_non_finite_thrust(robot):
 def test_other_array_likes_give_the_same_numbers(robot, call):
     rng = np.random.default_rng(3)
     x = robot.neutral() + 0.1 * rng.normal(size=7)
+
     def numbers(result):
         return result.a if call.startswith("double_support") else result
 
@@ -96,9 +98,10 @@ def test_other_array_likes_give_the_same_numbers(robot, call):
 
 
 def test_finite_input_whose_sum_overflows_is_accepted(robot):
-    v = np.zeros(7)
+    q, v = robot.neutral(), np.zeros(7)
     v[:2] = 1e308  # finite, but the fast path's sum is inf: the full check lets it through
-    robot.bias(robot.neutral(), v)
+    expected = pin.nonLinearEffects(robot.model, robot.model.createData(), q, v)
+    np.testing.assert_array_equal(robot.bias(q, v), expected)
 
 
 def test_unknown_foot_in_the_fast_path(robot):
