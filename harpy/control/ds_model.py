@@ -16,6 +16,7 @@ from __future__ import annotations
 import casadi as ca
 
 from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING
+from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.symbolic import HarpySymbolic
 
 
@@ -64,12 +65,4 @@ class DoubleSupportModel:
 
     def rk4(self, p, dp, u, thrust, rear_x, h):
         """One RK4 step of the minimal dynamics with the inputs held over ``h`` seconds."""
-        def rate(p_, dp_):
-            return dp_, self.dynamics(p_, dp_, u, thrust, rear_x)[0]
-
-        k1p, k1v = rate(p, dp)
-        k2p, k2v = rate(p + 0.5 * h * k1p, dp + 0.5 * h * k1v)
-        k3p, k3v = rate(p + 0.5 * h * k2p, dp + 0.5 * h * k2v)
-        k4p, k4v = rate(p + h * k3p, dp + h * k3v)
-        return (p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p),
-                dp + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+        return rk4_step(p, dp, h, lambda p_, dp_: self.dynamics(p_, dp_, u, thrust, rear_x)[0])

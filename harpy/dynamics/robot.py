@@ -17,6 +17,7 @@ Every angle is a rotation about +y. Feet positions, Jacobians and contact forces
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from math import isfinite
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from harpy.dynamics.contact import (
     ImpactResult,
     PointContacts,
 )
+from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
@@ -388,7 +390,7 @@ class Robot:
         def acceleration(qk: np.ndarray, vk: np.ndarray) -> np.ndarray:
             return contacts.dynamics(qk, vk, self.generalized_force(qk, u, thrust)).a
 
-        q_next, v_next = _rk4(self.model, q, v, dt, acceleration)
+        q_next, v_next = rk4_step(q, v, dt, acceleration, partial(pin.integrate, self.model))
         return project_on_contacts(self.model, contacts, q_next, v_next, anchors)
 
     # ----------------------------------------------------------------- legs
@@ -435,24 +437,6 @@ class Robot:
             f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
         ]
         return "\n".join(lines)
-
-
-def _rk4(model: pin.Model, q: np.ndarray, v: np.ndarray, dt: float, acceleration
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """Classical RK4 for q'' = acceleration(q, v), configurations stepped with pin.integrate."""
-    def step(dq: np.ndarray, scale: float) -> np.ndarray:
-        return pin.integrate(model, q, dq * scale)
-
-    k1v, k1a = v, acceleration(q, v)
-    k2v = v + 0.5 * dt * k1a
-    k2a = acceleration(step(k1v, 0.5 * dt), k2v)
-    k3v = v + 0.5 * dt * k2a
-    k3a = acceleration(step(k2v, 0.5 * dt), k3v)
-    k4v = v + dt * k3a
-    k4a = acceleration(step(k3v, dt), k4v)
-    q_next = pin.integrate(model, q, dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v))
-    v_next = v + dt / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
-    return q_next, v_next
 
 
 def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:

@@ -29,6 +29,7 @@ from harpy.control.gait import (
     touchdown_reset,
 )
 from harpy.control.hzd import ControlOutput
+from harpy.dynamics.integration import rk4_step
 from harpy.errors import SolverError
 
 PHASE_SS, PHASE_DS = 0, 1
@@ -180,16 +181,12 @@ class HybridSimulator:
     def _rk4(self, q_s, v_s, u, duration, push=None):
         h = duration / self.settings.substeps
         forward = self.ss.forward_dynamics
+
+        def acceleration(q, v):
+            return forward(q, v, u, push)[0]
+
         for _ in range(self.settings.substeps):
-            k1q, k1v = v_s, forward(q_s, v_s, u, push)[0]
-            k2q = v_s + 0.5 * h * k1v
-            k2v = forward(q_s + 0.5 * h * k1q, k2q, u, push)[0]
-            k3q = v_s + 0.5 * h * k2v
-            k3v = forward(q_s + 0.5 * h * k2q, k3q, u, push)[0]
-            k4q = v_s + h * k3v
-            k4v = forward(q_s + h * k3q, k4q, u, push)[0]
-            q_s = q_s + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
-            v_s = v_s + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            q_s, v_s = rk4_step(q_s, v_s, h, acceleration)
         return q_s, v_s
 
     def _swing_height(self, q_s) -> float:

@@ -1,0 +1,25 @@
+"""One classical RK4 step of a second-order system, shared by the numeric plants and the
+CasADi transcriptions (the arithmetic works on numpy arrays and on CasADi symbols alike)."""
+
+from __future__ import annotations
+
+
+def _add(q, dq):
+    return q + dq
+
+
+def rk4_step(q, v, dt: float, acceleration, integrate=_add):
+    """(q, v) after ``dt`` (s) of q'' = acceleration(q, v), classical RK4.
+
+    ``integrate(q, dq)`` moves a configuration by a tangent vector: plain addition for
+    minimal coordinates, ``partial(pin.integrate, model)`` on a Pinocchio configuration space.
+    """
+    k1v, k1a = v, acceleration(q, v)
+    k2v = v + 0.5 * dt * k1a
+    k2a = acceleration(integrate(q, 0.5 * dt * k1v), k2v)
+    k3v = v + 0.5 * dt * k2a
+    k3a = acceleration(integrate(q, 0.5 * dt * k2v), k3v)
+    k4v = v + dt * k3a
+    k4a = acceleration(integrate(q, dt * k3v), k4v)
+    return (integrate(q, dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)),
+            v + dt / 6 * (k1a + 2 * k2a + 2 * k3a + k4a))
