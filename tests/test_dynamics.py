@@ -251,3 +251,14 @@ def test_vlip_terms_and_upsilon(robot, rng):
     dq_b = rng.normal(size=4)
     dq = robot.actuation_matrix() @ dq_b
     assert u @ dq_b == pytest.approx(3.0 * terms.dl_dq @ dq, rel=1e-12)
+
+
+def test_velocity_with_feet_at_rest(robot):
+    rng = np.random.default_rng(5)
+    q = robot.neutral()
+    base_velocity = rng.normal(size=3)
+    v = robot.velocity_with_feet_at_rest(q, base_velocity)
+    np.testing.assert_array_equal(v[[robot.index(n) for n in ("hip_x", "hip_z", "torso_pitch")]],
+                                  base_velocity)
+    for foot in robot.feet:
+        np.testing.assert_allclose(robot.foot_jacobian(q, foot) @ v, 0.0, atol=1e-12)

@@ -41,6 +41,7 @@ LOCAL = pin.ReferenceFrame.LOCAL
 COORDINATE_NAMES = ("hip_x", "hip_z", "torso_pitch",
                     "left_hip", "left_knee", "right_hip", "right_knee")
 ACTUATED_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
+BASE_COORDINATES = ("hip_x", "hip_z", "torso_pitch")  # the unactuated ones
 FEET = ("left", "right")
 PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
                  "left_hip": "q_1L", "left_knee": "q_2L",
@@ -122,6 +123,7 @@ class Robot:
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
         self._torso_com_id = model.getFrameId(TORSO_COM_FRAME)
         self.actuated_indices = np.array([self.index(name) for name in ACTUATED_JOINT_NAMES])
+        self._base_indices = np.array([self.index(name) for name in BASE_COORDINATES])
         self._B = np.eye(self.nq)[:, self.actuated_indices]
         self._B.flags.writeable = False
         self._zero_v = np.zeros(self.nq)
@@ -304,6 +306,19 @@ class Robot:
         """Centre of mass (x, z), m."""
         q = vector(q, self.nq, "q")
         return pin.centerOfMass(self.model, self.data, q, False)[PLANE_ROWS]
+
+    def velocity_with_feet_at_rest(self, q: np.ndarray, base_velocity: np.ndarray
+                                   ) -> np.ndarray:
+        """v (7,) with the hip and torso rates ``base_velocity`` (hip_x, hip_z, torso_pitch;
+        m/s, m/s, rad/s) and both feet at rest: the joint rates solve J v = 0."""
+        q = vector(q, self.nq, "q")
+        base_velocity = vector(base_velocity, len(BASE_COORDINATES), "base_velocity")
+        jacobian = np.vstack([self.foot_jacobian(q, foot) for foot in FEET])
+        v = np.zeros(self.nq)
+        v[self._base_indices] = base_velocity
+        v[self.actuated_indices] = np.linalg.solve(
+            jacobian[:, self.actuated_indices], -jacobian[:, self._base_indices] @ base_velocity)
+        return v
 
     def com_jacobian(self, q: np.ndarray) -> np.ndarray:
         """d(COM x, z)/dq, (2, 7)."""

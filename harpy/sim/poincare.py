@@ -31,11 +31,7 @@ def section_state(robot, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = robot.configuration_from_feet(
         hip=(z[0], z[1]), torso_pitch=z[2],
         feet={CANONICAL_STANCE: (0.0, 0.0), CANONICAL_SWING: (z[6], 0.0)})
-    jacobian = np.vstack([robot.foot_jacobian(q, foot) for foot in robot.feet])
-    v = np.zeros(7)
-    v[:3] = z[3:6]
-    v[3:] = np.linalg.solve(jacobian[:, 3:], -jacobian[:, :3] @ z[3:6])
-    return q, v
+    return q, robot.velocity_with_feet_at_rest(q, z[3:6])
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,5 @@ def perturbed_post_impact(robot, gait: Gait, hip_velocity=(0.0, 0.0), torso_rate
     """The nominal post-impact state with the hip velocity (m/s) and torso rate (rad/s)
     changed by the given amounts; the legs' rates follow from J v = 0 (both feet at rest)."""
     q, v = nominal_post_impact(robot, gait)
-    v = v.copy()
-    v[0] += hip_velocity[0]
-    v[1] += hip_velocity[1]
-    v[2] += torso_rate
-    jacobian = np.vstack([robot.foot_jacobian(q, foot) for foot in robot.feet])
-    v[3:] = np.linalg.solve(jacobian[:, 3:], -jacobian[:, :3] @ v[:3])
-    return q, v
+    base_velocity = v[:3] + np.array([hip_velocity[0], hip_velocity[1], torso_rate])
+    return q, robot.velocity_with_feet_at_rest(q, base_velocity)
