@@ -7,6 +7,8 @@ import pytest
 from conftest import random_state
 from scipy.integrate import solve_ivp
 
+from harpy.dynamics.contact import CONE_UPPER, friction_cone
+
 ZERO_U = np.zeros(4)
 
 
@@ -262,3 +264,13 @@ def test_velocity_with_feet_at_rest(robot):
                                   base_velocity)
     for foot in robot.feet:
         np.testing.assert_allclose(robot.foot_jacobian(q, foot) @ v, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("tangential, normal, inside", [
+    (0.0, 1.0, True), (0.59, 1.0, True), (-0.59, 1.0, True), (0.61, 1.0, False),
+    (-0.61, 1.0, False), (0.0, -0.1, False)])
+def test_friction_cone_rows(tangential, normal, inside):
+    rows = friction_cone(tangential, normal, 0.6)
+    below_upper = all(row <= bound for row, bound in zip(rows, CONE_UPPER, strict=True))
+    in_cone = rows[0] >= 0.0 and below_upper
+    assert in_cone == inside

@@ -27,8 +27,8 @@ def bezier_value(coefficients, s):
     return sum(coefficients[:, k] * basis[k] for k in range(degree + 1))
 
 
-def derivative_coefficients(coefficients: np.ndarray) -> np.ndarray:
-    """Coefficients of dh_d/ds, a Bezier polynomial of one degree less."""
+def derivative_coefficients(coefficients):
+    """Coefficients of dh_d/ds, a Bezier polynomial of one degree less (numpy or CasADi)."""
     degree = coefficients.shape[1] - 1
     return degree * (coefficients[:, 1:] - coefficients[:, :-1])
 

@@ -33,6 +33,7 @@ import numpy as np
 import proxsuite
 
 from harpy.control.gait import Gait
+from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.errors import unknown_name
 from harpy.params import MpcSettings
 
@@ -171,6 +172,9 @@ class DsProblem:
         # O(dt^2), and the NMPC's sampled forces miss what happens between samples.
         self.mu = limits.mu_s * settings.friction_margin
         self.min_force = 2.0 * limits.min_normal_force
+        # Bounds of the friction_cone rows of one foot.
+        self.cone_lower = np.array([self.min_force, -np.inf, -np.inf])
+        self.cone_upper = np.array(CONE_UPPER)
         self.joint_low = np.array([limits.hip_min, limits.knee_min] * 2)
         self.joint_high = np.array([limits.hip_max, limits.knee_max] * 2)
         self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -245,8 +249,8 @@ class _Horizon:
         self.increment_hessian = difference.T @ (r_weights[:, None] * difference) \
             + 1e-8 * self.expand.T @ self.expand
         self.increment_gradient = -(difference.T * r_weights)[:, :n]  # times eta_{-1}
-        self.force_low = np.tile([problem.min_force, -np.inf, -np.inf] * 2, N)
-        self.force_high = np.tile([np.inf, 0.0, 0.0] * 2, N)
+        self.force_low = np.tile(problem.cone_lower, 2 * N)
+        self.force_high = np.tile(problem.cone_upper, 2 * N)
         self.C = np.empty((self.n_constraints, self.n_variables))
         self.lower, self.upper = np.empty(self.n_constraints), np.empty(self.n_constraints)
         # Per stage j (rows) and input block (columns): j minus the block's first stage and
@@ -274,10 +278,10 @@ class LinearizedMpc(DsPredictiveController):
         super().__init__(robot, gait, settings, use_thrust)
         problem = self.problem
         self.dt, self.horizon = problem.dt, problem.horizon
-        mu = problem.mu
-        # Rows on lambda = [left t, left n, right t, right n]: normal, +friction, -friction.
-        self.force_rows = np.array([[0, 1, 0, 0], [1, -mu, 0, 0], [-1, -mu, 0, 0],
-                                    [0, 0, 0, 1], [0, 0, 1, -mu], [0, 0, -1, -mu]], float)
+        # The friction_cone rows of both feet on lambda = [left t, left n, right t, right n].
+        unit = np.eye(4)
+        self.force_rows = np.array([*friction_cone(unit[0], unit[1], problem.mu),
+                                    *friction_cone(unit[2], unit[3], problem.mu)])
         backends = {"proxsuite": _ProxQp, "osqp": _Osqp}
         if solver not in backends:
             raise unknown_name("QP solver", solver, tuple(backends))

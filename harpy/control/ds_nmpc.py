@@ -19,6 +19,7 @@ import numpy as np
 from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.ds_mpc import TRACKED, DsPredictiveController
 from harpy.control.gait import CANONICAL_SWING, Gait
+from harpy.dynamics.contact import friction_cone
 from harpy.params import MpcSettings
 
 _JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
@@ -66,9 +67,9 @@ class NonlinearMpc(DsPredictiveController):
             u, thrust = eta[:4], eta[4]
             p_next, dp_next, forces, _ = self._stage(p, dp, u, thrust, rear_x)
             for t, n in ((forces[0], forces[1]), (forces[2], forces[3])):
-                constraints += [n, t - problem.mu * n, -t - problem.mu * n]
-                low += [np.array([problem.min_force]), np.array([-np.inf]), np.array([-np.inf])]
-                high += [np.array([np.inf]), np.array([0.0]), np.array([0.0])]
+                constraints += friction_cone(t, n, problem.mu)
+                low.append(problem.cone_lower)
+                high.append(problem.cone_upper)
             constraints.append(X[:, j + 1] - ca.vertcat(p_next, dp_next))
             low.append(np.zeros(6))
             high.append(np.zeros(6))

@@ -29,9 +29,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from harpy.control.bezier import Bezier, bezier_value
+from harpy.control.bezier import Bezier, bezier_value, derivative_coefficients
 from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, GAIT_SECTIONS, Gait
+from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
@@ -94,7 +95,8 @@ class _Model:
         alpha = ca.SX.sym("alpha", 4, degree + 1)
         theta_start, theta_end = ca.SX.sym("theta_start"), ca.SX.sym("theta_end")
         width = theta_end - theta_start
-        first, second = (derivative_coefficients_sx(alpha, 1), derivative_coefficients_sx(alpha, 2))
+        first = derivative_coefficients(alpha)
+        second = derivative_coefficients(derivative_coefficients(alpha))
         q_b = bezier_value(alpha, s)
         v_b = bezier_value(first, s) * ds
         a_b = bezier_value(second, s) * ds**2 + bezier_value(first, s) * dds
@@ -136,14 +138,6 @@ class _Model:
 
     def ds_rk4(self, p, dp, u, thrust, h):
         return self.ds_model.rk4(p, dp, u, thrust, -self.step_length, h)
-
-
-def derivative_coefficients_sx(alpha, order: int):
-    """Coefficients of the ``order``-th derivative of a (symbolic) Bezier polynomial."""
-    for _ in range(order):
-        degree = alpha.shape[1] - 1
-        alpha = degree * (alpha[:, 1:] - alpha[:, :-1])
-    return alpha
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):
@@ -201,10 +195,10 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         c_lower.append(np.broadcast_to(low, size).astype(float))
         c_upper.append(np.broadcast_to(high, size).astype(float))
 
-    def friction(force):
-        """lambda_N >= f_min and |lambda_T| <= mu lambda_N for a (tangential, normal) pair."""
-        constrain(force[1], f_min, np.inf)
-        constrain(ca.vertcat(force[0] - mu * force[1], -force[0] - mu * force[1]), -np.inf, 0.0)
+    def friction(tangential, normal, least_normal=f_min):
+        """lambda_N >= least_normal and |lambda_T| <= mu lambda_N."""
+        constrain(ca.vertcat(*friction_cone(tangential, normal, mu)),
+                  [least_normal, -np.inf, -np.inf], CONE_UPPER)
 
     # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
     knee_min = limits.knee_min + targets.knee_margin
@@ -240,7 +234,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         ss_outputs.append((q_e, v_e))
         constrain(residual)
         constrain(phase_residual)
-        friction(stance_force)
+        friction(stance_force[0], stance_force[1])
         constrain(q_e[3:], q_low[1:], q_high[1:])
         constrain(v_e[2:], -v_bound, v_bound)
         weight = 0.5 if k in (0, n) else 1.0
@@ -269,9 +263,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     v_plus = variable("v_plus", 7, -np.inf, np.inf, v_guess[-1] * 0.6)
     impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.01, 0.0, 0.05])
     constrain(model.impact(q_minus, v_minus, v_plus, impulse))
-    constrain(impulse[3], 0.0, np.inf)
-    constrain(ca.vertcat(impulse[2] - mu * impulse[3], -impulse[2] - mu * impulse[3]),
-              -np.inf, 0.0)
+    friction(impulse[2], impulse[3], least_normal=0.0)
 
     # DS, relabelled: hip relative to the new stance (old swing) foot at the origin.
     p_guess = np.array([q_guess[0, 0], q_guess[0, 1], q_guess[0, 2]])
@@ -297,8 +289,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
             break
         u, thrust = ds_inputs[j]
         _, forces, _, _ = model.ds(p, dp, u, thrust)
-        friction(forces[0:2])
-        friction(forces[2:4])
+        friction(forces[0], forces[1])
+        friction(forces[2], forces[3])
         cost += h_ds * (ca.sumsqr(u) + targets.thrust_weight * thrust**2)
         p_next, dp_next = model.ds_rk4(p, dp, u, thrust, h_ds)
         constrain(ds_states[j + 1][0] - p_next)

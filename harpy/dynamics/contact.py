@@ -35,6 +35,16 @@ class ImpactResult:
     impulses: dict[str, np.ndarray]
 
 
+def friction_cone(tangential, normal, mu):
+    """The force-constraint rows of a planar contact, eq. (15): ``[lambda_N, lambda_T - mu
+    lambda_N, -lambda_T - mu lambda_N]``. The force is in the cone with lambda_N >= lambda_min
+    when the first row is >= lambda_min and the other two are <= 0 (``CONE_UPPER``). Takes
+    numbers, numpy rows (to build a constraint matrix) or CasADi symbols."""
+    return [normal, tangential - mu * normal, -tangential - mu * normal]
+
+
+CONE_UPPER = (np.inf, 0.0, 0.0)  # the upper bounds of the friction_cone rows
+
 @dataclass(frozen=True)
 class ConstrainedDynamics:
     """Accelerations and contact forces (N), one array per contact frame, of eq. (6)."""
