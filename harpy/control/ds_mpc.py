@@ -34,12 +34,15 @@ import proxsuite
 
 from harpy.control.gait import Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
+from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, BASE_COORDINATES, COORDINATE_NAMES
 from harpy.errors import unknown_name
 from harpy.params import MpcSettings
 
-# Rows of the 14-dim DS state [q; v] that the tracking cost sees.
-TRACKED = np.array([0, 1, 2, 7, 8, 9])
-JOINTS = np.array([3, 4, 5, 6])  # left hip, left knee, right hip, right knee in q
+_BASE = [COORDINATE_NAMES.index(name) for name in BASE_COORDINATES]
+# Rows of the 14-dim DS state [q; v] that the tracking cost sees: hip x, hip z, torso pitch
+# and their rates.
+TRACKED = np.array(_BASE + [len(COORDINATE_NAMES) + i for i in _BASE])
+JOINTS = np.array([COORDINATE_NAMES.index(name) for name in ACTUATED_JOINT_NAMES])  # in q
 N_INPUTS = 5
 
 

@@ -17,12 +17,10 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.ds_model import DoubleSupportModel
-from harpy.control.ds_mpc import TRACKED, DsPredictiveController
+from harpy.control.ds_mpc import JOINTS, TRACKED, DsPredictiveController
 from harpy.control.gait import CANONICAL_SWING, Gait
 from harpy.dynamics.contact import friction_cone
 from harpy.params import MpcSettings
-
-_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
 
 
 class NonlinearMpc(DsPredictiveController):
@@ -40,7 +38,6 @@ class NonlinearMpc(DsPredictiveController):
         p_next, dp_next = self.model.rk4(p, dp, u, thrust, rear_x, self.problem.dt)
         self._stage = ca.Function("ds_stage", [p, dp, u, thrust, rear_x],
                                   [p_next, dp_next, forces, q])
-        self.joint_index = [robot.index(name) for name in _JOINT_NAMES]
         self._solvers: dict[int, tuple] = {}
         self._warm: dict[int, dict] = {}
         self.rear_x = 0.0
@@ -80,7 +77,7 @@ class NonlinearMpc(DsPredictiveController):
                 + 1e-8 * ca.sumsqr(eta)
             last = eta
         _, _, _, q_end = self._stage(X[:3, N], X[3:, N], last[:4], last[4], rear_x)
-        constraints.append(ca.vertcat(*[q_end[i] for i in self.joint_index]))
+        constraints.append(ca.vertcat(*[q_end[i] for i in JOINTS.tolist()]))
         low.append(problem.joint_low)
         high.append(problem.joint_high)
         variables = ca.vertcat(ca.vec(X), ca.vec(U))
