@@ -188,8 +188,18 @@ class Robot:
                 labels=feet)
         return self._contacts[key]
 
+    def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
+        return vector(q, self.nq, "q"), vector(v, self.nq, "v")
+
     def _inputs(self, u: object, thrust: object) -> tuple[np.ndarray, float]:
         return vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
+
+    def _input_force(self, unit_thrust: np.ndarray, u: np.ndarray, thrust: float
+                     ) -> np.ndarray:
+        """B_e u + unit_thrust F_th, eq. (4), for checked inputs."""
+        tau = unit_thrust * thrust
+        tau[self.actuated_indices] += u
+        return tau
 
     # ----------------------------------------------------------------- configurations
     def neutral(self, stance_width: float = 0.16, hip_height: float = 0.44) -> np.ndarray:
@@ -237,7 +247,7 @@ class Robot:
                 return pin.nonLinearEffects(self.model, self.data, q, v)
         except FAST_PATH_MISSES:
             pass
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:
@@ -259,14 +269,12 @@ class Robot:
     def generalized_force(self, q: np.ndarray, u: np.ndarray, thrust: float) -> np.ndarray:
         """B_e u + thrust_map(q) F_th: the generalized input force of eq. (4)."""
         u, thrust = self._inputs(u, thrust)
-        tau = self.thrust_map(q) * thrust
-        tau[self.actuated_indices] += u
-        return tau
+        return self._input_force(self.thrust_map(q), u, thrust)
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                          thrust: float = 0.0) -> np.ndarray:
         """Accelerations of the free (flight) 7-DOF model, no contact."""
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         tau = self.generalized_force(q, u, thrust)
         return pin.aba(self.model, self.data, q, v, tau)
 
@@ -293,7 +301,7 @@ class Robot:
         """dJ/dt v of a foot (m/s^2): its classical acceleration when the joints do not
         accelerate. (The spatial acceleration is a different quantity.)"""
         frame_id = self._foot_id(foot)
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         pin.forwardKinematics(self.model, self.data, q, v, self._zero_v)
         return pin.getFrameClassicalAcceleration(self.model, self.data, frame_id,
                                                  LWA).linear[PLANE_ROWS]
@@ -327,13 +335,13 @@ class Robot:
 
     def com_drift(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """d(J_com)/dt v (m/s^2): the COM acceleration when the joints do not accelerate."""
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         pin.centerOfMass(self.model, self.data, q, v, self._zero_v, False)
         return self.data.acom[0][PLANE_ROWS].copy()
 
     def energy(self, q: np.ndarray, v: np.ndarray) -> Energy:
         """Kinetic and potential energy (J)."""
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         kinetic = pin.computeKineticEnergy(self.model, self.data, q, v)
         potential = pin.computePotentialEnergy(self.model, self.data, q)
         return Energy(kinetic=float(kinetic), potential=float(potential))
@@ -353,18 +361,17 @@ class Robot:
                        thrust: float) -> ConstrainedDynamics:
         """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
         ``forces[foot]`` = (tangential, normal) in N."""
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         return self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
 
     def double_support_derivatives(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
     ) -> tuple[ConstrainedDynamics, DoubleSupportDerivatives]:
         """Eq. (6) and its analytical derivatives with respect to q, v, u and thrust."""
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         u, thrust = self._inputs(u, thrust)
         unit_thrust = self.thrust_map(q)
-        tau = unit_thrust * thrust
-        tau[self.actuated_indices] += u
+        tau = self._input_force(unit_thrust, u, thrust)
         result, raw = self.double_support_contacts.dynamics_derivatives(q, v, tau)
         # Chain rule through tau = B u + thrust_map(q) F_th: d tau/d(u, thrust) = [B, thrust
         # map], and d tau/dq = F_th d(thrust map)/dq.
@@ -393,7 +400,7 @@ class Robot:
         at the start; feet at rest) so that the feet stay on the ground to round-off."""
         from harpy.dynamics.kinematics import project_on_contacts
 
-        q, v = vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        q, v = self._state(q, v)
         dt = scalar(dt, "dt")
         if dt <= 0.0:
             raise InputError(f"dt = {dt} s must be positive")
