@@ -41,6 +41,10 @@ class OutputTerms:
         """q_s'' of eq. (1) under torques u: D_s^-1 (B_s u - H_s)."""
         return self.inverse_d[:, :4] @ u - self.inverse_d[:, 4]
 
+    def theta_acceleration(self, a_s: np.ndarray) -> float:
+        """theta'' (m/s^2) for q_s'' = a_s: Phi[0] a_s - (dJ v)_x."""
+        return float(self.ss.Phi[0] @ a_s - self.ss.drift[0])
+
 
 @dataclass(frozen=True)
 class ControlOutput:
@@ -140,4 +144,4 @@ class HzdController:
         q_s, v_s = self.lift(theta, dtheta)
         terms = self.output_terms(q_s, v_s)
         a_s = terms.acceleration(np.linalg.solve(terms.LgLfh, -terms.Lf2h))
-        return float(terms.ss.Phi[0] @ a_s - terms.ss.drift[0])
+        return terms.theta_acceleration(a_s)

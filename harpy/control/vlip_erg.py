@@ -244,10 +244,9 @@ class VlipErgController(HzdController):
 
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
-        ss = terms.outputs.ss
         a_s = terms.outputs.acceleration(u)
         force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
-        return float(force), float(ss.Phi[0] @ a_s - ss.drift[0]) / self.gait.theta_range
+        return float(force), terms.outputs.theta_acceleration(a_s) / self.gait.theta_range
 
     def _control_at(self, terms: _VlipTerms, offset: float) -> ControlOutput:
         """The I/O linearisation with the COM-distance output l - r(s) - offset."""
