@@ -61,8 +61,7 @@ class BodyParameters:
         return self.m_T + self.m_h + 2.0 * self.m_k
 
     def _validate(self) -> None:
-        for name in ("m_T", "m_h", "m_k", "l_T", "l_1", "l_2a", "l_2b", "gravity"):
-            _require_positive(self, "body", name)
+        _require_all_positive(self, "body")
         if not math.isclose(self.l_2a, self.l_2b):
             raise ParameterError(
                 f"body.l_2a = {self.l_2a} m and body.l_2b = {self.l_2b} m differ: the lower leg"
@@ -162,9 +161,7 @@ class ErgSettings:
                         "A fraction of the 5 mm COM-distance variation along a step.")
 
     def _validate(self) -> None:
-        for name in ("vlip_force_min", "vlip_force_max", "length_min", "length_max", "kappa",
-                     "eta"):
-            _require_positive(self, "erg", name)
+        _require_all_positive(self, "erg")
         for low, high in (("vlip_force_min", "vlip_force_max"), ("length_min", "length_max")):
             _require_ordered(self, "erg", low, high)
 
@@ -215,11 +212,7 @@ class MpcSettings:
     )
 
     def _validate(self) -> None:
-        for name in ("rate", "horizon", "input_block", "scale_position", "scale_angle",
-                     "scale_velocity", "scale_rate", "terminal_weight", "torque_increment_scale",
-                     "thrust_increment_scale", "slack_penalty", "friction_margin",
-                     "input_resolution"):
-            _require_positive(self, "mpc", name)
+        _require_all_positive(self, "mpc")
 
 
 @dataclass(frozen=True)
@@ -316,6 +309,11 @@ def _require_positive(section: Any, section_name: str, name: str) -> None:
             f"{section_name}.{name} = {value!r} {_unit(type(section), name)} is not a positive"
             " finite number: masses, lengths, limits and durations must be > 0."
         )
+
+
+def _require_all_positive(section: Any, section_name: str) -> None:
+    for section_field in dataclasses.fields(section):
+        _require_positive(section, section_name, section_field.name)
 
 
 def _require_ordered(section: Any, section_name: str, low: str, high: str) -> None:
