@@ -19,11 +19,10 @@ from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait
 from harpy.control.vlip_erg import VlipErgController
 from harpy.sim import storage
-from harpy.sim.hybrid import PHASE_SS, VLIP_COLUMNS, HybridSimulator
+from harpy.sim.hybrid import PHASE_SS, VLIP_COLUMN, HybridSimulator
 from harpy.sim.scenarios import perturbed_post_impact
 
-_COLUMN = {name: i for i, name in enumerate(VLIP_COLUMNS)}
-_MAPPED = [_COLUMN[f"mapped_{j}"] for j in range(4)]
+_MAPPED = [VLIP_COLUMN[f"mapped_{j}"] for j in range(4)]
 
 
 @dataclass(frozen=True)
@@ -98,13 +97,13 @@ def _run(robot, gait: Gait, use_erg: bool, q, v, steps: int) -> ControllerRun:
     trajectory = log.arrays()
     vlip = trajectory["vlip"]
     ss = trajectory["phase"] == PHASE_SS
-    offset = vlip[:, _COLUMN["governed"]] - vlip[:, _COLUMN["reference"]]
+    offset = vlip[:, VLIP_COLUMN["governed"]] - vlip[:, VLIP_COLUMN["reference"]]
     return ControllerRun(
         name="ERG" if use_erg else "standard",
         steps_completed=sum(report.completed for report in log.steps),
         fall_reason=log.fall_reason or None,
-        max_force=float(vlip[:, _COLUMN["force"]].max()),
-        min_force=float(vlip[:, _COLUMN["force"]].min()),
+        max_force=float(vlip[:, VLIP_COLUMN["force"]].max()),
+        min_force=float(vlip[:, VLIP_COLUMN["force"]].min()),
         max_mapped_torque=float(np.abs(vlip[:, _MAPPED]).max()),
         max_applied_torque=float(np.abs(trajectory["u"][ss]).max()),
         rms_offset=float(np.sqrt(np.mean(offset**2))), vlip=vlip)

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
-from harpy.sim.hybrid import PHASE_DS, PHASE_SS, VLIP_COLUMNS
+from harpy.sim.hybrid import PHASE_DS, PHASE_SS, VLIP_COLUMN
 
 LEG_COLOURS = {"left": "black", "right": "tab:red"}
 
@@ -113,15 +113,14 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
 
     vlip = trajectory.get("vlip")
     if vlip is not None and len(vlip):
-        column = {name: i for i, name in enumerate(VLIP_COLUMNS)}
         figure, axis = plt.subplots(figsize=(8, 4))
-        axis.plot(vlip[:, column["t"]], vlip[:, column["standard_force"]], color="gray",
+        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["standard_force"]], color="gray",
                   lw=1, label="what the standard control (w = r) asks")
-        axis.plot(vlip[:, column["t"]], vlip[:, column["force"]], color="tab:blue", lw=1,
+        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color="tab:blue", lw=1,
                   label="applied (ERG on unless --no-erg)")
-        axis.plot(vlip[:, column["t"]], vlip[:, column["force_high"]], "k--", lw=0.8,
+        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force_high"]], "k--", lw=0.8,
                   label="limits")
-        axis.plot(vlip[:, column["t"]], vlip[:, column["force_low"]], "k--", lw=0.8)
+        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force_low"]], "k--", lw=0.8)
         axis.set_xlabel("time (s), SS samples")
         axis.set_ylabel("u_v (N)")
         axis.set_title("Control input in the VLIP model: ERG vs standard control")
@@ -131,7 +130,7 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
 
         figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
-            axis.plot(vlip[:, column["t"]], vlip[:, column[f"mapped_{j}"]], lw=1,
+            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], lw=1,
                       color="tab:blue")
             axis.axhline(torque_limit, color="gray", ls="--", lw=0.8)
             axis.axhline(-torque_limit, color="gray", ls="--", lw=0.8)
@@ -150,13 +149,12 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     and the ERG with the force range, and the ERG's Upsilon(u_v) per joint (standard dashed)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    column = {name: i for i, name in enumerate(VLIP_COLUMNS)}
     runs = (("standard control (w = r)", comparison.standard, "gray"),
             ("ERG", comparison.erg, "tab:blue"))
     figure, axis = plt.subplots(figsize=(8, 4))
     for label, run, colour in runs:
         vlip = run.vlip
-        axis.plot(vlip[:, column["t"]], vlip[:, column["force"]], color=colour, lw=1.2,
+        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color=colour, lw=1.2,
                   label=label)
     for bound in comparison.force_bounds:
         axis.axhline(bound, color="k", ls="--", lw=0.8)
@@ -171,7 +169,7 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
         for label, run, colour in runs:
             vlip = run.vlip
-            axis.plot(vlip[:, column["t"]], vlip[:, column[f"mapped_{j}"]], color=colour,
+            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], color=colour,
                       lw=1, ls="--" if run is comparison.standard else "-", label=label)
         for sign in (1, -1):
             axis.axhline(sign * comparison.torque_limit, color="k", ls=":", lw=0.8)

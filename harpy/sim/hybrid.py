@@ -36,6 +36,7 @@ PHASE_SS, PHASE_DS = 0, 1
 VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
                 *(f"mapped_{j}" for j in range(4)), *(f"mapped_standard_{j}" for j in range(4)),
                 "force_low", "force_high", "erg_active")
+VLIP_COLUMN = {name: i for i, name in enumerate(VLIP_COLUMNS)}  # name -> column of the log
 
 
 @dataclass(frozen=True)
