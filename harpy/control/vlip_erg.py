@@ -234,9 +234,11 @@ class VlipErgController(HzdController):
         return (max(self.settings.vlip_force_min, -mapped),
                 min(self.settings.vlip_force_max, mapped))
 
-    def constraints(self, terms: _VlipTerms, f_0: float) -> LinearConstraints:
-        """Eq. (7) on x and e: f_0 at its worst over the rest of the step, l = r(s) + x_1."""
-        low, high = self.force_bounds(terms.dl_dq_b)
+    def constraints(self, terms: _VlipTerms, f_0: float, force_bounds: tuple[float, float]
+                    ) -> LinearConstraints:
+        """Eq. (7) on x and e for u_v within ``force_bounds`` (this sample's), f_0 at its
+        worst over the rest of the step, l = r(s) + x_1."""
+        low, high = force_bounds
         rise, fall = self.ahead.rise_and_fall(terms.outputs.s)
         r = terms.nominal_length
         return vlip_constraints(self.mass, self.gains, (low - f_0 + fall, high - f_0 - rise),
@@ -260,12 +262,13 @@ class VlipErgController(HzdController):
         # f_0 with r'' = r_ss s'^2 + r_s s'', s'' from the last sample (it depends on the
         # torques about to be chosen).
         f_0 = terms.known_force + self.mass * terms.r_s * self._phase_acceleration
+        bounds = self.force_bounds(terms.dl_dq_b)
         step = None
         offset = 0.0
         if self.use_erg:
             if self.erg.w is None:
                 self.start_single_support(q_s, v_s)
-            step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0))
+            step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0, bounds))
             offset = step.w
         output = self._control_at(terms, offset)
         force, self._phase_acceleration = self._effect(terms, output.u)
@@ -277,7 +280,7 @@ class VlipErgController(HzdController):
             force=float(force), standard_force=float(standard),
             mapped_torques=terms.dl_dq_b * force,
             mapped_standard_torques=terms.dl_dq_b * standard,
-            force_bounds=self.force_bounds(terms.dl_dq_b), erg=step)
+            force_bounds=bounds, erg=step)
         return output
 
 
