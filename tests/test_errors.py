@@ -55,8 +55,8 @@ CHECKED_CALLS = {
 
 @pytest.mark.parametrize("call", CHECKED_CALLS)
 @pytest.mark.parametrize("bad", [np.zeros(6), np.zeros(8), np.zeros((7, 2)), np.zeros((7, 7)),
-                                 np.zeros((1, 7)), np.zeros((7, 1)), "abc", 3.0, None,
-                                 [0.0] * 6, np.array([None] * 7)],
+                                 np.zeros((1, 7)), "abc", 3.0, None, [0.0] * 6,
+                                 np.array([None] * 7), np.zeros(7, dtype=complex)],
                          ids=repr)
 def test_wrong_sizes_and_types(robot, call, bad):
     with pytest.raises(InputError, match=r"\b[qv]\b"):
@@ -92,14 +92,16 @@ def test_other_array_likes_give_the_same_numbers(robot, call):
         return result.a if call.startswith("double_support") else result
 
     expected = numbers(CHECKED_CALLS[call](robot, x))
-    for other in (list(x), tuple(x), np.repeat(x, 2)[::2], np.array(x, dtype=object)):
+    # A (7, 1) column is a vector to Pinocchio, and so to harpy.
+    for other in (list(x), tuple(x), np.repeat(x, 2)[::2], np.array(x, dtype=object),
+                  x[:, None]):
         result = numbers(CHECKED_CALLS[call](robot, other))
         np.testing.assert_allclose(result, expected, rtol=1e-12, atol=1e-12)
 
 
-def test_finite_input_whose_sum_overflows_is_accepted(robot):
+def test_huge_finite_input_is_accepted(robot):
     q, v = robot.neutral(), np.zeros(7)
-    v[:2] = 1e308  # finite, but the fast path's sum is inf: the full check lets it through
+    v[:2] = 1e308  # finite, though its squared norm overflows to inf
     expected = pin.nonLinearEffects(robot.model, robot.model.createData(), q, v)
     np.testing.assert_array_equal(robot.bias(q, v), expected)
 

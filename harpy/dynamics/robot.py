@@ -18,11 +18,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from math import isfinite
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from eigenpy import is_approx
 
 from harpy.dynamics.contact import (
     ConstrainedDynamics,
@@ -228,13 +228,13 @@ class Robot:
 
     # ----------------------------------------------------------------- dynamics terms
     # The three cheapest calls take a fast path, so that the checks cost less than half the
-    # Pinocchio call: a finite sum of the elements rules out NaN and inf, and Pinocchio itself
-    # refuses a wrong size. What the fast path does not take goes through the full check,
-    # which names the problem (FAST_PATH_MISSES in validation.py).
+    # Pinocchio call: is_approx(q, q) rules out NaN and inf, and Pinocchio itself refuses a
+    # wrong size. What the fast path does not take goes through the full check, which names
+    # the problem (FAST_PATH_MISSES in validation.py).
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
         try:
-            if isfinite(sum(q.tolist(), 0.0)):
+            if is_approx(q, q):
                 return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
         except FAST_PATH_MISSES:
             pass
@@ -243,7 +243,7 @@ class Robot:
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
         try:
-            if isfinite(sum(q.tolist(), 0.0)) and isfinite(sum(v.tolist(), 0.0)):
+            if is_approx(q, q) and is_approx(v, v):
                 return pin.nonLinearEffects(self.model, self.data, q, v)
         except FAST_PATH_MISSES:
             pass
@@ -289,7 +289,7 @@ class Robot:
     def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
         try:
-            if isfinite(sum(q.tolist(), 0.0)):
+            if is_approx(q, q):
                 return pin.computeFrameJacobian(self.model, self.data, q, self._foot_ids[foot],
                                                 LWA)[PLANE_ROWS]
         except FAST_PATH_MISSES:

@@ -15,20 +15,22 @@ from harpy.errors import InputError
 _FLOAT64 = np.dtype(np.float64)
 
 # The fast path of a hot call (``Robot.mass_matrix``, ``bias``, ``foot_jacobian``) is
-# ``isfinite(sum(q.tolist()))`` and then the Pinocchio call: a NaN or an inf anywhere makes
-# the sum non-finite (an overflowing sum only sends a finite input the long way). The errors
-# it hands to the full check, which names the problem: no ``tolist`` (a list, a scalar),
-# nested or non-numeric elements (the sum fails), a size or type Pinocchio refuses
-# (ValueError; Boost's ArgumentError is a TypeError), an unknown foot (KeyError).
-FAST_PATH_MISSES = (AttributeError, TypeError, ValueError, KeyError)
+# ``eigenpy.is_approx(q, q)`` and then the Pinocchio call: q - q is zero unless q holds a
+# NaN or an inf, which makes it NaN and the test false. It takes what Pinocchio takes, a
+# vector or an (n, 1) column, and creates no Python object, which makes it the cheapest
+# finite test measured. The errors it hands to the full check, which names the problem: a
+# list, a scalar or a non-numeric array (Boost's ArgumentError is a TypeError), a size or
+# type Pinocchio refuses (ValueError, TypeError), an unknown foot (KeyError).
+FAST_PATH_MISSES = (TypeError, ValueError, KeyError)
 
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of length ``size``, or an InputError naming ``name``."""
     # Fast path for a float64 array of the right length whose elements sum to a finite
-    # number (see above). ``tolist`` of a 2-D array gives lists, which ``sum`` rejects, so
-    # the length test is enough for the shape; a list or a scalar has no ``dtype``. Summing
-    # the list beats every numpy reduction here.
+    # number: a NaN or an inf anywhere makes the sum non-finite (an overflowing sum only
+    # sends a finite input the long way). ``tolist`` of a 2-D array gives lists, which
+    # ``sum`` rejects, so the length test is enough for the shape; a list or a scalar has no
+    # ``dtype``. Summing the list beats every numpy reduction here.
     try:
         if (value.dtype is _FLOAT64 and len(value) == size  # type: ignore[attr-defined]
                 and math.isfinite(sum(value.tolist(), 0.0))):  # type: ignore[attr-defined]
@@ -39,12 +41,15 @@ def vector(value: object, size: int, name: str) -> np.ndarray:
 
 
 def _converted(value: object, size: int, name: str) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise InputError(f"{name} must be real, got complex numbers: {value!r}")
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be an array of {size} numbers, got {value!r}") from None
-    if array.shape != (size,):
-        raise InputError(f"{name} has shape {array.shape}, expected ({size},)")
+    if array.shape not in ((size,), (size, 1)):  # a column, as Pinocchio takes it
+        raise InputError(f"{name} has shape {array.shape}, expected ({size},) or ({size}, 1)")
+    array = array.reshape(size)
     if not np.isfinite(array).all():
         raise InputError(f"{name} contains NaN or inf: {array}")
     return array
