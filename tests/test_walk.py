@@ -138,6 +138,18 @@ def test_a_controller_failure_is_a_result(robot, gait):
     assert log.fall_reason.startswith("controller failure")
 
 
+def test_ds_duration_off_the_control_grid_is_a_parameter_error(robot, gait):
+    import dataclasses
+
+    from harpy.control.hzd import HzdController
+    from harpy.errors import ParameterError
+    from harpy.sim.hybrid import HybridSimulator
+
+    odd = dataclasses.replace(gait, ds_duration=0.0105)
+    with pytest.raises(ParameterError, match="multiple of the control period"):
+        HybridSimulator(robot, odd, HzdController(robot, odd))
+
+
 def test_push_specs_are_checked():
     from harpy.errors import InputError
 

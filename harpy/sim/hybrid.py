@@ -30,7 +30,7 @@ from harpy.control.gait import (
 )
 from harpy.control.hzd import ControlOutput
 from harpy.dynamics.integration import rk4_step
-from harpy.errors import SolverError
+from harpy.errors import ParameterError, SolverError
 
 PHASE_SS, PHASE_DS = 0, 1
 VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
@@ -175,8 +175,10 @@ class HybridSimulator:
         n_ds = gait.ds_duration / self.settings.control_period
         self.ds_samples = round(n_ds)
         if not math.isclose(n_ds, self.ds_samples, rel_tol=1e-9):
-            raise ValueError(f"the DS duration {gait.ds_duration} s is not a whole number of"
-                             f" control periods ({self.settings.control_period} s)")
+            raise ParameterError(
+                f"the gait's DS duration {gait.ds_duration} s is not a whole number of control"
+                f" periods ({self.settings.control_period} s): design the gait with a"
+                " double_support.duration that is a multiple of the control period")
 
     # ----------------------------------------------------------------- plant
     def _rk4(self, q_s, v_s, u, duration, push=None):
