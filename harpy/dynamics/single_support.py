@@ -70,8 +70,9 @@ class SingleSupportModel:
         return basis
 
     def terms(self, q_s: np.ndarray, v_s: np.ndarray) -> SingleSupportTerms:
-        q_e, v_e = self.embed(q_s, v_s)
+        q_e, _ = self.embed(q_s)
         Phi = self.basis(q_e)
+        v_e = Phi @ vector(v_s, self.nq, "v_s")
         D_e = self.robot.mass_matrix(q_e)
         H_e = self.robot.bias(q_e, v_e)
         drift = self.robot.foot_drift(q_e, v_e, self.stance)
