@@ -66,12 +66,12 @@ def test_wrong_sizes_and_types(robot, call, bad):
 @pytest.mark.parametrize("call", CHECKED_CALLS)
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_inputs(robot, call, value):
-    # A NaN or an inf in any one element, in an array or a list; and two infinities that
-    # would cancel in a naive check of the sum.
+    # A NaN or an inf in any one element, in an array (native or byte-swapped) or a list; and
+    # two infinities that would cancel in a naive check of the sum.
     for index in range(7):
         x = np.zeros(7)
         x[index] = value
-        for given in (x, list(x)):
+        for given in (x, list(x), x.astype(">f8")):
             with pytest.raises(InputError, match="NaN or inf"):
                 CHECKED_CALLS[call](robot, given)
     with pytest.raises(InputError, match="NaN or inf"):
@@ -92,9 +92,10 @@ def test_other_array_likes_give_the_same_numbers(robot, call):
         return result.a if call.startswith("double_support") else result
 
     expected = numbers(CHECKED_CALLS[call](robot, x))
-    # A (7, 1) column is a vector to Pinocchio, and so to harpy.
+    # A (7, 1) column is a vector to Pinocchio, and so to harpy. Pinocchio misreads a
+    # byte-swapped array (eigenpy 3.13 takes its bytes as native), so harpy converts it.
     for other in (list(x), tuple(x), np.repeat(x, 2)[::2], np.array(x, dtype=object),
-                  x[:, None]):
+                  x[:, None], x.astype(">f8")):
         result = numbers(CHECKED_CALLS[call](robot, other))
         np.testing.assert_allclose(result, expected, rtol=1e-12, atol=1e-12)
 

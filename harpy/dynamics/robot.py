@@ -31,7 +31,7 @@ from harpy.dynamics.contact import (
 )
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
-from harpy.dynamics.validation import FAST_PATH_MISSES, scalar, vector
+from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
 
@@ -228,13 +228,14 @@ class Robot:
 
     # ----------------------------------------------------------------- dynamics terms
     # The three cheapest calls take a fast path, so that the checks cost less than half the
-    # Pinocchio call: is_approx(q, q) rules out NaN and inf, and Pinocchio itself refuses a
-    # wrong size. What the fast path does not take goes through the full check, which names
-    # the problem (FAST_PATH_MISSES in validation.py).
+    # Pinocchio call: a native float64 array (Pinocchio misreads a byte-swapped one) for
+    # which is_approx(q, q) holds (no NaN or inf); Pinocchio itself refuses a wrong size.
+    # What the fast path does not take goes through the full check, which names the problem
+    # (FAST_PATH_MISSES in validation.py).
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
         try:
-            if is_approx(q, q):
+            if q.dtype is FLOAT64 and is_approx(q, q):
                 return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
         except FAST_PATH_MISSES:
             pass
@@ -243,7 +244,7 @@ class Robot:
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
         try:
-            if is_approx(q, q) and is_approx(v, v):
+            if q.dtype is v.dtype is FLOAT64 and is_approx(q, q) and is_approx(v, v):
                 return pin.nonLinearEffects(self.model, self.data, q, v)
         except FAST_PATH_MISSES:
             pass
@@ -289,7 +290,7 @@ class Robot:
     def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
         try:
-            if is_approx(q, q):
+            if q.dtype is FLOAT64 and is_approx(q, q):
                 return pin.computeFrameJacobian(self.model, self.data, q, self._foot_ids[foot],
                                                 LWA)[PLANE_ROWS]
         except FAST_PATH_MISSES:

@@ -12,16 +12,20 @@ import numpy as np
 
 from harpy.errors import InputError
 
-_FLOAT64 = np.dtype(np.float64)
+FLOAT64 = np.dtype(np.float64)
 
 # The fast path of a hot call (``Robot.mass_matrix``, ``bias``, ``foot_jacobian``) is
-# ``eigenpy.is_approx(q, q)`` and then the Pinocchio call: q - q is zero unless q holds a
-# NaN or an inf, which makes it NaN and the test false. It takes what Pinocchio takes, a
-# vector or an (n, 1) column, and creates no Python object, which makes it the cheapest
-# finite test measured. The errors it hands to the full check, which names the problem: a
-# list, a scalar or a non-numeric array (Boost's ArgumentError is a TypeError), a size or
-# type Pinocchio refuses (ValueError, TypeError), an unknown foot (KeyError).
-FAST_PATH_MISSES = (TypeError, ValueError, KeyError)
+# ``q.dtype is FLOAT64 and eigenpy.is_approx(q, q)``, then the Pinocchio call:
+# - native float64 only, because eigenpy (3.13) reads a byte-swapped array's bytes as
+#   native and Pinocchio then computes silently wrong numbers; other dtypes go the long
+#   way, which converts them;
+# - q - q is zero unless q holds a NaN or an inf, which makes it NaN and the test false.
+#   It takes what Pinocchio takes, a vector or an (n, 1) column, and creates no Python
+#   object: the cheapest finite test measured.
+# The errors it hands to the full check, which names the problem: no ``dtype`` (a list, a
+# scalar), a non-numeric array (Boost's ArgumentError is a TypeError), a size Pinocchio
+# refuses (ValueError), an unknown foot (KeyError).
+FAST_PATH_MISSES = (AttributeError, TypeError, ValueError, KeyError)
 
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
@@ -32,7 +36,7 @@ def vector(value: object, size: int, name: str) -> np.ndarray:
     # ``sum`` rejects, so the length test is enough for the shape; a list or a scalar has no
     # ``dtype``. Summing the list beats every numpy reduction here.
     try:
-        if (value.dtype is _FLOAT64 and len(value) == size  # type: ignore[attr-defined]
+        if (value.dtype is FLOAT64 and len(value) == size  # type: ignore[attr-defined]
                 and math.isfinite(sum(value.tolist(), 0.0))):  # type: ignore[attr-defined]
             return value  # type: ignore[return-value]
     except (AttributeError, TypeError):
