@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from eigenpy import is_approx
 
 from harpy.errors import InputError
 
@@ -30,16 +31,13 @@ FAST_PATH_MISSES = (AttributeError, TypeError, ValueError, KeyError)
 
 def vector(value: object, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of length ``size``, or an InputError naming ``name``."""
-    # Fast path for a float64 array of the right length whose elements sum to a finite
-    # number: a NaN or an inf anywhere makes the sum non-finite (an overflowing sum only
-    # sends a finite input the long way). ``tolist`` of a 2-D array gives lists, which
-    # ``sum`` rejects, so the length test is enough for the shape; a list or a scalar has no
-    # ``dtype``. Summing the list beats every numpy reduction here.
+    # Fast path: a native float64 vector of the right length that passes the finite test
+    # of the hot calls above; a list or a scalar has no ``dtype``.
     try:
-        if (value.dtype is FLOAT64 and len(value) == size  # type: ignore[attr-defined]
-                and math.isfinite(sum(value.tolist(), 0.0))):  # type: ignore[attr-defined]
+        if (value.dtype is FLOAT64 and value.ndim == 1  # type: ignore[attr-defined]
+                and len(value) == size and is_approx(value, value)):  # type: ignore[arg-type]
             return value  # type: ignore[return-value]
-    except (AttributeError, TypeError):
+    except (AttributeError, TypeError):  # TypeError: an array-like eigenpy refuses
         pass
     return _converted(value, size, name)
 
