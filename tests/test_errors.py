@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 import harpy
+from harpy.dynamics.urdf import urdf_text
 from harpy.errors import HarpyError, InputError, ModelError, ParameterError, UnknownNameError
 from harpy.params import Parameters
 
@@ -27,6 +28,22 @@ def test_urdf_of_another_robot(tmp_path):
                     " type='revolute'><parent link='a'/><child link='b'/><axis xyz='0 1 0'/>"
                     "<limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>")
     with pytest.raises(ModelError, match="torso_pitch"):
+        harpy.load(path)
+
+
+@pytest.mark.parametrize(("edit", "named"), [
+    (('<origin xyz="0 0 -0.18" rpy="0 0 0"/>', '<origin xyz="0 0 -0.2" rpy="0 0 0"/>'),
+     "joint right_knee"),  # the right leg is written first: now longer than the left
+    (('iyy="0.001"', 'iyy="0.0012"'), "joint torso_pitch"),  # not a uniform rod
+    (('<mass value="0.05"/>', '<mass value="0.06"/>'), "joint right_hip"),  # uneven leg split
+    (('<mass value="0.3"/>', '<mass value="0"/>'), "m_T"),
+])
+def test_urdf_not_of_the_generators_form(tmp_path, edit, named):
+    path = tmp_path / "edited.urdf"
+    text = urdf_text()
+    assert edit[0] in text
+    path.write_text(text.replace(*edit, 1))
+    with pytest.raises(ModelError, match=named):
         harpy.load(path)
 
 

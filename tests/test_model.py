@@ -162,3 +162,20 @@ def test_parameters_describe_every_field_with_a_unit():
 def test_model_from_other_parameters_changes_the_dynamics():
     light = harpy.load(params=Parameters.from_dict({"body": {"m_T": 0.1}}))
     assert light.total_mass() == pytest.approx(0.5)
+
+
+def test_a_urdf_file_brings_its_own_masses_and_lengths(tmp_path):
+    """robot.params.body is what the file was written for: the leg inverse kinematics of
+    neutral() then puts the feet on the ground, and a gait compares the right values."""
+    assert harpy.load(packaged_urdf_path()).params == Parameters()  # the default gait fits
+    other = Parameters.from_dict({"body": {"l_1": 0.2, "m_T": 0.35, "l_2a": 0.3,
+                                           "l_2b": 0.3}})
+    path = tmp_path / "other.urdf"
+    path.write_text(urdf_text(other))
+    robot = harpy.load(path)  # default params: only the file knows the new body
+    assert robot.params.body == other.body
+    assert robot.total_mass() == pytest.approx(other.body.total_mass, rel=1e-12)
+    q = robot.neutral()
+    for foot in robot.feet:
+        assert robot.foot_position(q, foot)[1] == pytest.approx(0.0, abs=1e-12)
+    assert "femur 0.05 kg x 0.2 m" in repr(robot)

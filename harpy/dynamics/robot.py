@@ -30,7 +30,7 @@ from harpy.dynamics.contact import (
     PointContacts,
 )
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.urdf import packaged_urdf_path, urdf_text
+from harpy.dynamics.urdf import body_parameters_of, packaged_urdf_path, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
@@ -43,12 +43,28 @@ COORDINATE_NAMES = ("hip_x", "hip_z", "torso_pitch",
 ACTUATED_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
 BASE_COORDINATES = ("hip_x", "hip_z", "torso_pitch")  # the unactuated ones
 FEET = ("left", "right")
+FOOT_FRAMES = {foot: f"{foot}_foot" for foot in FEET}
 PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
                  "left_hip": "q_1L", "left_knee": "q_2L",
                  "right_hip": "q_1R", "right_knee": "q_2R"}
 THRUSTER_FRAME = "thruster"
 TORSO_COM_FRAME = "torso_com"  # where pushes are applied
 PLANE_ROWS = slice(0, 3, 2)  # x and z of a 3-D vector: the sagittal plane
+
+
+def check_structure(model: pin.Model, source: str) -> None:
+    """ModelError unless ``model`` has Harpy's joints, in order, and its named frames."""
+    names = tuple(model.names[1:])
+    if names != COORDINATE_NAMES or model.nq != len(COORDINATE_NAMES):
+        raise ModelError(
+            f"the URDF {source} has joints {list(names)}; Harpy needs exactly"
+            f" {list(COORDINATE_NAMES)} (one degree of freedom each), as written by"
+            " urdf/generate.py"
+        )
+    for frame in (*FOOT_FRAMES.values(), THRUSTER_FRAME, TORSO_COM_FRAME):
+        if not model.existFrame(frame):
+            raise ModelError(f"the URDF {source} has no frame {frame!r}; regenerate it"
+                             " with urdf/generate.py")
 
 
 @dataclass(frozen=True)
@@ -116,8 +132,8 @@ class Robot:
         self.coordinate_names = COORDINATE_NAMES
         self.actuated_joint_names = ACTUATED_JOINT_NAMES
         self.feet = FEET
-        self.foot_frames = {foot: f"{foot}_foot" for foot in FEET}
-        self._check_structure()
+        self.foot_frames = dict(FOOT_FRAMES)
+        check_structure(model, source)
         self.nq = model.nq
         self._foot_ids = {foot: model.getFrameId(frame) for foot, frame in self.foot_frames.items()}
         self._thruster_id = model.getFrameId(THRUSTER_FRAME)
@@ -146,19 +162,6 @@ class Robot:
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
     # ----------------------------------------------------------------- names and helpers
-    def _check_structure(self) -> None:
-        names = tuple(self.model.names[1:])
-        if names != COORDINATE_NAMES or self.model.nq != len(COORDINATE_NAMES):
-            raise ModelError(
-                f"the URDF {self.source} has joints {list(names)}; Harpy needs exactly"
-                f" {list(COORDINATE_NAMES)} (one degree of freedom each), as written by"
-                " urdf/generate.py"
-            )
-        for frame in (*self.foot_frames.values(), THRUSTER_FRAME, TORSO_COM_FRAME):
-            if not self.model.existFrame(frame):
-                raise ModelError(f"the URDF {self.source} has no frame {frame!r}; regenerate it"
-                                 " with urdf/generate.py")
-
     def index(self, coordinate: str) -> int:
         """Position of a named coordinate in q (and v)."""
         try:
@@ -466,9 +469,9 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
     """Load Harpy.
 
     With no arguments: the packaged URDF (made from the default parameters). With
-    ``params`` only: a URDF generated in memory from them. With ``urdf``: that file, whose
-    joints and frames must be those of ``urdf/harpy.urdf``; ``params`` then supplies the
-    limits and DS settings (the masses and lengths come from the file).
+    ``params`` only: a URDF generated in memory from them. With ``urdf``: that file, which
+    must be of the form ``harpy urdf`` writes (its joints, frames, uniform rods); the masses
+    and lengths in ``robot.params.body`` are the file's, and ``params`` supplies the rest.
 
     Every call checks the size of its arrays and that they are finite, and raises an
     InputError naming the argument otherwise.
@@ -492,5 +495,7 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
             model = pin.buildModelFromUrdf(str(path))
         except (RuntimeError, ValueError) as error:
             raise ModelError(f"URDF file {path} is malformed: {error}") from None
+        check_structure(model, source)
+        params = body_parameters_of(path, model, params)
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
     return Robot(model, params, source)

@@ -11,10 +11,16 @@ positive hip or knee angle swings the link below it backward (-x).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
-from harpy.params import Parameters
+import numpy as np
+import pinocchio as pin
+import yourdfpy
+
+from harpy.errors import ModelError, ParameterError
+from harpy.params import BodyParameters, Parameters
 
 # Wide enough never to bind, finite so that Pinocchio keeps a revolute (not continuous) joint.
 _FREE_ANGLE = 4.0 * math.pi
@@ -29,8 +35,8 @@ def _rod_inertial(mass: float, length: float, direction: int) -> str:
     inertia = mass * length**2 / 12.0
     return (
         f'    <inertial>\n'
-        f'      <origin xyz="0 0 {direction * length / 2:.6g}" rpy="0 0 0"/>\n'
-        f'      <mass value="{mass:.6g}"/>\n'
+        f'      <origin xyz="0 0 {direction * length / 2:.9g}" rpy="0 0 0"/>\n'
+        f'      <mass value="{mass:.9g}"/>\n'
         f'      <inertia ixx="{inertia:.9g}" ixy="0" ixz="0" iyy="{inertia:.9g}" iyz="0"'
         f' izz="0"/>\n'
         f'    </inertial>\n'
@@ -62,7 +68,7 @@ def _joint(name: str, kind: str, parent: str, child: str, z: float = 0.0, axis: 
         f'  <joint name="{name}" type="{kind}">\n'
         f'    <parent link="{parent}"/>\n'
         f'    <child link="{child}"/>\n'
-        f'    <origin xyz="0 0 {z:.6g}" rpy="0 0 0"/>\n'
+        f'    <origin xyz="0 0 {z:.9g}" rpy="0 0 0"/>\n'
     )
     if axis:
         text += f'    <axis xyz="{axis}"/>\n'
@@ -79,7 +85,7 @@ def urdf_text(params: Parameters | None = None) -> str:
     body, limits = params.body, params.limits
     tibia = body.tibia_length
     hip_mass_inertial = (
-        f'    <inertial>\n      <mass value="{body.m_h:.6g}"/>\n'
+        f'    <inertial>\n      <mass value="{body.m_h:.9g}"/>\n'
         f'      <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>\n    </inertial>\n'
     )
     parts = [
@@ -130,6 +136,80 @@ def urdf_text(params: Parameters | None = None) -> str:
         ]
     parts.append("</robot>\n")
     return "".join(parts)
+
+
+def body_parameters_of(path: Path, model: pin.Model, params: Parameters) -> Parameters:
+    """``params`` with the masses and lengths that the Harpy URDF at ``path`` was written
+    for (its links' masses, lengths from its joint origins), after checking that ``model``,
+    built from the file, is what ``urdf_text`` writes for them: uniform rods, a point hip,
+    equal legs with the leg mass split evenly. The controllers read these lengths (leg
+    inverse kinematics) and a gait records them, so they must be the file's."""
+    urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
+                              build_collision_scene_graph=False, load_collision_meshes=False)
+
+    def mass(link: str) -> float:  # kg
+        if link not in urdf.link_map or urdf.link_map[link].inertial is None:
+            raise ModelError(f"the URDF {path} has no link {link!r} with an <inertial> mass;"
+                             " write the file with `harpy urdf --params FILE --out PATH`")
+        return float(urdf.link_map[link].inertial.mass)
+
+    def drop(joint: str) -> float:  # m, how far below its parent the joint's origin is
+        if joint not in urdf.joint_map:
+            raise ModelError(f"the URDF {path} has no joint {joint!r}; write the file with"
+                             " `harpy urdf --params FILE --out PATH`")
+        origin = urdf.joint_map[joint].origin
+        return 0.0 if origin is None else -float(origin[2, 3])
+
+    tibia = drop("left_foot_tip")
+    body = BodyParameters(m_T=mass("torso"), m_h=mass("hip"),
+                          m_k=mass("left_femur") + mass("left_tibia"), l_T=-drop("torso_com_mount"),
+                          l_1=drop("left_knee"), l_2a=tibia, l_2b=tibia,
+                          gravity=params.body.gravity)
+    try:
+        params = dataclasses.replace(params, body=body)
+    except ParameterError as error:
+        raise ModelError(f"the URDF {path} does not describe a physical Harpy: {error}") from None
+    difference = _first_difference(model, pin.buildModelFromXML(urdf_text(params)))
+    if difference:
+        raise ModelError(
+            f"the URDF {path} is not the Harpy model of its own masses and lengths ({body}):"
+            f" {difference}. Harpy's model is uniform rods, a point hip and equal legs with"
+            " the leg mass split evenly; write such a file with `harpy urdf --params FILE"
+            " --out PATH`, or build the model with harpy.load(params=...)"
+        )
+    return params
+
+
+def _first_difference(model: pin.Model, reference: pin.Model) -> str:
+    """The first joint placement, body inertia or frame placement in which ``model`` and
+    ``reference`` differ by more than the 9 significant digits ``urdf_text`` writes, or ''."""
+
+    def close(a: np.ndarray, b: np.ndarray) -> bool:
+        return bool(np.allclose(a, b, rtol=1e-8, atol=1e-12))
+
+    for joint, name in enumerate(reference.names):
+        if not close(model.jointPlacements[joint].homogeneous,
+                     reference.jointPlacements[joint].homogeneous):
+            return (f"joint {name} is at {model.jointPlacements[joint].translation} in the file,"
+                    f" {reference.jointPlacements[joint].translation} in the generator's model")
+        ours, theirs = model.inertias[joint], reference.inertias[joint]
+        if not (close(ours.mass, theirs.mass) and close(ours.lever, theirs.lever)
+                and close(ours.inertia, theirs.inertia)):
+            return (f"the bodies on joint {name} have mass {ours.mass} kg, centre of mass"
+                    f" {ours.lever} m and inertia diag {np.diag(ours.inertia)} kg m^2 in the"
+                    f" file; the generator's model has {theirs.mass}, {theirs.lever} and"
+                    f" {np.diag(theirs.inertia)}")
+    for frame in reference.frames:
+        if not model.existFrame(frame.name):
+            return f"there is no frame {frame.name!r}"
+        ours = model.frames[model.getFrameId(frame.name)]
+        if ours.parentJoint != frame.parentJoint or not close(ours.placement.homogeneous,
+                                                              frame.placement.homogeneous):
+            return (f"frame {frame.name} is at {ours.placement.translation} on joint"
+                    f" {model.names[ours.parentJoint]} in the file, at"
+                    f" {frame.placement.translation} on {reference.names[frame.parentJoint]}"
+                    " in the generator's model")
+    return ""
 
 
 def packaged_urdf_path() -> Path:
