@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 import harpy
+from harpy.dynamics import PointContacts
 from harpy.dynamics.urdf import urdf_text
 from harpy.errors import HarpyError, InputError, ModelError, ParameterError, UnknownNameError
 from harpy.params import Parameters
@@ -129,6 +130,18 @@ def test_unknown_foot_in_the_fast_path(robot):
         robot.foot_jacobian(robot.neutral(), "middle")
     with pytest.raises(UnknownNameError, match="valid feet"):
         robot.foot_jacobian(robot.neutral(), ["left"])
+
+
+def test_contact_sets_are_distinct_feet(robot):
+    q, v = robot.neutral(), np.ones(7)
+    one_point = robot.impact(q, v, feet=("right",))
+    np.testing.assert_array_equal(robot.impact(q, v, feet="right").v_plus, one_point.v_plus)
+    with pytest.raises(InputError, match="more than once"):  # its KKT system is singular
+        robot.impact(q, v, feet=("left", "left"))
+    with pytest.raises(InputError, match="at least one"):
+        robot.impact(q, v, feet=())
+    with pytest.raises(InputError, match="more than once"):
+        PointContacts(robot.model, ["left_foot", "right_foot"], labels=["a", "a"])
 
 
 def test_lists_are_accepted(robot):

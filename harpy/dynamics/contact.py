@@ -106,6 +106,14 @@ class PointContacts:
         labels = tuple(labels) if labels is not None else tuple(frames)
         if len(labels) != len(frames):
             raise InputError(f"{len(labels)} labels for {len(frames)} contact frames")
+        if not frames:
+            raise InputError("no contact points given: name at least one frame (or foot)")
+        # A point held twice makes the KKT system of eq. (3) and (6) singular.
+        for names, kind in ((frames, "frame"), (labels, "label")):
+            repeated = sorted({n for n in names if list(names).count(n) > 1})
+            if repeated:
+                raise InputError(f"contact {kind}(s) {repeated} given more than once; each"
+                                 " contact point is held once")
         if damping < 0.0:
             raise InputError(f"damping = {damping} 1/s is negative; use 0 or a positive value")
         self.model = model

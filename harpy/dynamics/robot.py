@@ -180,8 +180,10 @@ class Robot:
         except (KeyError, TypeError):  # TypeError: an unhashable name, such as a list
             raise unknown_name("foot", foot, FEET) from None
 
-    def contacts(self, feet: tuple[str, ...], damping: float = 0.0) -> PointContacts:
-        """The (cached) planar point contacts at ``feet``, with DS damping ``damping`` (1/s)."""
+    def contacts(self, feet: str | tuple[str, ...], damping: float = 0.0) -> PointContacts:
+        """The (cached) planar point contacts at ``feet`` (a foot or a tuple of distinct
+        feet), with DS damping ``damping`` (1/s)."""
+        feet = (feet,) if isinstance(feet, str) else tuple(feet)
         for foot in feet:
             self._foot_id(foot)
         key = (*feet, repr(damping))
@@ -355,9 +357,9 @@ class Robot:
 
     # ----------------------------------------------------------------- contact
     def impact(self, q: np.ndarray, v: np.ndarray,
-               feet: tuple[str, ...] = FEET) -> ImpactResult:
+               feet: str | tuple[str, ...] = FEET) -> ImpactResult:
         """Inelastic impact, eq. (3). Both feet by default (the paper's two-point impact);
-        ``feet=("right",)`` gives the one-point impact of the arriving foot only.
+        ``feet="right"`` gives the one-point impact of the arriving foot only.
         ``impulses[foot]`` is (tangential, normal) in N s."""
         return self.contacts(feet).impact(q, v)
 
