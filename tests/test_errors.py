@@ -38,6 +38,8 @@ def test_urdf_of_another_robot(tmp_path):
     (('iyy="0.001"', 'iyy="0.0012"'), "joint torso_pitch"),  # not a uniform rod
     (('<mass value="0.05"/>', '<mass value="0.06"/>'), "joint right_hip"),  # uneven leg split
     (('<mass value="0.3"/>', '<mass value="0"/>'), "m_T"),
+    (('<joint name="right_knee" type="revolute">', '<joint name="right_knee" type="prismatic">'),
+     "JointModelPY"),
 ])
 def test_urdf_not_of_the_generators_form(tmp_path, edit, named):
     path = tmp_path / "edited.urdf"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from eigenpy import is_approx
+from pinocchio import distance as configuration_distance
 
 from harpy.dynamics.contact import (
     ConstrainedDynamics,
@@ -233,14 +233,14 @@ class Robot:
 
     # ----------------------------------------------------------------- dynamics terms
     # The three cheapest calls take a fast path, so that the checks cost less than half the
-    # Pinocchio call: a native float64 array (Pinocchio misreads a byte-swapped one) for
-    # which is_approx(q, q) holds (no NaN or inf); Pinocchio itself refuses a wrong size.
-    # What the fast path does not take goes through the full check, which names the problem
-    # (FAST_PATH_MISSES in validation.py).
+    # Pinocchio call: a native float64 array whose distance to itself is 0, that is, with
+    # no NaN or inf (validation.py says why each test). Every Harpy joint is one-DOF and
+    # Euclidean (nq = nv, difference = subtraction), so the same test serves v. What the
+    # fast path does not take goes through the full check, which names the problem.
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D_e(q), (7, 7), symmetric positive definite (kg, kg m, kg m^2)."""
         try:
-            if q.dtype is FLOAT64 and is_approx(q, q):
+            if q.dtype is FLOAT64 and not configuration_distance(self.model, q, q):
                 return pin.crba(self.model, self.data, q)  # pin 4 returns a fresh array
         except FAST_PATH_MISSES:
             pass
@@ -249,7 +249,8 @@ class Robot:
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
         try:
-            if q.dtype is v.dtype is FLOAT64 and is_approx(q, q) and is_approx(v, v):
+            if (q.dtype is v.dtype is FLOAT64 and not configuration_distance(self.model, q, q)
+                    and not configuration_distance(self.model, v, v)):
                 return pin.nonLinearEffects(self.model, self.data, q, v)
         except FAST_PATH_MISSES:
             pass
@@ -295,7 +296,7 @@ class Robot:
     def foot_jacobian(self, q: np.ndarray, foot: str) -> np.ndarray:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
         try:
-            if q.dtype is FLOAT64 and is_approx(q, q):
+            if q.dtype is FLOAT64 and not configuration_distance(self.model, q, q):
                 return pin.computeFrameJacobian(self.model, self.data, q, self._foot_ids[foot],
                                                 LWA)[PLANE_ROWS]
         except FAST_PATH_MISSES:

@@ -188,6 +188,9 @@ def _first_difference(model: pin.Model, reference: pin.Model) -> str:
         return bool(np.allclose(a, b, rtol=1e-8, atol=1e-12))
 
     for joint, name in enumerate(reference.names):
+        kind, expected = model.joints[joint].shortname(), reference.joints[joint].shortname()
+        if kind != expected:
+            return f"joint {name} is a {kind} in the file, a {expected} in the generator's model"
         if not close(model.jointPlacements[joint].homogeneous,
                      reference.jointPlacements[joint].homogeneous):
             return (f"joint {name} is at {model.jointPlacements[joint].translation} in the file,"

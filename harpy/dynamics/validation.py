@@ -16,13 +16,14 @@ from harpy.errors import InputError
 FLOAT64 = np.dtype(np.float64)
 
 # The fast path of a hot call (``Robot.mass_matrix``, ``bias``, ``foot_jacobian``) is
-# ``q.dtype is FLOAT64 and eigenpy.is_approx(q, q)``, then the Pinocchio call:
+# ``q.dtype is FLOAT64 and not pin.distance(model, q, q)``, then the Pinocchio call:
 # - native float64 only, because eigenpy (3.13) reads a byte-swapped array's bytes as
 #   native and Pinocchio then computes silently wrong numbers; other dtypes go the long
 #   way, which converts them;
-# - q - q is zero unless q holds a NaN or an inf, which makes it NaN and the test false.
-#   It takes what Pinocchio takes, a vector or an (n, 1) column, and creates no Python
-#   object: the cheapest finite test measured.
+# - the distance of q to itself sums (q_i - q_i)^2: zero unless q holds a NaN or an inf,
+#   which make it NaN. It takes what Pinocchio takes, a vector or an (n, 1) column, and is
+#   the cheapest finite test measured: one Boost call, 0.05 of a hot call cheaper than
+#   eigenpy.is_approx(q, q), which ``vector`` below uses since it has no model.
 # The errors it hands to the full check, which names the problem: no ``dtype`` (a list, a
 # scalar), a non-numeric array (Boost's ArgumentError is a TypeError), a size Pinocchio
 # refuses (ValueError), an unknown foot (KeyError).
