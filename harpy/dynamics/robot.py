@@ -377,27 +377,32 @@ class Robot:
         """Eq. (6) and its analytical derivatives with respect to q, v, u and thrust."""
         q, v = self._state(q, v)
         u, thrust = self._inputs(u, thrust)
-        unit_thrust = self.thrust_map(q)
-        tau = self._input_force(unit_thrust, u, thrust)
-        result, raw = self.double_support_contacts.dynamics_derivatives(q, v, tau)
-        # Chain rule through tau = B u + thrust_map(q) F_th: d tau/d(u, thrust) = [B, thrust
-        # map], and d tau/dq = F_th d(thrust map)/dq.
-        by_tau = raw.jacobian[:, 14:]
+        unit_thrust, unit_thrust_dq = self._thrust_map_and_derivative(q)
+        result, raw = self.double_support_contacts.dynamics_derivatives(
+            q, v, self._input_force(unit_thrust, u, thrust))
+        # Chain rule through tau = B u + thrust_map(q) F_th: d tau/d(q, u, thrust) =
+        # [F_th d(thrust map)/dq, B, thrust map], one product with the tau columns.
+        dtau = np.empty((self.nq, self.nq + 5))
+        np.multiply(unit_thrust_dq, thrust, out=dtau[:, :7])
+        dtau[:, 7:11] = self._B
+        dtau[:, 11] = unit_thrust
+        through_tau = raw.jacobian[:, 14:] @ dtau
         jacobian = np.empty((11, 19))
-        jacobian[:, :14] = raw.jacobian[:, :14]
-        jacobian[:, :7] += by_tau @ (self._thrust_map_derivative(q) * thrust)
-        jacobian[:, 14:18] = by_tau[:, self.actuated_indices]
-        jacobian[:, 18] = by_tau @ unit_thrust
+        np.add(raw.jacobian[:, :7], through_tau[:, :7], out=jacobian[:, :7])
+        jacobian[:, 7:14] = raw.jacobian[:, 7:14]
+        jacobian[:, 14:] = through_tau[:, 7:]
         return result, DoubleSupportDerivatives(jacobian=jacobian)
 
-    def _thrust_map_derivative(self, q: np.ndarray) -> np.ndarray:
-        """d(thrust_map(q))/dq, (7, 7), from Pinocchio's static-torque derivatives.
+    def _thrust_map_and_derivative(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """thrust_map(q) and its derivative d/dq, (7, 7), from one call of Pinocchio's
+        static-torque derivatives.
 
         The static torque is g(q) - sum J^T f_ext; on a copy of the model without gravity it
-        is minus the thrust's generalized force, so one call gives the derivative.
+        is minus the thrust's generalized force, which the call leaves in ``data.tau``.
         """
-        return -pin.computeStaticTorqueDerivatives(self._weightless_model, self._weightless_data,
-                                                   q, self._unit_thrust_forces)
+        derivative = pin.computeStaticTorqueDerivatives(
+            self._weightless_model, self._weightless_data, q, self._unit_thrust_forces)
+        return -self._weightless_data.tau, -derivative
 
     def double_support_step(self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float,
                             dt: float, anchors: dict[str, np.ndarray] | None = None
