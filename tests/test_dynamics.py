@@ -204,7 +204,11 @@ def _central_differences(function, size, eps=1e-6):
 
 
 def _check_ds_derivatives(robot, q, v, u, thrust):
-    _, derivatives = robot.double_support_derivatives(q, v, u, thrust)
+    result, derivatives = robot.double_support_derivatives(q, v, u, thrust)
+    plain = robot.double_support(q, v, u, thrust)  # the same inputs, the same DS solution
+    np.testing.assert_allclose(result.a, plain.a, rtol=1e-13, atol=1e-13)
+    for foot in robot.feet:
+        np.testing.assert_allclose(result.forces[foot], plain.forces[foot], atol=1e-13)
 
     def outputs(q_, v_, u_, thrust_):
         result = robot.double_support(q_, v_, u_, thrust_)
