@@ -1,12 +1,14 @@
 """The ``harpy`` command line.
 
 User mistakes (a bad file, a bad parameter, an unknown name) print one line saying what is
-wrong and what to do, and exit with status 2; they never show a traceback.
+wrong and what to do, and exit with status 2; they never show a traceback. Output piped to a
+reader that stops early (``harpy info | head``) ends the command quietly, as in Unix tools.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -258,6 +260,11 @@ def main(argv: list[str] | None = None) -> int:
     except HarpyError as error:
         print(f"harpy {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader has gone. Point stdout at /dev/null so that the interpreter's final
+        # flush does not raise again (the recipe of Python's signal documentation).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     finally:
         warnings.formatwarning = plain
 

@@ -1,6 +1,9 @@
 """The command line: user mistakes exit 2 with one line; gait design writes a checked gait."""
 
+import io
 import json
+import os
+import sys
 
 import pytest
 
@@ -11,6 +14,16 @@ def test_info_prints_the_model_and_parameters(capsys):
     assert main(["info"]) == 0
     out = capsys.readouterr().out
     assert "0.700 kg" in out and "torque_limit" in out and "why:" in out
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly(monkeypatch):
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # as `harpy info | head` does once it has its lines
+    closed_pipe = io.TextIOWrapper(io.FileIO(write_end, "w"), write_through=True)
+    monkeypatch.setattr(sys, "stdout", closed_pipe)
+    assert main(["info"]) == 1  # not a BrokenPipeError traceback
+    closed_pipe.write("x" * 100_000)  # stdout now points at /dev/null
+    closed_pipe.close()
 
 
 def test_bad_parameter_file_is_a_one_line_error(tmp_path, capsys):
