@@ -89,11 +89,12 @@ def test_infeasible_qp_falls_back_and_is_counted(gait):
     impossible = harpy.load(params=Parameters.from_dict({"limits": {"min_normal_force": 40.0}}))
     controller = LinearizedMpc(impossible, gait)
     q, v = nominal_post_impact(impossible, gait)
-    try:
-        q_end, v_end, _, _ = ds_phase(impossible, gait, controller, q, v)
-        assert np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))
-    except FallError:
-        pass  # a fall is a result too; the point is the controller's behaviour
+    with pytest.warns(UserWarning, match="limits.min_normal_force"):  # on purpose
+        try:
+            q_end, v_end, _, _ = ds_phase(impossible, gait, controller, q, v)
+            assert np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))
+        except FallError:
+            pass  # a fall is a result too; the point is the controller's behaviour
     fallbacks = controller.stats.fallbacks
     assert len(fallbacks) == len(controller.stats.step_us) > 0
     assert set(fallbacks) <= {"softened constraints", "previous plan"}

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+import harpy
 from harpy.control.bezier import Bezier
 from harpy.control.gait import Gait, GaitFileError, load_gait
 from harpy.control.hzd import HzdController
@@ -175,7 +176,8 @@ def test_check_fails_a_gait_beyond_its_torque_limit(robot, gait):
 
     tight = robot.__class__(robot.model, Parameters.from_dict({"limits": {"torque_limit": 0.1}}),
                             robot.source)
-    check = check_gait(tight, gait, steps=1, stability=False)
+    with pytest.warns(UserWarning, match="limits.torque_limit"):  # the point of the test
+        check = check_gait(tight, gait, steps=1, stability=False)
     assert not check.margins["peak joint torque requested (N m)"][2]
     assert not check.passed
 
@@ -201,3 +203,10 @@ def test_loading_a_gait_made_for_other_parameters_warns(gait):
     with pytest.warns(UserWarning, match="limits.torque_limit"):
         load_gait(params=Parameters.from_dict({"limits": {"torque_limit": 1.0}}))
     assert isinstance(gait, Gait)
+
+
+def test_a_gait_meeting_a_robot_of_other_parameters_warns(gait):
+    """Loaded without parameters, the gait still meets the robot in the simulator."""
+    heavy = harpy.load(params=Parameters.from_dict({"body": {"m_T": 0.4}}))
+    with pytest.warns(UserWarning, match=r"packaged default gait .*differing: body\.m_T\)"):
+        HybridSimulator(heavy, gait, HzdController(heavy, gait))

@@ -88,6 +88,7 @@ class Gait:
     ss_u: np.ndarray            # (m, 4)
     params: dict[str, Any]      # the GAIT_SECTIONS of Parameters.to_dict() it was made for
     design: dict[str, Any] = field(default_factory=dict)  # solver report: cost, CoT, time
+    source: str = field(default="the gait", compare=False)  # for messages; not saved
 
     @property
     def theta_range(self) -> float:
@@ -143,7 +144,7 @@ class Gait:
             ds_u=array(data["ds_u"]), ds_thrust=array(data["ds_thrust"]),
             ss_times=array(data["ss_times"]), ss_q=array(data["ss_q"]),
             ss_v=array(data["ss_v"]), ss_u=array(data["ss_u"]),
-            params=data["params"], design=data.get("design", {}))
+            params=data["params"], design=data.get("design", {}), source=source)
 
 
 def load_gait(path: str | Path | None = None, params: Parameters | None = None) -> Gait:
@@ -164,12 +165,19 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
     except json.JSONDecodeError as error:
         raise GaitFileError(f"{source} is not valid JSON: {error}") from None
     gait = Gait.from_json(data, source)
-    expected = (params or Parameters()).to_dict()
+    warn_if_made_for_other_parameters(gait, params or Parameters())
+    return gait
+
+
+def warn_if_made_for_other_parameters(gait: Gait, params: Parameters) -> None:
+    """Warn when ``gait`` was designed for other body, limit or DS parameters than
+    ``params``. Called where a gait is loaded and where it meets a robot (the simulator);
+    the warning is issued from this one line, so that Python shows it once, not twice."""
+    expected = params.to_dict()
     differing = sorted(f"{section}.{name}" for section in GAIT_SECTIONS
                        for name in expected[section]
                        if gait.params.get(section, {}).get(name) != expected[section][name])
     if differing:
-        warnings.warn(f"{source} was designed for other parameters (differing: "
+        warnings.warn(f"{gait.source} was designed for other parameters (differing: "
                       f"{', '.join(differing)}); it may not be periodic for this model",
-                      stacklevel=2)
-    return gait
+                      stacklevel=1)

@@ -27,6 +27,7 @@ from harpy.control.gait import (
     Gait,
     other_leg,
     touchdown_reset,
+    warn_if_made_for_other_parameters,
 )
 from harpy.control.hzd import ControlOutput
 from harpy.dynamics.integration import rk4_step
@@ -164,6 +165,7 @@ class HybridSimulator:
                  ds_controller: DsController | None = None,
                  settings: SimulationSettings | None = None,
                  disturbance: Disturbance | None = None):
+        warn_if_made_for_other_parameters(gait, robot.params)
         self.robot = robot
         self.gait = gait
         self.ss_controller = ss_controller
