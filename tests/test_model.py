@@ -179,3 +179,9 @@ def test_a_urdf_file_brings_its_own_masses_and_lengths(tmp_path):
     for foot in robot.feet:
         assert robot.foot_position(q, foot)[1] == pytest.approx(0.0, abs=1e-12)
     assert "femur 0.05 kg x 0.2 m" in repr(robot)
+    # Looks and limits are the file's own business: another colour and knee range still load.
+    restyled = urdf_text(other).replace("0.85 0.33 0.10 1", "0.1 0.8 0.1 1").replace(
+        'lower="0" upper="2.6"', 'lower="0" upper="2.2"')
+    assert restyled != urdf_text(other)
+    path.write_text(restyled)
+    assert harpy.load(path).params.body == other.body
