@@ -45,6 +45,7 @@ def friction_cone(tangential, normal, mu):
 
 CONE_UPPER = (np.inf, 0.0, 0.0)  # the upper bounds of the friction_cone rows
 
+
 @dataclass(frozen=True)
 class ConstrainedDynamics:
     """Accelerations and contact forces (N), one array per contact frame, of eq. (6)."""

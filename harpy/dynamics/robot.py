@@ -30,7 +30,7 @@ from harpy.dynamics.contact import (
     PointContacts,
 )
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.urdf import body_parameters_of, packaged_urdf_path, urdf_text
+from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
@@ -382,7 +382,7 @@ class Robot:
             q, v, self._input_force(unit_thrust, u, thrust))
         # Chain rule through tau = B u + thrust_map(q) F_th: d tau/d(q, u, thrust) =
         # [F_th d(thrust map)/dq, B, thrust map], one product with the tau columns.
-        dtau = np.empty((self.nq, self.nq + 5))
+        dtau = np.empty((7, 12))  # columns q (7), u (4), thrust (1), as the result's
         np.multiply(unit_thrust_dq, thrust, out=dtau[:, :7])
         dtau[:, 7:11] = self._B
         dtau[:, 11] = unit_thrust
@@ -504,6 +504,6 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
         except (RuntimeError, ValueError) as error:
             raise ModelError(f"URDF file {path} is malformed: {error}") from None
         check_structure(model, source)
-        params = body_parameters_of(path, model, params)
+        params = parameters_from_urdf(path, model, params)
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
     return Robot(model, params, source)

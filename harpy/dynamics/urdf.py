@@ -138,7 +138,8 @@ def urdf_text(params: Parameters | None = None) -> str:
     return "".join(parts)
 
 
-def body_parameters_of(path: Path, model: pin.Model, params: Parameters) -> Parameters:
+def parameters_from_urdf(path: Path, model: pin.Model, params: Parameters
+                         ) -> Parameters:
     """``params`` with the masses and lengths that the Harpy URDF at ``path`` was written
     for (its links' masses, lengths from its joint origins), after checking that ``model``,
     built from the file, is what ``urdf_text`` writes for them: uniform rods, a point hip,
