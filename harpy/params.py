@@ -82,6 +82,10 @@ class Limits:
         0.6, "-", "static friction coefficient between foot and ground",
         "Rubber on a laboratory floor measures 0.6 to 1.0; the low end keeps the plan safe.",
     )
+    mu_k: float = _param(
+        0.5, "-", "kinetic friction coefficient of a sliding foot (at most mu_s)",
+        "Rubber slides at 75 to 90% of its static coefficient; 0.5 against mu_s = 0.6.",
+    )
     thrust_min: float = _param(
         -7.0, "N", "lowest thrust along the torso axis (negative pushes the torso toward the hip)",
         "Harpy carries coaxial thruster pairs, so thrust is signed; about one body weight"
@@ -109,8 +113,13 @@ class Limits:
     )
 
     def _validate(self) -> None:
-        for name in ("torque_limit", "mu_s", "joint_velocity_limit", "min_normal_force"):
+        for name in ("torque_limit", "mu_s", "mu_k", "joint_velocity_limit",
+                     "min_normal_force"):
             _require_positive(self, "limits", name)
+        if not self.mu_k <= self.mu_s:
+            raise ParameterError(
+                f"limits.mu_k = {self.mu_k} is above limits.mu_s = {self.mu_s}: kinetic"
+                " friction is at most static friction; lower mu_k or raise mu_s.")
         for low, high in (("thrust_min", "thrust_max"), ("hip_min", "hip_max"),
                           ("knee_min", "knee_max")):
             _require_ordered(self, "limits", low, high)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 import harpy
-from harpy.control.gait import CANONICAL_STANCE, load_gait
+from harpy.control.gait import load_gait
 from harpy.control.hzd import HzdController
 from harpy.control.vlip_erg import VlipErgController
+from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.params import Parameters
 from harpy.sim.erg_comparison import ErgComparison, compare_standard_and_erg
 

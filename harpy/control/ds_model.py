@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import casadi as ca
 
-from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 
 

@@ -18,8 +18,9 @@ import numpy as np
 
 from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.ds_mpc import JOINTS, TRACKED, DsPredictiveController
-from harpy.control.gait import CANONICAL_SWING, Gait
+from harpy.control.gait import Gait
 from harpy.dynamics.contact import friction_cone
+from harpy.dynamics.robot import CANONICAL_SWING
 from harpy.params import MpcSettings
 
 

@@ -1,9 +1,9 @@
 """A periodic gait: Bezier virtual constraints, the SS start state x_s0 and nominal DS inputs.
 
 Gaits are written in the canonical labelling of the HZD literature: the stance leg is the
-``right`` leg (``CANONICAL_STANCE``) and the swing leg the ``left``; the simulator relabels
-the legs with R_s^d at every impact, so one gait serves both legs. Configurations are in
-the 7-DOF coordinates with the stance foot at the origin.
+``right`` leg (``CANONICAL_STANCE``, defined with the robot) and the swing leg the ``left``;
+the simulator relabels the legs with R_s^d at every impact, so one gait serves both legs.
+Configurations are in the 7-DOF coordinates with the stance foot at the origin.
 
 Saved as versioned JSON that records the parameters the gait was made for; loading it with
 other parameters warns, since the gait is then no longer periodic for that model.
@@ -21,40 +21,18 @@ from typing import Any
 import numpy as np
 
 from harpy.control.bezier import Bezier
+from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.errors import HarpyError
 from harpy.params import Parameters
 
 GAIT_FORMAT = "harpy-gait"
 GAIT_VERSION = 1
-CANONICAL_STANCE = "right"
-CANONICAL_SWING = "left"
 # The parameter sections a gait depends on (the controllers' own settings are not part of it).
 GAIT_SECTIONS = ("body", "limits", "double_support")
 
 
 def other_leg(leg: str) -> str:
     return "left" if leg == "right" else "right"
-
-
-@dataclass(frozen=True)
-class Touchdown:
-    """The reset map at a canonical touchdown: the two-point impact (eq. 3), then R_s^d."""
-
-    q: np.ndarray            # relabelled, the new stance (arriving) foot at the origin
-    v: np.ndarray            # relabelled post-impact velocity
-    impact: Any              # ImpactResult, pre-impact labels
-    step_length: float       # m, swing-foot x at touchdown
-
-
-def touchdown_reset(robot, q_minus: np.ndarray, v_minus: np.ndarray) -> Touchdown:
-    """Impact at the canonical touchdown state (stance foot at the origin), then the legs
-    relabelled so that the arriving foot is the stance foot, moved to the origin."""
-    impact = robot.impact(q_minus, v_minus)
-    step_length = float(robot.foot_position(q_minus, CANONICAL_SWING)[0])
-    q_plus = robot.swap_legs(q_minus)
-    q_plus[0] -= step_length
-    return Touchdown(q=q_plus, v=robot.swap_legs(impact.v_plus), impact=impact,
-                     step_length=step_length)
 
 
 class GaitFileError(HarpyError):
@@ -174,9 +152,12 @@ def warn_if_made_for_other_parameters(gait: Gait, params: Parameters) -> None:
     ``params``. Called where a gait is loaded and where it meets a robot (the simulator);
     the warning is issued from this one line, so that Python shows it once, not twice."""
     expected = params.to_dict()
+    # A name the gait does not record is a parameter newer than the gait file, which the
+    # design did not use (kinetic friction, for one): not a difference.
     differing = sorted(f"{section}.{name}" for section in GAIT_SECTIONS
                        for name in expected[section]
-                       if gait.params.get(section, {}).get(name) != expected[section][name])
+                       if gait.params.get(section, {}).get(name, expected[section][name])
+                       != expected[section][name])
     if differing:
         warnings.warn(f"{gait.source} was designed for other parameters (differing: "
                       f"{', '.join(differing)}); it may not be periodic for this model",

@@ -31,8 +31,9 @@ import numpy as np
 
 from harpy.control.bezier import Bezier, bezier_value, derivative_coefficients
 from harpy.control.ds_model import DoubleSupportModel
-from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, GAIT_SECTIONS, Gait
+from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
+from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from harpy.control.gait import CANONICAL_STANCE, Gait
+from harpy.control.gait import Gait
+from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
 
 
@@ -80,6 +81,12 @@ class HzdController:
         self.saturate = saturate
         self.ss = robot.single_support(CANONICAL_STANCE)
         self.torque_limit = robot.params.limits.torque_limit
+
+    # The VLIP quantities of the last sample: None here, set by controllers that have them.
+    last = None
+
+    def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None:
+        """Called at the start of every SS phase; this controller keeps no state."""
 
     def phase(self, q_s: np.ndarray) -> float:
         """theta(q_s) (m): hip x relative to the stance foot."""

@@ -53,8 +53,9 @@ from scipy.linalg import expm
 
 from harpy.control.bezier import Bezier
 from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
-from harpy.control.gait import CANONICAL_STANCE, Gait
+from harpy.control.gait import Gait
 from harpy.control.hzd import ControlOutput, Gains, HzdController, OutputTerms
+from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.vlip import vlip_terms
 
 _FIT_SAMPLES = 80

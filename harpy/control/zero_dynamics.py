@@ -16,8 +16,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from harpy.control.gait import touchdown_reset
 from harpy.control.hzd import HzdController
+from harpy.dynamics.touchdown import touchdown_reset
 
 
 @dataclass(frozen=True)

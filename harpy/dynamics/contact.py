@@ -18,6 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from harpy.dynamics.coulomb import (
+    STICK,
+    ContactMode,
+    ContactSolution,
+    Friction,
+    solve_contacts,
+    solve_modes,
+)
 from harpy.dynamics.validation import vector
 from harpy.errors import InputError, unknown_name
 
@@ -27,12 +35,25 @@ AXES = {"x": slice(0, 1), "y": slice(1, 2), "z": slice(2, 3), "xy": slice(0, 2),
         "yz": slice(1, 3), "xz": slice(0, 3, 2), "xyz": slice(0, 3)}
 
 
+# A contact point moving slower than this along the ground is at rest (m/s).
+REST_SPEED = 1e-6
+IMPACT_MODELS = ("all_stick", "complementarity")
+
+
 @dataclass(frozen=True)
 class ImpactResult:
-    """Post-impact velocity and contact impulses (N s), one array per contact frame."""
+    """Post-impact velocity and contact impulses (N s), one array per contact frame.
+
+    ``modes[label]`` is what the contact does after the impact (stick, slide, separate);
+    ``admissible`` says whether the all-stick answer of eq. (3) is one the ground can give
+    (every normal impulse >= 0 and inside the static cone), None without a friction law.
+    """
 
     v_plus: np.ndarray
     impulses: dict[str, np.ndarray]
+    model: str = "all_stick"
+    modes: dict[str, str] | None = None
+    admissible: bool | None = None
 
 
 def friction_cone(tangential, normal, mu):
@@ -52,6 +73,40 @@ class ConstrainedDynamics:
 
     a: np.ndarray
     forces: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class ContactDynamics:
+    """Accelerations, contact forces (N) and modes of unilateral Coulomb contacts."""
+
+    a: np.ndarray
+    forces: dict[str, np.ndarray]
+    modes: dict[str, str]
+
+
+@dataclass(frozen=True)
+class ContactProblem:
+    """The contact problem at one state, ``sigma = G lambda + b`` (coulomb.py), with what
+    maps its forces back: ``a = a_free + Minv_JT lambda``. Rows: tangential, normal per
+    contact, ``LOCAL_WORLD_ALIGNED``."""
+
+    G: np.ndarray           # (2n, 2n) Delassus matrix J M^-1 J^T
+    b: np.ndarray           # (2n,) contact response without contact force
+    a_free: np.ndarray      # (nv,) accelerations without contact force (or v^- + M^-1 ...)
+    Minv_JT: np.ndarray     # (nv, 2n)
+    jacobian: np.ndarray    # (2n, nv)
+
+    def response(self, forces: np.ndarray) -> np.ndarray:
+        """Accelerations (or velocities) under contact forces (or impulses) ``forces``."""
+        return self.a_free + self.Minv_JT @ forces
+
+
+def is_admissible(impulses: np.ndarray, mu_s: float) -> bool:
+    """Each (tangential, normal) pair of ``impulses`` (2n,) with normal >= 0 and inside the
+    static cone: the ground can give it."""
+    pairs = impulses.reshape(-1, 2)
+    return bool(np.all(pairs[:, 1] >= 0.0) and np.all(np.abs(pairs[:, 0])
+                                                      <= mu_s * pairs[:, 1]))
 
 
 @dataclass(frozen=True)
@@ -94,10 +149,15 @@ class PointContacts:
     ``damping`` is the velocity-level (Baumgarte) coefficient d of eq. (5), in 1/s:
     ``J a + dJ v + d J v = 0``. Results are keyed by ``labels`` (default: the frame names).
     Each instance owns its ``pin.Data``.
+
+    ``impact`` and ``dynamics`` hold every contact still (eq. 3 and 6). With a ``friction``
+    law and planar axes ("xz"), ``complementarity_impact`` and ``complementarity_dynamics``
+    treat each contact as unilateral Coulomb (stick, slide or separate; coulomb.py).
     """
 
     def __init__(self, model: pin.Model, frames: Sequence[str], axes: str = "xyz",
-                 damping: float = 0.0, labels: Sequence[str] | None = None):
+                 damping: float = 0.0, labels: Sequence[str] | None = None,
+                 friction: Friction | None = None):
         valid = [f.name for f in model.frames]
         for name in frames:
             if not model.existFrame(name):
@@ -119,6 +179,7 @@ class PointContacts:
             raise InputError(f"damping = {damping} 1/s is negative; use 0 or a positive value")
         self.model = model
         self.data = model.createData()
+        self.friction = friction
         self.frames = tuple(frames)
         self.labels = labels
         self.axes = axes
@@ -184,11 +245,115 @@ class PointContacts:
             for fid in self.frame_ids])
 
     def impact(self, q: np.ndarray, v: np.ndarray) -> ImpactResult:
-        """Inelastic impact, eq. (3): ``[M -J^T; J 0] [v+; Lambda] = [M v-; 0]``."""
+        """Inelastic impact, eq. (3): ``[M -J^T; J 0] [v+; Lambda] = [M v-; 0]``, every
+        contact held; ``admissible`` when a friction law is set."""
         jacobian = self.jacobian(q)
         v = vector(v, self.model.nv, "v")
         v_plus = pin.impulseDynamics(self.model, self.data, q, v, jacobian, 0.0, 0.0).copy()
-        return ImpactResult(v_plus=v_plus, impulses=self._split(self.data.impulse_c.copy()))
+        impulses = self.data.impulse_c.copy()
+        admissible = (None if self.friction is None or not self._planar
+                      else is_admissible(impulses, self.friction.mu_s))
+        return ImpactResult(v_plus=v_plus, impulses=self._split(impulses),
+                            modes={label: STICK for label in self.labels},
+                            admissible=admissible)
+
+    # ----------------------------------------------------------------- unilateral contacts
+    @property
+    def _planar(self) -> bool:
+        return self.axes == "xz"
+
+    def _friction(self) -> Friction:
+        if self.friction is None or not self._planar:
+            raise InputError(
+                "unilateral Coulomb contacts need planar contacts (axes 'xz') and a friction"
+                f" law: build PointContacts(..., axes='xz', friction=Friction(mu_s, mu_k));"
+                f" these have axes {self.axes!r} and friction {self.friction}")
+        return self.friction
+
+    def contact_problem(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                        impulse: bool = False) -> ContactProblem:
+        """``sigma = G lambda + b`` at (q, v) under generalized force ``tau``: contact
+        accelerations (b = J a_free + dJ v + d J v) or, with ``impulse``, post-impact contact
+        velocities for an impact at velocity v (b = J v, ``tau`` then an impulse in N s)."""
+        model, data = self.model, self.data
+        q = vector(q, model.nq, "q")
+        v = vector(v, model.nv, "v")
+        tau = vector(tau, model.nv, "tau")
+        Minv = pin.computeMinverse(model, data, q)
+        Minv = np.triu(Minv) + np.triu(Minv, 1).T  # Pinocchio fills the upper triangle
+        jacobian = self.jacobian(q)
+        Minv_JT = Minv @ jacobian.T
+        if impulse:
+            a_free = v + Minv @ tau
+            b = jacobian @ a_free
+        else:
+            a_free = pin.aba(model, data, q, v, tau).copy()
+            b = jacobian @ (a_free + self.damping * v) + self.drift(q, v)
+        return ContactProblem(G=jacobian @ Minv_JT, b=b, a_free=a_free, Minv_JT=Minv_JT,
+                              jacobian=jacobian)
+
+    def slips(self, q: np.ndarray, v: np.ndarray) -> tuple[int, ...]:
+        """Sign of each contact's tangential velocity (0 below ``REST_SPEED``)."""
+        velocity = self.jacobian(q) @ vector(v, self.model.nv, "v")
+        tangential = velocity[0::2]
+        return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x)) for x in tangential)
+
+    def _solution(self, problem: ContactProblem, slips: tuple[int, ...] | None
+                  ) -> ContactSolution:
+        return solve_contacts(problem.G, problem.b, self._friction(), slips)
+
+    def complementarity_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                                 slips: tuple[int, ...] | None = None) -> ContactDynamics:
+        """Forward dynamics with each contact unilateral Coulomb: the mode (stick, slide,
+        separate) of each contact found by exact enumeration. ``slips`` (default: from v)
+        gives the sign of each contact's present slip."""
+        friction = self._friction()
+        problem = self.contact_problem(q, v, tau)
+        if slips is None:
+            slips = self.slips(q, v)
+        solution = solve_contacts(problem.G, problem.b, friction, slips)
+        return ContactDynamics(a=problem.response(solution.forces),
+                               forces=self._split(solution.forces.copy()),
+                               modes=dict(zip(self.labels, (m.mode for m in solution.modes),
+                                              strict=True)))
+
+    def mode_acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                          modes: tuple[ContactMode, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Accelerations and forces (2n,) with each contact held in the given mode (the
+        integrator's dynamics between two mode decisions)."""
+        problem = self.contact_problem(q, v, tau)
+        forces = solve_modes(problem.G, problem.b, modes, self._friction())
+        return problem.response(forces), forces
+
+    def complementarity_impact(self, q: np.ndarray, v: np.ndarray,
+                               impulse: np.ndarray | None = None) -> ImpactResult:
+        """Inelastic impact with unilateral Coulomb contacts: each contact sticks, slides or
+        separates, whichever the impulses allow. ``impulse`` is an optional external
+        generalized impulse (N s) applied at the same instant (a push). When eq. (3)'s
+        answer is admissible it is the solution, and this returns Pinocchio's."""
+        friction = self._friction()
+        v = vector(v, self.model.nv, "v")
+        if impulse is None:
+            held = self.impact(q, v)
+            # Pinocchio's KKT solve is exact unless contacts repeat rows (a rigid body on two
+            # points), where it returns a regularised answer that leaves them moving.
+            at_rest = np.abs(self.jacobian(q) @ held.v_plus).max() <= 1e-9 * (
+                1.0 + np.abs(v).max())
+            if held.admissible and at_rest:
+                return ImpactResult(v_plus=held.v_plus, impulses=held.impulses,
+                                    model="complementarity", modes=held.modes,
+                                    admissible=True)
+            impulse = np.zeros(self.model.nv)
+        problem = self.contact_problem(q, v, impulse, impulse=True)
+        solution = solve_contacts(problem.G, problem.b, friction,
+                                  tuple(0 for _ in self.labels))
+        all_stick = solve_modes(problem.G, problem.b,
+                                tuple(ContactMode(STICK) for _ in self.labels), friction)
+        return ImpactResult(
+            v_plus=problem.response(solution.forces),
+            impulses=self._split(solution.forces.copy()), model="complementarity",
+            modes=dict(zip(self.labels, (m.mode for m in solution.modes), strict=True)),
+            admissible=is_admissible(all_stick, friction.mu_s))
 
     def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> ConstrainedDynamics:
         """Constrained forward dynamics, eq. (6), with the damping of eq. (5)."""

@@ -8,13 +8,14 @@ def _add(q, dq):
     return q + dq
 
 
-def rk4_step(q, v, dt: float, acceleration, integrate=_add):
+def rk4_step(q, v, dt: float, acceleration, integrate=_add, a0=None):
     """(q, v) after ``dt`` (s) of q'' = acceleration(q, v), classical RK4.
 
     ``integrate(q, dq)`` moves a configuration by a tangent vector: plain addition for
     minimal coordinates, ``partial(pin.integrate, model)`` on a Pinocchio configuration space.
+    ``a0``: acceleration(q, v) when the caller has it already (the first stage).
     """
-    k1v, k1a = v, acceleration(q, v)
+    k1v, k1a = v, acceleration(q, v) if a0 is None else a0
     k2v = v + 0.5 * dt * k1a
     k2a = acceleration(integrate(q, 0.5 * dt * k1v), k2v)
     k3v = v + 0.5 * dt * k2a

@@ -25,10 +25,13 @@ import pinocchio as pin
 from pinocchio import distance as configuration_distance
 
 from harpy.dynamics.contact import (
+    IMPACT_MODELS,
     ConstrainedDynamics,
+    ContactDynamics,
     ImpactResult,
     PointContacts,
 )
+from harpy.dynamics.coulomb import Friction
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
@@ -43,6 +46,12 @@ COORDINATE_NAMES = ("hip_x", "hip_z", "torso_pitch",
 ACTUATED_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
 BASE_COORDINATES = ("hip_x", "hip_z", "torso_pitch")  # the unactuated ones
 FEET = ("left", "right")
+# Gaits are written with the stance leg "right" (the HZD literature's labelling); every
+# impact relabels the legs with R_s^d, so one gait serves both legs.
+CANONICAL_STANCE = "right"
+CANONICAL_SWING = "left"
+# A foot higher than this above the ground is not on it (m): contact calls refuse it.
+GROUND_TOLERANCE = 1e-6
 FOOT_FRAMES = {foot: f"{foot}_foot" for foot in FEET}
 PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
                  "left_hip": "q_1L", "left_knee": "q_2L",
@@ -158,6 +167,7 @@ class Robot:
         self._weightless_model = pin.Model(model)
         self._weightless_model.gravity.linear = np.zeros(3)
         self._weightless_data = self._weightless_model.createData()
+        self.friction = Friction(mu_s=params.limits.mu_s, mu_k=params.limits.mu_k)
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
@@ -190,7 +200,7 @@ class Robot:
         if key not in self._contacts:
             self._contacts[key] = PointContacts(
                 self.model, [self.foot_frames[f] for f in feet], axes="xz", damping=damping,
-                labels=feet)
+                labels=feet, friction=self.friction)
         return self._contacts[key]
 
     def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
@@ -357,12 +367,46 @@ class Robot:
         return float(pin.computeTotalMass(self.model))
 
     # ----------------------------------------------------------------- contact
-    def impact(self, q: np.ndarray, v: np.ndarray,
-               feet: str | tuple[str, ...] = FEET) -> ImpactResult:
-        """Inelastic impact, eq. (3). Both feet by default (the paper's two-point impact);
-        ``feet="right"`` gives the one-point impact of the arriving foot only.
-        ``impulses[foot]`` is (tangential, normal) in N s."""
-        return self.contacts(feet).impact(q, v)
+    def _feet_on_ground(self, q: np.ndarray, feet: tuple[str, ...], call: str) -> None:
+        for foot in feet:
+            height = float(self.foot_position(q, foot)[1])
+            if abs(height) > GROUND_TOLERANCE:
+                raise InputError(
+                    f"{call}: the {foot} foot is {height:+.6f} m from the ground, not on it;"
+                    f" give a configuration with the feet {list(feet)} at z = 0 (for"
+                    " example from robot.configuration_from_feet) or leave that foot out")
+
+    def impact(self, q: np.ndarray, v: np.ndarray, feet: str | tuple[str, ...] = FEET,
+               model: str = "all_stick") -> ImpactResult:
+        """Inelastic impact of ``feet`` (on the ground), ``impulses[foot]`` = (tangential,
+        normal) in N s.
+
+        ``model="all_stick"``: eq. (3), every given foot stays where it is (the paper's
+        two-point impact with both feet, the default); ``.admissible`` says whether the
+        ground can give those impulses (normal >= 0, inside mu_s). ``"complementarity"``:
+        each foot sticks, slides or separates (``.modes``), as a real ground decides.
+        ``feet="right"`` is the one-point impact of the arriving foot only.
+        """
+        contacts = self.contacts(feet)
+        q, v = self._state(q, v)
+        self._feet_on_ground(q, contacts.labels, "impact")
+        if model == "all_stick":
+            return contacts.impact(q, v)
+        if model == "complementarity":
+            return contacts.complementarity_impact(q, v)
+        raise unknown_name("impact model", model, IMPACT_MODELS)
+
+    def contact_dynamics(self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float,
+                         feet: str | tuple[str, ...] = FEET) -> ContactDynamics:
+        """Forward dynamics with ``feet`` (on the ground) unilateral Coulomb point contacts:
+        ``.a`` (7,), ``.forces[foot]`` = (tangential, normal) in N and ``.modes[foot]`` in
+        stick, slide, separate (mu_s, mu_k of ``params.limits``; a foot moving along the
+        ground slides against its slip). With every foot sticking, this is eq. (6)
+        without its damping."""
+        contacts = self.contacts(feet)
+        q, v = self._state(q, v)
+        self._feet_on_ground(q, contacts.labels, "contact_dynamics")
+        return contacts.complementarity_dynamics(q, v, self.generalized_force(q, u, thrust))
 
     def double_support(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                        thrust: float) -> ConstrainedDynamics:
@@ -466,8 +510,9 @@ class Robot:
             f" thruster frame: {THRUSTER_FRAME} (thrust along the torso axis)",
             f"  body frames: {', '.join(frames)}",
             f"  limits: |u| <= {limits.torque_limit} N m, thrust in [{limits.thrust_min},"
-            f" {limits.thrust_max}] N, mu_s = {limits.mu_s}, hip in [{limits.hip_min},"
-            f" {limits.hip_max}] rad, knee in [{limits.knee_min}, {limits.knee_max}] rad",
+            f" {limits.thrust_max}] N, mu_s = {limits.mu_s}, mu_k = {limits.mu_k},"
+            f" hip in [{limits.hip_min}, {limits.hip_max}] rad,"
+            f" knee in [{limits.knee_min}, {limits.knee_max}] rad",
             f"  double support: {ds.duration * 1e3:g} ms, damping d = {ds.damping:g} 1/s",
         ]
         return "\n".join(lines)

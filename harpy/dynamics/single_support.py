@@ -94,14 +94,16 @@ class SingleSupportModel:
         return self.robot.actuation_matrix()[2:]
 
     def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
-                         torso_force: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                         torso_force: np.ndarray | None = None,
+                         stance_position: tuple[float, float] = (0.0, 0.0)
+                         ) -> tuple[np.ndarray, np.ndarray]:
         """q_s'' of eq. (1) and the stance force (tangential, normal) in N; ``torso_force``
         is an optional world force (x, z) in N at the torso COM (a push).
 
         Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
         which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
         """
-        q_e, v_e = self.embed(q_s, v_s)
+        q_e, v_e = self.embed(q_s, v_s, stance_position)
         tau = np.zeros(7)
         tau[self.robot.actuated_indices] = vector(u, 4, "u")
         if torso_force is not None:

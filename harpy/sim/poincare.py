@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING
+from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.errors import SolverError
 
 SECTION_COORDINATES = ("hip_x", "hip_z", "torso_pitch", "hip_x_rate", "hip_z_rate",

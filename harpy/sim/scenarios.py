@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from harpy.control.gait import Gait, touchdown_reset
+from harpy.control.gait import Gait
+from harpy.dynamics.touchdown import touchdown_reset
 
 
 def nominal_post_impact(robot, gait: Gait) -> tuple[np.ndarray, np.ndarray]:

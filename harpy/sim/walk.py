@@ -164,7 +164,14 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
         "invariance_y_rad": _finite(report.invariance_y),
         "invariance_dy_rad_s": _finite(report.invariance_dy),
         "post_impact_error": _finite(report.post_impact_error),
-        "impulses_ns": report.impulses, "energy_lost_j": _finite(report.energy_lost),
+        "impact": asdict(report.impact) if report.impact is not None else None,
+        "energy_lost_j": _finite(report.energy_lost),
+        "contact_events": [asdict(event) for event in report.contact_events],
+        "slip_m": {foot: _finite(value) for foot, value in report.slip.items()},
+        "slid": report.slid,
+        "joint_limit_events": [asdict(event) for event in report.joint_limit_events],
+        "joint_rate_events": [asdict(event) for event in report.joint_rate_events],
+        "max_joint_rate_rad_s": _finite(report.max_joint_rate),
         "max_friction_ratio": ratio, "min_normal_force_n": normal,
         "peak_torque_nm": _finite(report.peak_torque),
         "peak_requested_torque_nm": _finite(report.peak_requested_torque),
@@ -222,15 +229,25 @@ def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float
     limits = robot.params.limits
     simulated = log.t[-1] if log.t else 0.0
     option_values = asdict(options)
-    # The SS model pins the stance foot (the paper's no-slip assumption, section II-A); these
-    # are the steps in which the real foot would have slipped.
-    slipped = [r.index for r in log.steps if r.ss_max_friction_ratio > limits.mu_s]
+    # The paper's models pin the stance foot (SS, section II-A) and both feet (DS, eq. 3);
+    # these are the steps in which a foot slid, a foot left the ground at an impact, or
+    # eq. (3)'s impulses were ones the ground cannot give.
+    slipped = [r.index for r in log.steps if r.slid]
+    inadmissible = [r.index for r in log.steps if r.impact is not None
+                    and not r.impact.admissible]
+    one_foot = [r.index for r in log.steps if r.impact is not None
+                and "separate" in r.impact.modes.values()]
     return {
         "steps_completed": sum(r.completed for r in log.steps),
         "steps_requested": options.steps,
         "fell": log.fell, "fall_reason": log.fall_reason or None,
         "fall_step": log.fall_step,
         "slip_steps": slipped,
+        "inadmissible_impact_steps": inadmissible,
+        "one_foot_impact_steps": one_foot,
+        "joint_limit_steps": [r.index for r in log.steps if r.joint_limit_events],
+        "joint_rate_steps": [r.index for r in log.steps if r.joint_rate_events],
+        "mu_k": limits.mu_k,
         "max_ss_friction_ratio": _finite(max((r.ss_max_friction_ratio for r in log.steps),
                                              default=0.0)),
         "wall_time_s": wall, "simulated_time_s": simulated,
