@@ -126,7 +126,7 @@ def _walk(args: argparse.Namespace) -> int:
     from harpy.control.gait import load_gait
     from harpy.sim.figures import write_figures
     from harpy.sim.replay import write_replay
-    from harpy.sim.walk import Push, WalkOptions, run_walk
+    from harpy.sim.walk import Push, WalkOptions, contact_verdict, run_walk
 
     params = _load_params(args.params)
     robot = harpy.load(params=params)
@@ -152,11 +152,7 @@ def _walk(args: argparse.Namespace) -> int:
         print(_walk_table(summary))
     verdict = (f"FELL at step {summary['fall_step']}: {summary['fall_reason']}"
                if summary["fell"] else "no fall")
-    if summary["slip_steps"]:
-        verdict += (f"; the stance foot would slip in step(s)"
-                    f" {', '.join(map(str, summary['slip_steps']))} (SS friction ratio up to"
-                    f" {summary['max_ss_friction_ratio']:.2f} > mu_s = {summary['mu_s']}; the"
-                    " SS model pins it)")
+    verdict += f"; {contact_verdict(summary)}"
     print(f"{summary['steps_completed']}/{args.steps} steps, {verdict};"
           f" {summary['simulated_time_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s"
           f" (real-time factor {summary['real_time_factor']:.2f}); wrote {out}/")

@@ -14,6 +14,7 @@ from harpy.control.hzd import HzdController
 from harpy.control.zero_dynamics import HybridZeroDynamics
 from harpy.params import Parameters
 from harpy.sim.hybrid import HybridSimulator
+from harpy.sim.plant import PlantState, initial_ground
 
 
 @pytest.fixture(scope="module")
@@ -127,17 +128,18 @@ def test_touchdown_is_located_by_root_finding(robot, gait, controller):
     assert report.completed
     # The step ends between samples, not on the 1 ms grid.
     assert abs(report.ss_duration / 1e-3 - round(report.ss_duration / 1e-3)) > 1e-6
-    q_s, v_s = gait.q0[2:], gait.v0[2:]
-    # Re-run the SS up to the reported event time: the swing foot is on the ground there.
-    swing = simulator.ss.swing_foot_position
+    # Re-run the SS on the plant up to the reported event time: the swing foot is on the
+    # ground there.
+    state = PlantState(gait.q0.copy(), gait.v0.copy(),
+                       initial_ground(robot, gait.q0, robot.feet))
     t = 0.0
     while t + 1e-3 <= report.ss_duration:
-        u = controller.control(q_s, v_s).u
-        q_s, v_s = simulator._rk4(q_s, v_s, u, 1e-3)
+        u = controller.control(state.q[2:], state.v[2:]).u
+        state = simulator.plant.period(state, u, 0.0, 1e-3).state
         t += 1e-3
-    u = controller.control(q_s, v_s).u
-    q_s, _ = simulator._rk4(q_s, v_s, u, report.ss_duration - t)
-    assert abs(swing(q_s)[1]) < 1e-10
+    u = controller.control(state.q[2:], state.v[2:]).u
+    end = simulator.plant.period(state, u, 0.0, report.ss_duration - t, stop_foot="left")
+    assert abs(robot.foot_position(end.state.q, "left")[1]) < 1e-10
 
 
 def test_twenty_steps_without_a_fall_and_converging(robot, gait, controller):

@@ -21,7 +21,6 @@ import pinocchio as pin
 from harpy.dynamics.coulomb import (
     STICK,
     ContactMode,
-    ContactSolution,
     Friction,
     solve_contacts,
     solve_modes,
@@ -297,10 +296,6 @@ class PointContacts:
         velocity = self.jacobian(q) @ vector(v, self.model.nv, "v")
         tangential = velocity[0::2]
         return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x)) for x in tangential)
-
-    def _solution(self, problem: ContactProblem, slips: tuple[int, ...] | None
-                  ) -> ContactSolution:
-        return solve_contacts(problem.G, problem.b, self._friction(), slips)
 
     def complementarity_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                                  slips: tuple[int, ...] | None = None) -> ContactDynamics:

@@ -131,15 +131,19 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
         figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
             axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], lw=1,
-                      color="tab:blue")
+                      color="tab:blue", label="Upsilon(u_v)")
+            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"applied_{j}"]], lw=1,
+                      color="tab:red", label="applied")
             axis.axhline(torque_limit, color="gray", ls="--", lw=0.8)
             axis.axhline(-torque_limit, color="gray", ls="--", lw=0.8)
-            axis.set_title(f"Upsilon(u_v): {name} (canonical labels)")
+            axis.set_title(f"{name} (canonical labels)")
             axis.set_ylabel("torque (N m)")
             axis.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=8)
         for axis in axes[1]:
             axis.set_xlabel("time (s), SS samples")
-        figure.suptitle("SS control actions mapped from the VLIP model (ERG applied)")
+        figure.suptitle("SS control actions: Upsilon(u_v) mapped from the VLIP model and the"
+                        " torques the joints apply")
         paths.append(_save(figure, out, "mapped_torques"))
     return paths
 

@@ -174,13 +174,13 @@ class HybridSimulator:
         log.s.append(s)
 
     @staticmethod
-    def _log_vlip(log: WalkLog, sample) -> None:
+    def _log_vlip(log: WalkLog, sample: VlipSample | None, u: np.ndarray) -> None:
         if sample is None:
             return
         log.vlip.append((log.t[-1], sample.length, sample.reference, sample.governed,
                          sample.force, sample.standard_force, *sample.mapped_torques,
                          *sample.mapped_standard_torques, sample.force_bounds[0],
-                         sample.force_bounds[1], float(sample.active)))
+                         sample.force_bounds[1], float(sample.active), *u))
 
     def _check_state(self, report: StepReport, t: float, state: PlantState,
                      stance: str) -> None:
@@ -259,7 +259,7 @@ class HybridSimulator:
                 raise FallError(f"contact: {failure}") from None
             self._log(log, t, PHASE_SS, report, foot_x, state, u, 0.0, result,
                       output.terms.s)
-            self._log_vlip(log, self.ss_controller.last)
+            self._log_vlip(log, self.ss_controller.last, u)
             if push is not None or impulse is not None:
                 report.pushed = True
             report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
@@ -283,7 +283,7 @@ class HybridSimulator:
                 report.ss_duration = t - t_start
                 if len(log.vlip) > vlip_first:
                     report.erg_active_fraction = float(np.mean(
-                        [row[-1] for row in log.vlip[vlip_first:]]))
+                        [row[VLIP_COLUMN["erg_active"]] for row in log.vlip[vlip_first:]]))
                 return state, t
             if t > t_max:
                 raise FallError(f"no touchdown within {settings.max_ss_factor} x the nominal SS")

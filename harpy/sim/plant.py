@@ -33,7 +33,13 @@ import pinocchio as pin
 from scipy.optimize import brentq
 
 from harpy.dynamics.contact import REST_SPEED
-from harpy.dynamics.coulomb import SLIDE, STICK, ContactMode, NoConsistentModeError
+from harpy.dynamics.coulomb import (
+    SLIDE,
+    STICK,
+    ContactMode,
+    NoConsistentModeError,
+    solve_contacts,
+)
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.robot import FEET, Robot
 
@@ -53,6 +59,11 @@ CONDITION_LIMIT = 1e10
 
 class ContactError(Exception):
     """The contact problem has no physical answer here (singular Jacobian, no mode)."""
+
+
+class PainleveError(ContactError):
+    """No force-level answer (a sliding foot whose friction drives it into the ground): the
+    step is taken at the velocity level instead (``ContactPlant._velocity_step``)."""
 
 
 @dataclass
@@ -164,9 +175,10 @@ class ContactPlant:
                 f"contact Jacobian of the {' and '.join(feet)} foot lost rank (Delassus"
                 f" condition {np.linalg.cond(problem.G):.1e}): a leg is straight")
         try:
-            solution = contacts._solution(problem, self._slips(state, feet))
+            solution = solve_contacts(problem.G, problem.b, self.friction,
+                                      self._slips(state, feet))
         except NoConsistentModeError as failure:
-            raise ContactError(str(failure)) from None
+            raise PainleveError(str(failure)) from None
         kept, modes, forces = [], [], []
         for k, (foot, mode) in enumerate(zip(feet, solution.modes, strict=True)):
             contact = state.ground[foot]
@@ -200,9 +212,9 @@ class ContactPlant:
             decision = None
             stance = self._single_stick(state)
             if stance is None or needs_decision:
-                decision = self._decide_and_record(state, u, thrust, push, t, result)
+                decision = self._decision(state, u, thrust, push, t, result)
                 stance = self._single_stick(state)
-            if stance is not None and thrust == 0.0:
+            if decision is not False and stance is not None and thrust == 0.0:
                 advanced = self._single_support_span(state, stance, u, push, dt - t, t,
                                                      result, stop_foot)
                 if advanced > 0.0:
@@ -212,18 +224,25 @@ class ContactPlant:
                 # At the cone's edge the decision and the pinned model may disagree by
                 # round-off: the 7-DOF step below settles it.
             if decision is None:
-                decision = self._decide_and_record(state, u, thrust, push, t, result)
-            feet, modes = decision
-            t += self._mode_step(state, feet, modes, u, thrust, min(h, dt - t), push, t,
-                                 result, stop_foot)
+                decision = self._decision(state, u, thrust, push, t, result)
+            step = min(h, dt - t)
+            if decision is False:
+                t += self._velocity_step(state, u, thrust, step, push, t, result)
+            else:
+                t += self._mode_step(state, *decision, u, thrust, step, push, t, result,
+                                     stop_foot)
             needs_decision = False
         result.state, result.duration = state, t
         return result
 
-    def _decide_and_record(self, state, u, thrust, push, t, result):
-        feet, modes, forces = self.decide(state, self.generalized_force(state.q, u, thrust,
-                                                                        push),
-                                          t, result.events)
+    def _decision(self, state, u, thrust, push, t, result):
+        """The feet on the ground and their modes, recorded as the sample's if first; False
+        where the force-level problem has no answer (Painleve)."""
+        try:
+            feet, modes, forces = self.decide(
+                state, self.generalized_force(state.q, u, thrust, push), t, result.events)
+        except PainleveError:
+            return False
         self._record_forces(result, feet, forces, [m.mode for m in modes])
         return feet, modes
 
@@ -361,6 +380,29 @@ class ContactPlant:
         if landing is not None:
             self._touchdown(state, landing, t0 + span, result, stop_foot)
         return span
+
+    def _velocity_step(self, state, u, thrust, h, push, t0, result) -> float:
+        """One step at the velocity level (Stewart and Trinkle's time stepping): the
+        velocity after ``h`` solves the impact problem of the feet on the ground with the
+        impulse (tau - h(q, v)) h, then q moves with it. Taken where the force-level problem
+        has no answer (Painleve), where it lets the foot jam or slide as impulses allow."""
+        feet = tuple(f for f in FEET if f in state.ground)
+        tau = self.generalized_force(state.q, u, thrust, push)
+        impulse = (tau - self.robot.bias(state.q, state.v)) * h
+        impact = self._contacts(feet).complementarity_impact(state.q, state.v, impulse)
+        self._record_forces(result, feet, np.concatenate([impact.impulses[f] for f in feet])
+                            / h, [impact.modes[f] for f in feet])
+        before = {foot: state.mode(foot) for foot in feet}
+        state.v = impact.v_plus
+        state.q = self._integrate(state.q, state.v * h)
+        for foot in feet:
+            state.ground.pop(foot)
+        state.ground.update(ground_after_impact(self.robot, state.q, state.v, feet))
+        for foot in feet:
+            if state.mode(foot) != before[foot]:
+                result.events.append(ContactEvent(t0 + h, foot, before[foot],
+                                                  state.mode(foot)))
+        return h
 
     def _project(self, q, v, feet, modes, state) -> tuple[np.ndarray, np.ndarray]:
         """Back on the rows the contacts hold: a sticking foot at its anchor and at rest, a

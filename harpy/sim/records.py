@@ -13,7 +13,7 @@ from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, FEET
 PHASE_SS, PHASE_DS = 0, 1
 VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
                 *(f"mapped_{j}" for j in range(4)), *(f"mapped_standard_{j}" for j in range(4)),
-                "force_low", "force_high", "erg_active")
+                "force_low", "force_high", "erg_active", *(f"applied_{j}" for j in range(4)))
 VLIP_COLUMN = {name: i for i, name in enumerate(VLIP_COLUMNS)}  # name -> column of the log
 
 
@@ -110,7 +110,8 @@ class WalkLog:
     steps: list[StepReport] = field(default_factory=list)
     section_states: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     # One row per SS sample of a VLIP/ERG controller: t, l, r, w, u_v, u_v standard,
-    # Upsilon(u_v) (4), Upsilon(u_v standard) (4), lowest and highest u_v, ERG active.
+    # Upsilon(u_v) (4), Upsilon(u_v standard) (4), lowest and highest u_v, ERG active, the
+    # applied torques (4, N m); torques in canonical labels (B_e order).
     vlip: list[tuple[float, ...]] = field(default_factory=list)
     fell: bool = False
     fall_reason: str = ""

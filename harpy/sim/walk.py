@@ -258,3 +258,28 @@ def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float
         "distance_m": float(log.q[-1][0] - log.q[0][0]) if log.q else 0.0,
         "steps": [_step_summary(report, gait.ds_duration) for report in log.steps],
     }
+
+
+def contact_verdict(summary: dict[str, Any]) -> str:
+    """What the feet did, in one clause for the walk's last line: the paper's contact
+    assumptions (no slip, a two-point impact the ground can give) held or where not."""
+    def steps(key: str) -> str:
+        return ", ".join(map(str, summary[key]))
+
+    parts = []
+    if summary["inadmissible_impact_steps"]:
+        parts.append("eq. (3)'s impact inadmissible in step(s)"
+                     f" {steps('inadmissible_impact_steps')}")
+    if summary["one_foot_impact_steps"]:
+        parts.append(f"the rear foot left the ground at the impact of step(s)"
+                     f" {steps('one_foot_impact_steps')}")
+    if summary["slip_steps"]:
+        slip = max(max(value for value in step["slip_m"].values() if value is not None)
+                   for step in summary["steps"])
+        parts.append(f"a foot slid in step(s) {steps('slip_steps')} (up to {slip * 1e3:.1f} mm)")
+    if summary["joint_rate_steps"]:
+        parts.append(f"a joint rate passed its limit in step(s) {steps('joint_rate_steps')}")
+    if not parts:
+        return "every impact admissible, no foot slid"
+    return "; ".join(parts)
+
