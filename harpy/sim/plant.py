@@ -360,26 +360,48 @@ class ContactPlant:
             return self._project(q, v, feet, modes, state)
 
         state.q, state.v = step(h)
-        span, landing = h, None
+        span, event, foot_of_event = h, None, None
         for foot in FEET:
-            if foot in state.ground:
-                continue
-            level = min(0.0, float(self.robot.foot_position(q0, foot)[1]) - GROUND_SLACK)
-            if self.robot.foot_position(state.q, foot)[1] > level:
-                continue
+            when = None
+            if foot not in state.ground:
+                level = min(0.0, float(self.robot.foot_position(q0, foot)[1]) - GROUND_SLACK)
+                if self.robot.foot_position(state.q, foot)[1] <= level:
+                    def height(tau, foot=foot, level=level):
+                        return float(self.robot.foot_position(step(tau)[0], foot)[1]) - level
 
-            def height(tau, foot=foot, level=level):
-                return float(self.robot.foot_position(step(tau)[0], foot)[1]) - level
+                    when, kind = brentq(height, 1e-12, h, xtol=1e-12), "landing"
+            elif state.ground[foot].mode == SLIDE:
+                direction = state.ground[foot].direction
+                if self._slip_speed(state.q, state.v, foot) * direction <= REST_SPEED:
+                    # The slip stops inside the step: located where the foot comes to rest
+                    # (at once for a foot that was to slide from rest and does not move).
+                    def slip(tau, foot=foot, direction=direction):
+                        return self._slip_speed(*step(tau), foot) * direction - REST_SPEED
 
-            when = brentq(height, 1e-12, h, xtol=1e-12)
-            if when < span:
-                span, landing = when, foot
-        if landing is not None:
+                    # Moving at the start of the step (once on the contact rows)?
+                    moving = slip(1e-12) > 0.0
+                    when = brentq(slip, 1e-12, h, xtol=1e-12) if moving else 1e-12
+                    kind = "rest"
+            if when is not None and when < span:
+                span, event, foot_of_event = when, kind, foot
+        if event is not None:
             state.q, state.v = step(span)
-        self._check_slips(state, feet, t0 + span, result)
-        if landing is not None:
-            self._touchdown(state, landing, t0 + span, result, stop_foot)
+        if event == "landing":
+            self._touchdown(state, foot_of_event, t0 + span, result, stop_foot)
+        elif event == "rest":
+            # At rest it sticks where it is; the next step's decision says if it stays.
+            state.ground[foot_of_event] = FootContact(
+                STICK, self.robot.foot_position(state.q, foot_of_event).copy())
+            result.events.append(ContactEvent(t0 + span, foot_of_event, SLIDE, STICK))
+            held = tuple(f for f in FEET if f in state.ground)
+            state.q, state.v = self._project(
+                state.q, state.v, held, tuple(ContactMode(state.ground[f].mode,
+                                                          state.ground[f].direction)
+                                              for f in held), state)
         return span
+
+    def _slip_speed(self, q: np.ndarray, v: np.ndarray, foot: str) -> float:
+        return float(self.robot.foot_velocity(q, v, foot)[0])
 
     def _velocity_step(self, state, u, thrust, h, push, t0, result) -> float:
         """One step at the velocity level (Stewart and Trinkle's time stepping): the
@@ -433,18 +455,6 @@ class ContactPlant:
         Minv_JT = np.linalg.solve(mass, jacobian.T)
         v = v - Minv_JT @ np.linalg.solve(jacobian @ Minv_JT, jacobian @ v)
         return q, v
-
-    def _check_slips(self, state, feet, t, result) -> None:
-        """A sliding foot whose slip stopped or reversed: the impact solve of the contacts
-        brings it to rest or lets it slide on."""
-        if not feet:
-            return
-        slips = self._contacts(feet).slips(state.q, state.v)
-        for k, foot in enumerate(feet):
-            contact = state.ground.get(foot)
-            if contact is not None and contact.mode == SLIDE and slips[k] != contact.direction:
-                self._impact(state, tuple(f for f in FEET if f in state.ground), t, result)
-                return
 
     def _touchdown(self, state, foot, t, result, stop_foot) -> None:
         if foot == stop_foot:
