@@ -25,9 +25,12 @@ from typing import Any
 from harpy.errors import ParameterError
 
 
-def _param(default: float, unit: str, meaning: str, why: str = "") -> Any:
-    """A dataclass field that carries its unit, meaning and (for non-paper values) a reason."""
-    return field(default=default, metadata={"unit": unit, "meaning": meaning, "why": why})
+def _param(default: float, unit: str, meaning: str, why: str = "",
+           at_most: tuple[float, str] | None = None) -> Any:
+    """A dataclass field that carries its unit, meaning and (for non-paper values) a reason;
+    ``at_most`` is a physical upper bound and the sentence that says why."""
+    return field(default=default, metadata={"unit": unit, "meaning": meaning, "why": why,
+                                            "at_most": at_most})
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,8 @@ class Limits:
     mu_s: float = _param(
         0.6, "-", "static friction coefficient between foot and ground",
         "Rubber on a laboratory floor measures 0.6 to 1.0; the low end keeps the plan safe.",
+        at_most=(2.0, "no dry rubber contact exceeds about 1.5, and a cone wider than 2 leaves"
+                 " the DS QP ill-conditioned (mu_s = 1e9 makes one MPC step take seconds)"),
     )
     thrust_min: float = _param(
         -7.0, "N", "lowest thrust along the torso axis (negative pushes the torso toward the hip)",
@@ -120,7 +125,9 @@ class Limits:
 class DoubleSupportSettings:
     """The extended double-support phase (paper section II-C)."""
 
-    duration: float = _param(0.010, "s", "length of every DS phase", "The paper's 10 ms.")
+    duration: float = _param(0.010, "s", "length of every DS phase", "The paper's 10 ms.",
+                             at_most=(0.1, "a DS phase is a brief transfer of weight, ten"
+                                      " times the paper's 10 ms at most, not a stance"))
     damping: float = _param(
         100.0, "1/s", "velocity-level constraint damping d of eq. (5)",
         "A 10 ms time constant, the DS duration: foot-velocity drift from round-off decays"
@@ -167,6 +174,27 @@ class ErgSettings:
 
 
 @dataclass(frozen=True)
+class ControlSettings:
+    """The one sampling rate of every controller (SS, ERG, DS MPC) and of the gait design's
+    DS intervals, with zero-order hold between samples as on the robot."""
+
+    rate: float = _param(
+        1000.0, "Hz", "sampling rate of every controller",
+        "1 kHz, a common servo-loop rate: ten samples per DS.",
+        at_most=(10000.0, "a sample shorter than 100 us leaves no time for one MPC solve"
+                 " (about 70 us warm-started)"),
+    )
+
+    @property
+    def period(self) -> float:
+        """The control period (s), 1 / rate."""
+        return 1.0 / self.rate
+
+    def _validate(self) -> None:
+        _require_all_positive(self, "control")
+
+
+@dataclass(frozen=True)
 class MpcSettings:
     """The double-support predictive controller (section II-F).
 
@@ -176,8 +204,9 @@ class MpcSettings:
     hybrid invariance at the end of DS.
     """
 
-    rate: float = _param(1000.0, "Hz", "MPC sampling rate", "1 kHz: ten samples per DS.")
-    horizon: int = _param(10, "samples", "prediction horizon", "The whole 10 ms DS phase.")
+    horizon: int = _param(10, "samples", "prediction horizon", "The whole 10 ms DS phase.",
+                          at_most=(100, "the dense QP grows with the square of the horizon;"
+                                   " the DS phase never needs more samples"))
     input_block: int = _param(
         5, "samples", "samples over which the plan holds each input (move blocking)",
         "Five: two input moves over the 10 ms DS, the first re-planned at every sample. On"
@@ -209,10 +238,16 @@ class MpcSettings:
         0.98, "-", "the MPC plans with mu_s times this (and twice lambda_min)",
         "The linearised contact forces err by about 1e-6 of their size over a sample; 2%"
         " keeps the true forces inside the cone with room to spare.",
+        at_most=(1.0, "a margin above 1 plans outside the friction cone"),
     )
 
     def _validate(self) -> None:
         _require_all_positive(self, "mpc")
+        if self.input_block > self.horizon:
+            raise ParameterError(
+                f"mpc.input_block = {self.input_block} samples is longer than mpc.horizon ="
+                f" {self.horizon} samples: an input block is part of the horizon; give an"
+                " input_block of at most the horizon.")
 
 
 @dataclass(frozen=True)
@@ -224,18 +259,39 @@ class Parameters:
     double_support: DoubleSupportSettings = field(default_factory=DoubleSupportSettings)
     erg: ErgSettings = field(default_factory=ErgSettings)
     mpc: MpcSettings = field(default_factory=MpcSettings)
+    control: ControlSettings = field(default_factory=ControlSettings)
 
     def __post_init__(self) -> None:
-        for section in (self.body, self.limits, self.double_support, self.erg, self.mpc):
+        for section_field in dataclasses.fields(self):
+            section = getattr(self, section_field.name)
             section._validate()
+            _require_at_most(section, section_field.name)
+        samples = self.double_support.duration * self.control.rate
+        if not (samples >= 1.0 and math.isclose(samples, round(samples), rel_tol=1e-9)):
+            raise ParameterError(
+                f"double_support.duration = {self.double_support.duration} s is {samples:g}"
+                f" control periods at control.rate = {self.control.rate:g} Hz: the DS must"
+                " be a whole number of periods (at least one): give a rate that is a multiple"
+                f" of {1.0 / self.double_support.duration:g} Hz.")
 
     @classmethod
     def from_dict(cls, values: dict[str, dict[str, float]]) -> Parameters:
         """Defaults overridden by ``{section: {name: value}}``; unknown names are an error."""
+        if not isinstance(values, dict):
+            raise ParameterError(f"parameters must be a table of sections, got {values!r}")
         sections = {}
         for section_field in dataclasses.fields(cls):
-            given = dict(values.get(section_field.name, {}))
+            given = values.get(section_field.name, {})
+            if not isinstance(given, dict):
+                raise ParameterError(
+                    f"{section_field.name} = {given!r} is not a section: write its values"
+                    f" under a [{section_field.name}] header")
+            given = dict(given)
             section_type = section_field.default_factory
+            if section_field.name == "mpc" and "rate" in given:
+                raise ParameterError(
+                    "mpc.rate is now control.rate, the one rate of every controller: move"
+                    " it to a [control] section")
             valid = [f.name for f in dataclasses.fields(section_type)]
             unknown = sorted(set(given) - set(valid))
             if unknown:
@@ -246,8 +302,8 @@ class Parameters:
             for name, value in given.items():
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     raise ParameterError(
-                        f"{section_field.name}.{name} = {value!r} is not a number; give it in"
-                        f" {_unit(section_type, name)}."
+                        f"{section_field.name}.{name} = {value!r} is not a number; give"
+                        f" {_in_unit(section_type, name)}."
                     )
                 if section_type.__dataclass_fields__[name].type not in ("int", int):
                     given[name] = float(value)
@@ -274,6 +330,15 @@ class Parameters:
             values = tomllib.loads(path.read_text())
         except FileNotFoundError:
             raise ParameterError(f"parameter file {path} does not exist") from None
+        except IsADirectoryError:
+            raise ParameterError(f"parameter file {path} is a directory; give the path of a"
+                                 " TOML file") from None
+        except UnicodeDecodeError:
+            raise ParameterError(f"parameter file {path} is not text (not UTF-8); give a"
+                                 " TOML file") from None
+        except OSError as error:
+            raise ParameterError(f"cannot read parameter file {path}: {error.strerror}"
+                                 ) from None
         except tomllib.TOMLDecodeError as error:
             raise ParameterError(f"parameter file {path} is not valid TOML: {error}") from None
         return cls.from_dict(values)
@@ -302,12 +367,34 @@ def _unit(section_type: type, name: str) -> str:
     return next(f.metadata["unit"] for f in dataclasses.fields(section_type) if f.name == name)
 
 
+def _with_unit(value: object, unit: str) -> str:
+    text = f"{value:g}" if isinstance(value, float) else repr(value)
+    return text if unit == "-" else f"{text} {unit}"
+
+
+def _in_unit(section_type: type, name: str) -> str:
+    """'a number in N m', or 'a dimensionless number' for a unit of '-'."""
+    unit = _unit(section_type, name)
+    return "a dimensionless number" if unit == "-" else f"a number in {unit}"
+
+
+def _require_at_most(section: Any, section_name: str) -> None:
+    for section_field in dataclasses.fields(section):
+        bound = section_field.metadata.get("at_most")
+        value = getattr(section, section_field.name)
+        if bound is not None and not value <= bound[0]:
+            unit = _unit(type(section), section_field.name)
+            raise ParameterError(
+                f"{section_name}.{section_field.name} = {_with_unit(value, unit)} is above"
+                f" {_with_unit(bound[0], unit)}: {bound[1]}; give at most {bound[0]:g}.")
+
+
 def _require_positive(section: Any, section_name: str, name: str) -> None:
     value = getattr(section, name)
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
         raise ParameterError(
-            f"{section_name}.{name} = {value!r} {_unit(type(section), name)} is not a positive"
-            " finite number: masses, lengths, limits and durations must be > 0."
+            f"{section_name}.{name} = {_with_unit(value, _unit(type(section), name))} is not a"
+            " positive finite number: masses, lengths, limits and durations must be > 0."
         )
 
 
@@ -321,6 +408,6 @@ def _require_ordered(section: Any, section_name: str, low: str, high: str) -> No
     if not lower < upper:
         unit = _unit(type(section), low)
         raise ParameterError(
-            f"{section_name}.{low} = {lower} {unit} is not below {section_name}.{high} ="
-            f" {upper} {unit}: give a lower bound smaller than the upper bound."
+            f"{section_name}.{low} = {_with_unit(lower, unit)} is not below {section_name}.{high}"
+            f" = {_with_unit(upper, unit)}: give a lower bound smaller than the upper bound."
         )

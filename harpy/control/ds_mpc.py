@@ -159,10 +159,10 @@ class DsProblem:
     def __init__(self, robot, gait: Gait, settings: MpcSettings, use_thrust: bool):
         limits = robot.params.limits
         self.settings = settings
-        self.dt = 1.0 / settings.rate
+        self.dt = robot.params.control.period
         self.horizon = int(settings.horizon)
         self.input_block = int(settings.input_block)
-        self.ds_samples = round(gait.ds_duration * settings.rate)
+        self.ds_samples = round(gait.ds_duration / self.dt)
         self.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
         self.weights = 1.0 / state_scales(settings) ** 2
         thrust = (limits.thrust_min, limits.thrust_max) if use_thrust else (0.0, 0.0)

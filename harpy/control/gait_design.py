@@ -53,7 +53,7 @@ class GaitTargets:
     joint_speed_bound: float = 8.0  # rad/s: a swing without a whip at touchdown
     bezier_degree: int = 5
     ss_intervals: int = 80
-    ds_intervals: int = 10      # 1 ms, the control period of the DS phase
+    ds_intervals: int | None = None  # default: one per control period (control.rate)
     friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
     #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
@@ -173,7 +173,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     model = _Model(robot, targets.step_length, targets.bezier_degree)
     step = targets.step_length
     ss_duration = step / targets.speed - ds_duration
-    n, m, degree = targets.ss_intervals, targets.ds_intervals, targets.bezier_degree
+    n, degree = targets.ss_intervals, targets.bezier_degree
+    m = targets.ds_intervals or round(ds_duration * params.control.rate)
     h_ss, h_ds = ss_duration / n, ds_duration / m
     mu = limits.mu_s * targets.friction_margin
     f_min, u_max = limits.min_normal_force, limits.torque_limit

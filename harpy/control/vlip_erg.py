@@ -56,6 +56,7 @@ from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstrai
 from harpy.control.gait import CANONICAL_STANCE, Gait
 from harpy.control.hzd import ControlOutput, Gains, HzdController, OutputTerms
 from harpy.dynamics.vlip import vlip_terms
+from harpy.params import ControlSettings
 
 _FIT_SAMPLES = 80
 _FIT_DEGREE = 12
@@ -138,7 +139,7 @@ class VlipErgController(HzdController):
     """
 
     def __init__(self, robot, gait: Gait, gains: Gains | None = None, use_erg: bool = True,
-                 control_period: float = 1e-3):
+                 control_period: float | None = None):
         super().__init__(robot, gait, gains)
         self.use_erg = use_erg
         self.settings = robot.params.erg
@@ -149,7 +150,7 @@ class VlipErgController(HzdController):
         self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
-                                             dt=control_period)
+                                             dt=control_period or robot.params.control.period)
         self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
         self.last: VlipSample | None = None
 
@@ -297,7 +298,7 @@ class VlipRun:
 
 
 def simulate_vlip(mass: float, gains: Gains, settings, reference, gravity_term, duration: float,
-                  x0: np.ndarray, use_erg: bool, dt: float = 1e-3,
+                  x0: np.ndarray, use_erg: bool, dt: float = ControlSettings().period,
                   force_bounds: tuple[float, float] | None = None) -> VlipRun:
     """The VLIP radial model m l'' = u_v - u_g(t) under the standard control (w = r) or the
     ERG, with ``reference(t)`` and ``gravity_term(t)`` (N) given, integrated exactly between

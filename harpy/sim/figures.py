@@ -1,4 +1,4 @@
-"""The paper's figures from a walk's trajectory (PNG, matplotlib's Agg backend).
+"""The paper's figures from a walk's trajectory (PNG).
 
 joint_angles, joint_velocities, phase_portrait (theta, dtheta: SS black, DS red, impact
 green), friction_ratio and normal_force per leg over the DS phases stitched together,
@@ -9,11 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
 from harpy.sim.hybrid import PHASE_DS, PHASE_SS, VLIP_COLUMN
@@ -25,14 +22,23 @@ def _save(figure, out: Path, name: str) -> Path:
     path = out / f"{name}.png"
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
     return path
+
+
+def _subplots(*grid, figsize, **options):
+    """A figure and its axes without pyplot, whose backend is the importer's to choose
+    (a notebook's inline plots stay inline)."""
+    figure = Figure(figsize=figsize)
+    return figure, figure.subplots(*grid, **options)
 
 
 def _stitched(trajectory):
     """The DS samples only, on a stitched axis (ms of DS since the first impact)."""
     ds = trajectory["phase"] == PHASE_DS
-    return ds, np.arange(int(ds.sum())) * 1.0  # one sample per ms
+    # DS samples are one control period apart; the gaps between phases are longer.
+    gaps = np.diff(trajectory["t"][ds])
+    period = float(gaps.min()) if len(gaps) else 0.0
+    return ds, np.arange(int(ds.sum())) * period * 1e3
 
 
 def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: float,
@@ -44,7 +50,7 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
     joints = [COORDINATE_NAMES.index(n) for n in ("torso_pitch", *ACTUATED_JOINT_NAMES)]
 
     for name, data, unit in (("joint_angles", q, "rad"), ("joint_velocities", v, "rad/s")):
-        figure, axis = plt.subplots(figsize=(8, 4.5))
+        figure, axis = _subplots(figsize=(8, 4.5))
         for index in joints:
             axis.plot(t, data[:, index], label=COORDINATE_NAMES[index], lw=1)
         axis.set_xlabel("time (s)")
@@ -59,7 +65,7 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
     # foot of the stance leg is at that sample), SS black, DS red, impacts green.
     hip = COORDINATE_NAMES.index("hip_x")
     theta, dtheta = q[:, hip] - trajectory["stance_foot_x"], v[:, hip]
-    figure, axis = plt.subplots(figsize=(6, 5))
+    figure, axis = _subplots(figsize=(6, 5))
     phase = trajectory["phase"]
     for label, code, colour in (("SS", PHASE_SS, "black"), ("DS", PHASE_DS, "red")):
         mask = phase == code
@@ -88,7 +94,7 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
                             np.abs(forces[:, 2]) / forces[:, 3]], "|lambda_T / lambda_N|", mu_s),
         ("normal_force", [forces[:, 1], forces[:, 3]], "lambda_N (N)", None),
     ):
-        figure, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+        figure, axes = _subplots(1, 2, figsize=(10, 4), sharey=True)
         for axis, leg, series in zip(axes, ("left", "right"), values, strict=True):
             axis.plot(axis_ms, series, color=LEG_COLOURS[leg], lw=1)
             if limit is not None:
@@ -101,19 +107,19 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
         axes[0].set_ylabel(ylabel)
         paths.append(_save(figure, out, name))
 
-    figure, axis = plt.subplots(figsize=(8, 4))
+    figure, axis = _subplots(figsize=(8, 4))
     axis.step(axis_ms, trajectory["thrust"][ds], where="post", color="tab:blue", lw=1)
     for bound in thrust_bounds:
         axis.axhline(bound, color="gray", ls="--", lw=1)
     axis.set_xlabel("DS time, phases stitched (ms)")
     axis.set_ylabel("thrust F_th (N)")
-    axis.set_title("Thruster action during the 10 ms DS phases (SS omitted: thrust off)")
+    axis.set_title("Thruster action during the DS phases (SS omitted: thrust off)")
     axis.grid(alpha=0.3)
     paths.append(_save(figure, out, "thrust"))
 
     vlip = trajectory.get("vlip")
     if vlip is not None and len(vlip):
-        figure, axis = plt.subplots(figsize=(8, 4))
+        figure, axis = _subplots(figsize=(8, 4))
         axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["standard_force"]], color="gray",
                   lw=1, label="what the standard control (w = r) asks")
         axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color="tab:blue", lw=1,
@@ -128,7 +134,7 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
         axis.grid(alpha=0.3)
         paths.append(_save(figure, out, "vlip_force"))
 
-        figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        figure, axes = _subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
             axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], lw=1,
                       color="tab:blue")
@@ -151,7 +157,7 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     runs = (("standard control (w = r)", comparison.standard, "gray"),
             ("ERG", comparison.erg, "tab:blue"))
-    figure, axis = plt.subplots(figsize=(8, 4))
+    figure, axis = _subplots(figsize=(8, 4))
     for label, run, colour in runs:
         vlip = run.vlip
         axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color=colour, lw=1.2,
@@ -165,7 +171,7 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     axis.grid(alpha=0.3)
     paths = [_save(figure, out, "vlip_force_comparison")]
 
-    figure, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    figure, axes = _subplots(2, 2, figsize=(10, 6), sharex=True)
     for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
         for label, run, colour in runs:
             vlip = run.vlip

@@ -14,7 +14,7 @@ re-integrated state, not at the nearest sample.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -42,7 +42,7 @@ VLIP_COLUMN = {name: i for i, name in enumerate(VLIP_COLUMNS)}  # name -> column
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    control_period: float = 1e-3    # s: controllers at 1 kHz, zero-order hold
+    control_period: float | None = None  # s, zero-order hold; None: 1 / params.control.rate
     substeps: int = 2               # RK4 steps of the plant per control period
     touchdown_guard: float = 0.5    # phase s before which touchdown is not sought
     max_ss_factor: float = 2.0      # an SS longer than this x nominal is "no touchdown"
@@ -170,6 +170,8 @@ class HybridSimulator:
         self.gait = gait
         self.ss_controller = ss_controller
         self.settings = settings or SimulationSettings()
+        if self.settings.control_period is None:
+            self.settings = replace(self.settings, control_period=robot.params.control.period)
         self.disturbance = disturbance
         self.ds_controller = ds_controller or NominalDsController(gait)
         self.ss = robot.single_support(CANONICAL_STANCE)
