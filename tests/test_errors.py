@@ -120,11 +120,42 @@ def test_other_array_likes_give_the_same_numbers(robot, call):
         np.testing.assert_allclose(result, expected, rtol=1e-12, atol=1e-12)
 
 
-def test_huge_finite_input_is_accepted(robot):
-    q, v = robot.neutral(), np.zeros(7)
-    v[:2] = 1e308  # finite, though its squared norm overflows to inf
+@pytest.mark.parametrize("speed", [2e6, 1e200, 1e308])
+@pytest.mark.parametrize("as_list", [False, True], ids=["fast path", "full check"])
+def test_absurd_speeds_are_refused_not_answered_with_nan(robot, speed, as_list):
+    v = np.zeros(7)
+    v[:2] = speed  # 1e308 is finite, though its squared norm overflows to inf
+    with pytest.raises(InputError, match="units of v"):
+        robot.bias(robot.neutral(), list(v) if as_list else v)
+
+
+def test_fast_speeds_below_the_bound_get_pinocchios_answer(robot):
+    from harpy.dynamics.robot import SPEED_BOUND
+
+    q, v = robot.neutral(), np.full(7, 0.3 * SPEED_BOUND)
     expected = pin.nonLinearEffects(robot.model, robot.model.createData(), q, v)
     np.testing.assert_array_equal(robot.bias(q, v), expected)
+    np.testing.assert_array_equal(robot.bias(q, list(v)), expected)
+
+
+@pytest.mark.parametrize("bad", [np.ones(7, dtype=bool), [True] * 7, ["0.1"] * 7,
+                                 np.array(["0"] * 7), [0.0] * 6 + [False]], ids=repr)
+def test_booleans_and_strings_are_not_numbers(robot, bad):
+    with pytest.raises(InputError, match="booleans or strings"):
+        robot.com(bad)
+
+
+@pytest.mark.parametrize("thrust", ["1.0", True, np.True_, b"1"], ids=repr)
+def test_thrust_must_be_a_number(robot, thrust):
+    with pytest.raises(InputError, match="thrust must be a number"):
+        robot.generalized_force(robot.neutral(), np.zeros(4), thrust)
+
+
+@pytest.mark.parametrize(("urdf", "match"), [(123, "str or Path"), ("/tmp", "directory"),
+                                             ("", "empty path")])
+def test_load_refuses_what_is_not_a_urdf_path(urdf, match):
+    with pytest.raises(HarpyError, match=match):
+        harpy.load(urdf)
 
 
 def test_unknown_foot_in_the_fast_path(robot):

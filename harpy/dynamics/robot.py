@@ -16,6 +16,7 @@ Every angle is a rotation about +y. Feet positions, Jacobians and contact forces
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -50,6 +51,9 @@ PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
 THRUSTER_FRAME = "thruster"
 TORSO_COM_FRAME = "torso_com"  # where pushes are applied
 PLANE_ROWS = slice(0, 3, 2)  # x and z of a 3-D vector: the sagittal plane
+# |v| (m/s, rad/s) that ``bias`` refuses: a thousand times any speed of a 0.5 m robot with
+# 30 rad/s joints, far below the 1e154 at which v^2 overflows.
+SPEED_BOUND = 1e6
 
 
 def check_structure(model: pin.Model, source: str) -> None:
@@ -248,13 +252,19 @@ class Robot:
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """H_e(q, v) = Coriolis + gravity, (7,) generalized forces (N, N m)."""
+        # The distance of v from 0 is |v|: NaN or inf fail the bound too, at the same cost.
         try:
             if (q.dtype is v.dtype is FLOAT64 and not configuration_distance(self.model, q, q)
-                    and not configuration_distance(self.model, v, v)):
+                    and configuration_distance(self.model, self._zero_v, v) < SPEED_BOUND):
                 return pin.nonLinearEffects(self.model, self.data, q, v)
         except FAST_PATH_MISSES:
             pass
         q, v = self._state(q, v)
+        speed = math.hypot(*v)  # no overflow where the sum of squares would
+        if not speed < SPEED_BOUND:
+            raise InputError(f"|v| = {speed:.3g} is beyond {SPEED_BOUND:g} (m/s, rad/s): no"
+                             " motion of the robot is that fast, and the Coriolis terms would"
+                             " overflow to NaN; check the units of v")
         return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:
@@ -484,6 +494,14 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
     Every call checks the size of its arrays and that they are finite, and raises an
     InputError naming the argument otherwise.
     """
+    if urdf == "":
+        raise ModelError("urdf is an empty path; pass the path of a URDF, or none for the"
+                         " packaged model")
+    if urdf is not None and not isinstance(urdf, str | Path):
+        raise InputError(f"urdf must be the path of a URDF file (str or Path), got {urdf!r}")
+    if params is not None and not isinstance(params, Parameters):
+        raise InputError(f"params must be a harpy.Parameters, got {params!r}; build one with"
+                         " Parameters.from_dict or Parameters.from_toml")
     params = params or Parameters()
     if urdf is None and params == Parameters():
         urdf = packaged_urdf_path()
@@ -496,6 +514,8 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
     else:
         path = Path(urdf)
         source = str(path)
+        if path.is_dir():
+            raise ModelError(f"URDF file {path} is a directory; pass the path of a URDF file")
         if not path.is_file():
             raise ModelError(f"URDF file {path} does not exist; pass the path of a URDF, or"
                              " no path for the packaged model")

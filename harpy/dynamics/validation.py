@@ -43,9 +43,22 @@ def vector(value: object, size: int, name: str) -> np.ndarray:
     return _converted(value, size, name)
 
 
+def _is_not_a_number(value: object) -> bool:
+    """True for a bool or a string, which numpy would silently turn into numbers."""
+    return isinstance(value, bool | np.bool_ | str | bytes)
+
+
 def _converted(value: object, size: int, name: str) -> np.ndarray:
     if np.iscomplexobj(value):
         raise InputError(f"{name} must be real, got complex numbers: {value!r}")
+    if isinstance(value, np.ndarray):
+        refused = value.dtype.kind in "bUS"
+    else:
+        refused = _is_not_a_number(value) or (isinstance(value, list | tuple) and any(
+            _is_not_a_number(item) for item in value))
+    if refused:
+        raise InputError(f"{name} must be an array of {size} numbers, got booleans or strings:"
+                         f" {value!r}")
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -59,6 +72,8 @@ def _converted(value: object, size: int, name: str) -> np.ndarray:
 
 
 def scalar(value: object, name: str) -> float:
+    if _is_not_a_number(value):
+        raise InputError(f"{name} must be a number, got {value!r}")
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
