@@ -1,24 +1,76 @@
-"""The ``harpy`` command line.
+"""The harpy command line.
 
-User mistakes (a bad file, a bad parameter, an unknown name) print one line saying what is
-wrong and what to do, and exit with status 2; they never show a traceback. Output piped to a
-reader that stops early (``harpy info | head``) ends the command quietly, as in Unix tools.
+User mistakes (a bad file, a bad parameter, an unknown name, a bad option) print one line
+saying what is wrong and what to do, and exit with status 2; they never show a traceback.
+Output paths are checked before any work starts (``harpy.sim.outputs``). Ctrl-C stops a
+walk at its next sample and writes what it simulated; every command interrupted prints one
+line and exits with status 130. Output piped to a reader that stops early
+(``harpy info | head``) ends the command quietly, as in Unix tools.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import signal
 import sys
-from pathlib import Path
 
-from harpy.errors import HarpyError
+from harpy.errors import HarpyError, InputError
+
+DESCRIPTION = ("Thruster-assisted walking of the planar biped Harpy: walk, design and check"
+               " gaits, compare SS controllers, inspect the model.")
+INTERRUPTED = 130  # the shell's status for a command ended by SIGINT
+
+
+class UserInterruptError(Exception):
+    """The user stopped the command; the message says what was kept."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its usage errors on one line like every other mistake."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
 
 
 def _load_params(path: str | None):
     from harpy.params import Parameters
 
-    return Parameters.from_toml(path) if path else Parameters()
+    return Parameters.from_toml(path) if path is not None else Parameters()
+
+
+class _StopOnInterrupt:
+    """While active, the first Ctrl-C asks the walk to stop at its next sample; a second one
+    interrupts at once."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __enter__(self) -> _StopOnInterrupt:
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        signal.signal(signal.SIGINT, self._previous)
+
+    def __call__(self) -> bool:
+        return self.requested
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -34,14 +86,20 @@ def _info(args: argparse.Namespace) -> int:
 
 def _urdf(args: argparse.Namespace) -> int:
     from harpy.dynamics.urdf import urdf_text
+    from harpy.sim.outputs import OutputFile
 
-    text = urdf_text(_load_params(args.params))
-    if args.out:
-        Path(args.out).write_text(text)
-        print(f"wrote {args.out}")
-    else:
-        sys.stdout.write(text)
-    return 0
+    out = OutputFile(args.out) if args.out is not None else None
+    try:
+        text = urdf_text(_load_params(args.params))
+        if out is None:
+            sys.stdout.write(text)
+            return 0
+        out.path.write_text(text)
+        print(f"wrote {out.commit()}")
+        return 0
+    finally:
+        if out is not None:
+            out.discard()
 
 
 def _gait_design(args: argparse.Namespace) -> int:
@@ -50,20 +108,34 @@ def _gait_design(args: argparse.Namespace) -> int:
     import harpy
     from harpy.control.gait_design import GaitTargets, design_gait
     from harpy.sim.gait_check import check_gait
+    from harpy.sim.outputs import OutputFile
 
     robot = harpy.load(params=_load_params(args.params))
     targets = GaitTargets(step_length=args.step_length, speed=args.speed)
-    print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s"
-          " (CasADi + IPOPT) ...", flush=True)
-    started = time.perf_counter()
-    gait = design_gait(robot, targets)
-    design = gait.design
-    print(f"solved in {time.perf_counter() - started:.1f} s, {design['ipopt_iterations']} IPOPT"
-          f" iterations; cost {design['cost']:.4g} (N m)^2 s, cost of transport"
-          f" {design['cost_of_transport']:.3f}")
-    path = gait.save(args.out)
+    targets.validate(robot.params.double_support.duration)
+    out = OutputFile(args.out)
+    try:
+        print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s"
+              " (CasADi + IPOPT) ...", flush=True)
+        started = time.perf_counter()
+        gait = design_gait(robot, targets)
+        design = gait.design
+        print(f"solved in {time.perf_counter() - started:.1f} s, {design['ipopt_iterations']}"
+              f" IPOPT iterations; cost {design['cost']:.4g} (N m)^2 s, cost of transport"
+              f" {design['cost_of_transport']:.3f}")
+        gait.save(out.path)
+        path = out.commit()
+    except KeyboardInterrupt:
+        raise UserInterruptError(f"interrupted while designing; {args.out} was not"
+                                 " written") from None
+    finally:
+        out.discard()
     print(f"wrote {path}; checking it by simulation ...", flush=True)
-    check = check_gait(robot, gait)
+    try:
+        check = check_gait(robot, gait)
+    except KeyboardInterrupt:
+        raise UserInterruptError(f"interrupted while checking; the gait is in {path}, unchecked"
+                          f" (check it with `harpy gait check {path}`)") from None
     print(check.format())
     return 0 if check.passed else 1
 
@@ -72,7 +144,9 @@ def _gait_check(args: argparse.Namespace) -> int:
     import harpy
     from harpy.control.gait import load_gait
     from harpy.sim.gait_check import check_gait
+    from harpy.sim.walk import check_step_count
 
+    check_step_count(args.steps)
     params = _load_params(args.params)
     gait = load_gait(args.file, params)
     print(f"checking {args.file or 'the packaged default gait'} by simulation ...", flush=True)
@@ -82,10 +156,11 @@ def _gait_check(args: argparse.Namespace) -> int:
 
 
 class _ProgressBar:
-    """A one-line progress bar on standard error."""
+    """A one-line progress bar on standard error, drawn only on a terminal (a log file gets
+    no carriage returns)."""
 
     def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled
+        self.total, self.enabled = total, enabled and sys.stderr.isatty()
 
     def __call__(self, done: int, total: int) -> None:
         if self.enabled:
@@ -97,6 +172,13 @@ class _ProgressBar:
     def close(self) -> None:
         if self.enabled:
             sys.stderr.write("\n")
+
+
+TABLE_LEGEND = (
+    "post-imp, inv. err: distance to x_s0 after the impact and at the end of DS, in MPC"
+    " tracking scales (hip x, z, torso pitch and rates, each over its mpc.scale_*); max mu:"
+    " largest |tangential / normal| force; min N: smallest normal force (N); fallb: DS"
+    " samples solved by the fallback QP; ERG: fraction of SS samples it governed")
 
 
 def _walk_table(summary: dict) -> str:
@@ -118,6 +200,7 @@ def _walk_table(summary: dict) -> str:
             f" {number(step['peak_torque_nm'], 3):>7} {number(step['peak_thrust_n'], 2):>9}"
             f" {number(step['mpc_step_us_median'], 0):>7} {step['mpc_fallbacks']:>5}"
             f" {number(step['erg_active_fraction'], 2):>5}")
+    lines.append(TABLE_LEGEND)
     return "\n".join(lines)
 
 
@@ -125,6 +208,7 @@ def _walk(args: argparse.Namespace) -> int:
     import harpy
     from harpy.control.gait import load_gait
     from harpy.sim.figures import write_figures
+    from harpy.sim.outputs import OutputFolder
     from harpy.sim.replay import write_replay
     from harpy.sim.walk import Push, WalkOptions, run_walk
 
@@ -133,21 +217,35 @@ def _walk(args: argparse.Namespace) -> int:
     gait = load_gait(args.gait, params)
     options = WalkOptions(steps=args.steps, mpc=args.mpc, erg=not args.no_erg,
                           thrust=not args.no_thrust,
-                          push=Push.parse(args.push) if args.push else None, seed=args.seed,
-                          initial_noise=args.initial_noise)
-    options.validate()
+                          push=Push.parse(args.push) if args.push is not None else None,
+                          seed=args.seed, initial_noise=args.initial_noise)
+    options.validate(gait)
     progress = _ProgressBar(args.steps, not args.quiet)
-    try:
-        result = run_walk(robot, gait, options, progress=progress,
-                          gait_source=args.gait or "the packaged default gait")
-    finally:
-        progress.close()
-    out = result.save(args.out)
-    limits = robot.params.limits
-    write_figures(result.trajectory, out, limits.mu_s, (limits.thrust_min, limits.thrust_max),
-                  limits.torque_limit)
-    write_replay(robot, result.trajectory, out / "replay.html")
-    summary = result.summary
+    with OutputFolder(args.out, "walk") as folder:
+        try:
+            with _StopOnInterrupt() as stop:
+                result = run_walk(robot, gait, options, progress=progress,
+                                  gait_source=args.gait or "the packaged default gait",
+                                  stop=stop)
+        except KeyboardInterrupt:
+            raise UserInterruptError(f"interrupted; {args.out} was not written") from None
+        finally:
+            progress.close()
+        summary = result.summary
+        if len(result.trajectory["t"]) == 0:
+            raise UserInterruptError(f"interrupted before the first sample; {args.out} was not"
+                              " written")
+        try:
+            result.save(folder.path)
+            limits = robot.params.limits
+            write_figures(result.trajectory, folder.path, limits.mu_s,
+                          (limits.thrust_min, limits.thrust_max), limits.torque_limit)
+            write_replay(robot, result.trajectory, folder.path / "replay.html")
+        except KeyboardInterrupt:
+            raise UserInterruptError(f"interrupted while writing; the files written so far are in"
+                              f" {folder.incomplete_path}/ (marked INCOMPLETE), and"
+                              f" {args.out} is as it was") from None
+        out = folder.commit()
     if not args.quiet:
         print(_walk_table(summary))
     verdict = (f"FELL at step {summary['fall_step']}: {summary['fall_reason']}"
@@ -160,6 +258,10 @@ def _walk(args: argparse.Namespace) -> int:
     print(f"{summary['steps_completed']}/{args.steps} steps, {verdict};"
           f" {summary['simulated_time_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s"
           f" (real-time factor {summary['real_time_factor']:.2f}); wrote {out}/")
+    if summary["interrupted"]:
+        raise UserInterruptError(f"interrupted at {summary['simulated_time_s']:.2f} s, after"
+                          f" {summary['steps_completed']} of {args.steps} steps; wrote what"
+                          f" was simulated to {out}/ (\"interrupted\": true in summary.json)")
     return 0
 
 
@@ -168,22 +270,34 @@ def _erg_compare(args: argparse.Namespace) -> int:
     from harpy.control.gait import load_gait
     from harpy.sim.erg_comparison import compare_standard_and_erg
     from harpy.sim.figures import write_erg_comparison_figures
+    from harpy.sim.hybrid import FallError
+    from harpy.sim.outputs import OutputFolder
 
     params = _load_params(args.params)
     robot, gait = harpy.load(params=params), load_gait(args.gait, params)
     hip_velocity = (args.hip_velocity_x, args.hip_velocity_z)
-    print(f"post-impact hip velocity + {hip_velocity} m/s, torso rate + {args.torso_rate}"
-          " rad/s: DS, then one step with each SS controller ...", flush=True)
-    comparison = compare_standard_and_erg(robot, gait, hip_velocity, args.torso_rate)
-    print(comparison.table())
-    comparison.save(args.out)
-    paths = write_erg_comparison_figures(comparison, args.out)
-    print(f"wrote {args.out}/ ({', '.join(p.name for p in paths)} and the data)")
+    with OutputFolder(args.out, "erg-compare") as folder:
+        print(f"post-impact hip velocity + {hip_velocity} m/s, torso rate + {args.torso_rate}"
+              " rad/s: DS, then one step with each SS controller ...", flush=True)
+        try:
+            comparison = compare_standard_and_erg(robot, gait, hip_velocity, args.torso_rate)
+        except FallError as fall:
+            raise InputError(f"the perturbed post-impact state falls in double support"
+                             f" ({fall}); give a smaller --hip-velocity-x/z or --torso-rate"
+                             ) from None
+        print(comparison.table())
+        comparison.save(folder.path)
+        paths = write_erg_comparison_figures(comparison, folder.path)
+        out = folder.commit()
+    print(f"wrote {out}/ ({', '.join(p.name for p in paths)} and the data)")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="harpy", description=__doc__.splitlines()[0])
+    import harpy
+
+    parser = _Parser(prog="harpy", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"harpy {harpy.__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
     walk = commands.add_parser(
@@ -199,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "phase=0.3' (N s) or 'force=2,duration=0.1,at=1.0,angle=0' (N, s, deg)")
     walk.add_argument("--seed", type=int, default=0,
                       help="seed of the initial-state perturbation (see --initial-noise)")
-    walk.add_argument("--initial-noise", type=float, default=0.0,
+    walk.add_argument("--initial-noise", type=_finite, default=0.0,
                       help="random perturbation of x_s0's rates, in MPC tracking scales"
                       " (default 0: start on the orbit)")
     walk.add_argument("--gait", help="gait JSON (default: the packaged gait)")
@@ -219,11 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
     erg = commands.add_parser(
         "erg-compare", help="standard SS control against the ERG from one perturbed"
         " post-impact state (set the limits with --params)")
-    erg.add_argument("--hip-velocity-x", type=float, default=0.0,
+    erg.add_argument("--hip-velocity-x", type=_finite, default=0.0,
                      help="m/s added to the post-impact hip velocity (default 0)")
-    erg.add_argument("--hip-velocity-z", type=float, default=-0.15,
+    erg.add_argument("--hip-velocity-z", type=_finite, default=-0.15,
                      help="m/s added, negative lands harder (default -0.15)")
-    erg.add_argument("--torso-rate", type=float, default=0.0, help="rad/s added (default 0)")
+    erg.add_argument("--torso-rate", type=_finite, default=0.0, help="rad/s added (default 0)")
     erg.add_argument("--out", default="harpy-erg", help="output folder (default harpy-erg)")
     erg.add_argument("--gait", help="gait JSON (default: the packaged gait)")
     erg.add_argument("--params", help="TOML file of parameter overrides, e.g. [erg]"
@@ -233,8 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     gait = commands.add_parser("gait", help="offline gait design and checking")
     gait_commands = gait.add_subparsers(dest="gait_command", required=True)
     design = gait_commands.add_parser("design", help="find a periodic gait (CasADi + IPOPT)")
-    design.add_argument("--step-length", type=float, default=0.20, help="m (default 0.20)")
-    design.add_argument("--speed", type=float, default=0.40, help="m/s (default 0.40)")
+    design.add_argument("--step-length", type=_finite, default=0.20, help="m (default 0.20)")
+    design.add_argument("--speed", type=_finite, default=0.40, help="m/s (default 0.40)")
     design.add_argument("--out", required=True, help="gait JSON file to write")
     design.add_argument("--params", help="TOML file of parameter overrides")
     design.set_defaults(run=_gait_design)
@@ -248,7 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as done:  # --help, --version, or a usage error (one line, status 2)
+        return done.code
     import warnings
 
     # Warnings (a gait made for other parameters) read as one line, like errors.
@@ -260,6 +377,12 @@ def main(argv: list[str] | None = None) -> int:
     except HarpyError as error:
         print(f"harpy {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except UserInterruptError as stopped:
+        print(f"harpy {args.command}: {stopped}", file=sys.stderr)
+        return INTERRUPTED
+    except KeyboardInterrupt:
+        print(f"harpy {args.command}: interrupted", file=sys.stderr)
+        return INTERRUPTED
     except BrokenPipeError:
         # The reader has gone. Point stdout at /dev/null so that the interpreter's final
         # flush does not raise again (the recipe of Python's signal documentation).

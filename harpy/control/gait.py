@@ -12,11 +12,12 @@ other parameters warns, since the gait is then no longer periodic for that model
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -128,23 +129,138 @@ class Gait:
 
     @classmethod
     def from_json(cls, data: dict[str, Any], source: str = "gait") -> Gait:
+        """The gait of a parsed gait file, after ``GaitSchema`` has checked every field."""
+        values = GaitSchema(data, source).values
+        return cls(bezier=Bezier(values.pop("bezier_coefficients")), source=source, **values)
+
+
+class GaitSchema:
+    """Checks every field of a parsed gait file: present, of its type, shape, finite and in
+    range; ``values`` holds them as ``Gait`` takes them. The first problem raises a
+    GaitFileError naming the field."""
+
+    NUMBERS = ("theta_start", "theta_end", "step_length", "speed", "ss_duration",
+               "ds_duration")
+    # Array fields and their shapes; a letter is a length shared by the fields that use it.
+    ARRAYS: ClassVar[dict[str, tuple]] = {
+        "bezier_coefficients": (4, "M"), "q0": (7,), "v0": (7,), "ds_times": ("n",),
+        "ds_u": ("n", 4), "ds_thrust": ("n",), "ss_times": ("m",), "ss_q": ("m", 7),
+        "ss_v": ("m", 7), "ss_u": ("m", 4)}
+    SPEED_TOLERANCE = 1e-6  # relative: speed is step_length / (ss + ds) by definition
+
+    def __init__(self, data: object, source: str):
+        self.source = source
+        if not isinstance(data, dict):
+            self._fail(f"holds a JSON {type(data).__name__}, not an object of gait fields")
         if data.get("format") != GAIT_FORMAT:
             raise GaitFileError(f"{source} is not a harpy gait file (no format {GAIT_FORMAT!r})")
         if data.get("version") != GAIT_VERSION:
-            raise GaitFileError(f"{source} has gait format version {data.get('version')};"
+            raise GaitFileError(f"{source} has gait format version {data.get('version')!r};"
                                 f" this harpy reads version {GAIT_VERSION}: redesign it with"
                                 " `harpy gait design`")
-        array = np.asarray
-        return cls(
-            bezier=Bezier(array(data["bezier_coefficients"])),
-            theta_start=data["theta_start"], theta_end=data["theta_end"],
-            step_length=data["step_length"], speed=data["speed"],
-            ss_duration=data["ss_duration"], ds_duration=data["ds_duration"],
-            q0=array(data["q0"]), v0=array(data["v0"]), ds_times=array(data["ds_times"]),
-            ds_u=array(data["ds_u"]), ds_thrust=array(data["ds_thrust"]),
-            ss_times=array(data["ss_times"]), ss_q=array(data["ss_q"]),
-            ss_v=array(data["ss_v"]), ss_u=array(data["ss_u"]),
-            params=data["params"], design=data.get("design", {}), source=source)
+        missing = [key for key in (*self.NUMBERS, *self.ARRAYS, "canonical_stance", "params")
+                   if key not in data]
+        if missing:
+            self._fail(f"lacks the field(s) {', '.join(missing)}")
+        if data["canonical_stance"] != CANONICAL_STANCE:
+            self._fail(f"has canonical_stance {data['canonical_stance']!r}: gaits are stored"
+                       f" with the {CANONICAL_STANCE!r} leg in stance")
+        self.values: dict[str, Any] = {key: self._number(data, key) for key in self.NUMBERS}
+        self.lengths: dict[str, int] = {}
+        self.values.update({key: self._array(data, key, shape)
+                            for key, shape in self.ARRAYS.items()})
+        params, design = data["params"], data.get("design", {})
+        if not (isinstance(params, dict) and all(isinstance(section, dict)
+                                                 for section in params.values())):
+            self._fail(f"has params {params!r}: it must be an object of parameter sections")
+        if not isinstance(design, dict):
+            self._fail(f"has design {design!r}: it must be an object (the solver's report)")
+        self.values.update(params=params, design=design)
+        self._check_ranges()
+
+    def _fail(self, problem: str):
+        raise GaitFileError(f"{self.source} {problem}; redesign it with `harpy gait design`")
+
+    def _number(self, data: dict, key: str) -> float:
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value):
+            self._fail(f"has {key} = {value!r}: it must be a finite number")
+        return float(value)
+
+    def _array(self, data: dict, key: str, shape: tuple) -> np.ndarray:
+        value = data[key]
+        if not _all_numbers(value):
+            self._fail(f"has {key} with an entry that is not a number (strings, booleans and"
+                       " null are not)")
+        try:
+            array = np.array(value, dtype=float)
+        except ValueError:  # a ragged nesting
+            self._fail(f"has a ragged {key}: its rows differ in length")
+        if not np.isfinite(array).all():
+            self._fail(f"has {key} with NaN or inf")
+        expected = []
+        for size in shape:
+            if isinstance(size, str) and array.ndim == len(shape):
+                size = self.lengths.setdefault(size, array.shape[len(expected)])
+            expected.append(size)
+        if array.shape != tuple(expected):
+            self._fail(f"has {key} of shape {array.shape}, expected {tuple(expected)} (the"
+                       " lengths of ds_times and of ss_times are shared by the DS and SS"
+                       " arrays)")
+        return array
+
+    def _check_ranges(self) -> None:
+        v = self.values
+        for key in ("step_length", "speed", "ss_duration", "ds_duration"):
+            if v[key] <= 0.0:
+                self._fail(f"has {key} = {v[key]}: it must be > 0")
+        if not v["theta_start"] < v["theta_end"]:
+            self._fail(f"has theta_start = {v['theta_start']} m not below theta_end ="
+                       f" {v['theta_end']} m: the phase variable must increase over SS")
+        expected_speed = v["step_length"] / (v["ss_duration"] + v["ds_duration"])
+        if not math.isclose(v["speed"], expected_speed, rel_tol=self.SPEED_TOLERANCE):
+            self._fail(f"has speed {v['speed']} m/s, but step_length / (ss_duration +"
+                       f" ds_duration) is {expected_speed:.6g} m/s")
+        if v["bezier_coefficients"].shape[1] < 2:
+            self._fail("has Bezier polynomials of degree 0: give at least two coefficients")
+        for key, end in (("ds_times", v["ds_duration"]), ("ss_times", None)):
+            times = v[key]
+            if len(times) == 0 or abs(times[0]) > 1e-12 or np.any(np.diff(times) <= 0.0):
+                self._fail(f"has {key} that do not start at 0 and increase")
+            if end is not None and not times[-1] < end:
+                self._fail(f"has {key} up to {times[-1]} s, past the DS duration {end} s")
+
+
+def _all_numbers(value: object) -> bool:
+    """True if ``value`` is a number or nested lists of numbers (not bools, not strings)."""
+    if isinstance(value, list):
+        return all(_all_numbers(item) for item in value)
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+# A gait's x_s0 must be DS-consistent: both feet down (m) and at rest (m/s).
+FOOT_HEIGHT_TOLERANCE = 1e-4
+FOOT_SPEED_TOLERANCE = 1e-3
+
+
+def check_gait_fits(robot, gait: Gait) -> None:
+    """GaitFileError unless x_s0 of ``gait`` has, on ``robot``, the stance foot at the origin,
+    the swing foot on the ground, and both at rest: the DS phase holds both feet still."""
+    for foot in (CANONICAL_STANCE, CANONICAL_SWING):
+        x, z = robot.foot_position(gait.q0, foot)
+        speed = float(np.linalg.norm(robot.foot_velocity(gait.q0, gait.v0, foot)))
+        if abs(z) > FOOT_HEIGHT_TOLERANCE or (foot == CANONICAL_STANCE
+                                               and abs(x) > FOOT_HEIGHT_TOLERANCE):
+            where = f"at ({x:.4f}, {z:.4f}) m" + (", not at the origin"
+                                                  if foot == CANONICAL_STANCE else "")
+            raise GaitFileError(f"{gait.source} starts (q0) with the {foot} foot {where}: both"
+                                " feet must be on the ground (z = 0), the stance foot at the"
+                                " origin; redesign it with `harpy gait design`")
+        if speed > FOOT_SPEED_TOLERANCE:
+            raise GaitFileError(f"{gait.source} starts (v0) with the {foot} foot moving at"
+                                f" {speed:.4f} m/s: both feet must be at rest; redesign it"
+                                " with `harpy gait design`")
 
 
 def load_gait(path: str | Path | None = None, params: Parameters | None = None) -> Gait:
@@ -160,6 +276,14 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
         except FileNotFoundError:
             raise GaitFileError(f"gait file {path} does not exist; design one with"
                                 " `harpy gait design --out FILE`") from None
+        except IsADirectoryError:
+            raise GaitFileError(f"gait file {path} is a directory; give the path of a gait"
+                                " JSON file") from None
+        except UnicodeDecodeError:
+            raise GaitFileError(f"gait file {path} is not text (not UTF-8); give a gait JSON"
+                                " file") from None
+        except OSError as error:
+            raise GaitFileError(f"cannot read gait file {path}: {error.strerror}") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:

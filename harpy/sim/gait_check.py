@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harpy.control.gait import Gait
+from harpy.control.gait import Gait, check_gait_fits
 from harpy.control.hzd import HzdController
 from harpy.sim.hybrid import HybridSimulator
 from harpy.sim.poincare import PoincareMap, PoincareResult, section_coordinates
@@ -58,6 +58,7 @@ class GaitCheck:
 
 
 def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> GaitCheck:
+    check_gait_fits(robot, gait)
     simulator = HybridSimulator(robot, gait, HzdController(robot, gait))
     log = simulator.run(steps)
     limits = robot.params.limits

@@ -22,7 +22,7 @@ import meshcat.transformations as tf
 import numpy as np
 import pinocchio as pin
 
-from harpy.dynamics.urdf import packaged_urdf_path
+from harpy.dynamics.urdf import urdf_text
 from harpy.errors import ModelError
 
 ARROW_RADIUS = 0.007        # m
@@ -63,12 +63,17 @@ def _set_arrow(node, start: np.ndarray, vector: np.ndarray) -> None:
 
 
 def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
-                 urdf: str | Path | None = None) -> Path:
+                 urdf: str | Path | None = None, html_title: str = "harpy walk replay") -> Path:
     """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays)."""
     path = Path(path)
     model = robot.model
-    urdf = urdf or (robot.source if Path(robot.source).is_file() else packaged_urdf_path())
-    visual = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL)
+    if urdf is None and not Path(robot.source).is_file():
+        # A robot built from parameters: its own geometry, not the packaged robot's.
+        visual = pin.buildGeomFromUrdfString(model, urdf_text(robot.params),
+                                             pin.GeometryType.VISUAL)
+    else:
+        visual = pin.buildGeomFromUrdf(model, str(urdf or robot.source),
+                                       pin.GeometryType.VISUAL)
     visual_data = visual.createData()
     data = model.createData()
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server URL
@@ -127,7 +132,8 @@ def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps
                                data.oMf[frame_id].translation + ARROW_OFFSET,
                                force * FORCE_SCALE)
         viewer.set_animation(animation, play=True, repetitions=1000)
-        html = viewer.static_html()
+        html = viewer.static_html().replace("<title>MeshCat</title>",
+                                            f"<title>{html_title}</title>", 1)
     finally:
         viewer.window.server_proc.kill()
         viewer.window.server_proc.wait()

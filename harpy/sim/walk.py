@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -18,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from harpy.control.ds_mpc import LinearizedMpc
-from harpy.control.gait import Gait
+from harpy.control.gait import Gait, check_gait_fits
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
 from harpy.sim import storage
-from harpy.sim.hybrid import HybridSimulator, StepReport, WalkLog
+from harpy.sim.hybrid import FallError, HybridSimulator, StepReport, WalkLog
 
 # Summary fields that measure the computer, not the walk (left out of determinism checks).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
@@ -55,10 +56,17 @@ class Push:
                     f"bad push {spec!r}: write key=value pairs from impulse (N s) or force (N),"
                     " angle (deg), at (s) or step and phase, duration (s); e.g."
                     " 'impulse=0.2,at=1.0' or 'force=3,duration=0.1,step=2,phase=0.3'")
+            if key in fields:
+                raise InputError(f"bad push {spec!r}: {key} is given twice")
             try:
                 fields[key] = float(value)
             except ValueError:
                 raise InputError(f"bad push {spec!r}: {key}={value!r} is not a number") from None
+            if not math.isfinite(fields[key]):
+                raise InputError(f"bad push {spec!r}: {key}={value!r} is not finite")
+        if "step" in fields and not fields["step"].is_integer():
+            raise InputError(f"bad push {spec!r}: step={fields['step']:g} is not a whole"
+                             " number; steps count 0, 1, 2, ...")
         kinds = [k for k in ("impulse", "force") if k in fields]
         if len(kinds) != 1:
             raise InputError(f"bad push {spec!r}: give exactly one of impulse=N_s or force=N")
@@ -75,6 +83,30 @@ class Push:
         if push.duration <= 0:
             raise InputError(f"bad push {spec!r}: duration must be positive")
         return push
+
+    def validate(self, steps: int, step_duration: float | None = None) -> None:
+        """InputError unless the push happens in a walk of ``steps`` steps of nominal
+        ``step_duration`` (s): phase in [0, 1], step in 0..steps-1, time within the walk."""
+        values = (self.magnitude, self.angle, self.duration,
+                  *(x for x in (self.at, self.phase) if x is not None))
+        if not all(isinstance(x, int | float) and math.isfinite(x) for x in values):
+            raise InputError(f"push {self}: its numbers must be finite")
+        if self.kind not in ("impulse", "force") or not self.duration > 0:
+            raise InputError(f"push {self}: give an impulse or a force, and a duration > 0")
+        if (self.at is None) == (self.step is None or self.phase is None):
+            raise InputError(f"push {self}: time it with at=SECONDS or with step=K and phase=S")
+        if self.step is not None:
+            if not 0.0 <= self.phase <= 1.0:
+                raise InputError(f"push phase={self.phase:g} is outside 0 to 1 (the start and"
+                                 " the end of single support)")
+            if not 0 <= self.step < steps:
+                raise InputError(f"push step={self.step} is not in this walk of {steps}"
+                                 f" step(s): steps count 0 to {steps - 1}")
+        elif not self.at >= 0.0 or (step_duration is not None
+                                    and not self.at < steps * step_duration):
+            walk = f"0 to {steps * step_duration:.2f} s" if step_duration else "from 0 s"
+            raise InputError(f"push at={self.at:g} s is not within the walk ({walk} for"
+                             f" {steps} step(s)); push earlier or walk more --steps")
 
     def vector(self) -> np.ndarray:
         angle = math.radians(self.angle)
@@ -104,6 +136,21 @@ class PushDisturbance:
         return None, None
 
 
+# The longest walk a command accepts: a step takes about a second of computing, so more
+# is hours of waiting for a typo.
+MAX_STEPS = 10_000
+# Beyond this many tracking scales the "perturbed" start is a different state, not x_s0.
+MAX_INITIAL_NOISE = 100.0
+
+
+def check_step_count(steps: object, option: str = "--steps") -> None:
+    """InputError unless ``steps`` is a whole number from 1 to MAX_STEPS."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
+        estimate = (f" ({steps} steps would take about {steps / 3600:.3g} hours to simulate)"
+                    if isinstance(steps, int) and steps > MAX_STEPS else "")
+        raise InputError(f"{option} {steps!r}: give 1 to {MAX_STEPS} steps{estimate}")
+
+
 @dataclass(frozen=True)
 class WalkOptions:
     steps: int = 5
@@ -114,13 +161,25 @@ class WalkOptions:
     seed: int = 0
     initial_noise: float = 0.0  # random x_s0 perturbation, in MPC tracking scales
 
-    def validate(self) -> None:
-        if self.steps < 1:
-            raise InputError(f"--steps {self.steps}: walk at least one step")
+    def validate(self, gait: Gait | None = None) -> None:
+        """InputError for an option no walk can have; with ``gait``, also for a push that
+        would not happen in this walk of it."""
+        check_step_count(self.steps)
         if self.mpc not in ("qp", "nmpc"):
             raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
-        if self.initial_noise < 0:
-            raise InputError("--initial-noise must be >= 0")
+        for name in ("erg", "thrust"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} = {getattr(self, name)!r}: give True or False")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"--seed {self.seed!r}: give a whole number >= 0")
+        if (isinstance(self.initial_noise, bool) or not isinstance(self.initial_noise,
+                                                                   int | float)
+                or not 0.0 <= self.initial_noise <= MAX_INITIAL_NOISE):
+            raise InputError(f"--initial-noise {self.initial_noise!r}: give 0 to"
+                             f" {MAX_INITIAL_NOISE:g} tracking scales")
+        if self.push is not None:
+            step_duration = gait.ss_duration + gait.ds_duration if gait is not None else None
+            self.push.validate(self.steps, step_duration)
 
 
 @dataclass
@@ -204,17 +263,64 @@ def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, 
     return section_state(robot, z)
 
 
+class WalkStoppedError(FallError):
+    """Ends the walk at a controller sample when the user asks it to stop (not a fall)."""
+
+
+class _Stoppable:
+    """A controller that ends the walk, before it computes, once ``stop()`` is true: at a
+    sample boundary, so the log holds whole samples. Everything else is the controller's."""
+
+    def __init__(self, controller, stop: Callable[[], bool]):
+        self._controller, self._stop = controller, stop
+        self.stopped = False
+
+    def control(self, *args):
+        if self._stop():
+            self.stopped = True
+            raise WalkStoppedError("stopped by the user")
+        return self._controller.control(*args)
+
+    def __getattr__(self, name: str):
+        return getattr(self._controller, name)
+
+
+# Units of the summary's numbers whose names do not carry them.
+LEGEND = {
+    "post_impact_error": "distance of the post-impact state to x_s0, in MPC tracking scales:"
+                         " sqrt(sum(((x - x_s0) / scale)^2)) over hip x, z, torso pitch and"
+                         " their rates, with the mpc.scale_* parameters (dimensionless)",
+    "invariance_error": "the same distance at the end of DS: hybrid invariance (dimensionless)",
+    "mpc_fallbacks": "DS samples in which the MPC solved its softened fallback QP (count)",
+    "erg_active_fraction": "fraction of the SS samples in which the ERG changed the reference",
+    "interrupted": "true if the user stopped the walk (Ctrl-C) before its last step",
+}
+
+
 def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=None,
-             gait_source: str = "the packaged default gait") -> WalkResult:
+             gait_source: str = "the packaged default gait",
+             stop: Callable[[], bool] | None = None) -> WalkResult:
+    """Walk ``options.steps`` steps. ``stop`` (e.g. set by a Ctrl-C handler) is asked at every
+    controller sample; once true, the walk ends there and the result says ``interrupted``."""
     options = options or WalkOptions()
-    options.validate()
+    options.validate(gait)
+    check_gait_fits(robot, gait)
     simulator = build_simulator(robot, gait, options)
+    stoppable = []
+    if stop is not None:
+        stoppable = [_Stoppable(simulator.ss_controller, stop),
+                     _Stoppable(simulator.ds_controller, stop)]
+        simulator.ss_controller, simulator.ds_controller = stoppable
     q0, v0 = initial_state(robot, gait, options)
     started = time.perf_counter()
     log = simulator.run(options.steps, q0, v0, progress=progress)
     wall = time.perf_counter() - started
-    return WalkResult(summary=summarise(robot, gait, options, log, wall, gait_source),
-                      trajectory=log.arrays())
+    interrupted = any(controller.stopped for controller in stoppable)
+    if interrupted:
+        log.fell, log.fall_reason, log.fall_step = False, "", None
+    summary = summarise(robot, gait, options, log, wall, gait_source)
+    summary.update(interrupted=interrupted, legend=LEGEND)
+    return WalkResult(summary=summary, trajectory=log.arrays())
 
 
 def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
