@@ -35,7 +35,8 @@ def _named(target: object, option: str) -> Path:
         raise InputError(f"{option} {target!r} is empty: name the output path")
     path = Path(target).expanduser()
     if path.name in ("", ".", ".."):
-        raise InputError(f"{option} {target}: name the output itself, not {path.name!r}")
+        raise InputError(f"{option} {target}: name an output of its own, not the current or"
+                         " the parent folder")
     return path.absolute()
 
 

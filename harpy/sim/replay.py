@@ -62,18 +62,21 @@ def _set_arrow(node, start: np.ndarray, vector: np.ndarray) -> None:
     node.set_property("scale", "vector3", scale)
 
 
+def visual_model(robot, urdf: str | Path | None = None) -> pin.GeometryModel:
+    """The visual geometry of ``robot``: from ``urdf``, else from the file it was loaded
+    from, else (a robot built from parameters) from the URDF of its own parameters."""
+    if urdf is None and not Path(robot.source).is_file():
+        return pin.buildGeomFromUrdfString(robot.model, urdf_text(robot.params),
+                                           pin.GeometryType.VISUAL)
+    return pin.buildGeomFromUrdf(robot.model, str(urdf or robot.source), pin.GeometryType.VISUAL)
+
+
 def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
                  urdf: str | Path | None = None, html_title: str = "harpy walk replay") -> Path:
     """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays)."""
     path = Path(path)
     model = robot.model
-    if urdf is None and not Path(robot.source).is_file():
-        # A robot built from parameters: its own geometry, not the packaged robot's.
-        visual = pin.buildGeomFromUrdfString(model, urdf_text(robot.params),
-                                             pin.GeometryType.VISUAL)
-    else:
-        visual = pin.buildGeomFromUrdf(model, str(urdf or robot.source),
-                                       pin.GeometryType.VISUAL)
+    visual = visual_model(robot, urdf)
     visual_data = visual.createData()
     data = model.createData()
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server URL
