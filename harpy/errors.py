@@ -30,6 +30,23 @@ class SolverError(HarpyError):
     """A numerical solve (KKT system, QP, NLP) failed."""
 
 
+def read_user_file(path, what: str, error: type[HarpyError], missing_hint: str = "") -> str:
+    """The text of the file ``path`` the user named as ``what`` (e.g. "gait file"), or an
+    ``error`` saying why it cannot be read: missing, a directory, not text, not readable."""
+    from pathlib import Path
+
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise error(f"{what} {path} does not exist{missing_hint}") from None
+    except IsADirectoryError:
+        raise error(f"{what} {path} is a directory; give the path of a file") from None
+    except UnicodeDecodeError:
+        raise error(f"{what} {path} is not text (not UTF-8)") from None
+    except OSError as failure:
+        raise error(f"cannot read {what} {path}: {failure.strerror}") from None
+
+
 def unknown_name(kind: str, name: object, valid: list[str] | tuple[str, ...]) -> UnknownNameError:
     """The error for a name that is not one of ``valid``, listing the valid ones."""
     plural = {"foot": "feet", "axis": "axes"}.get(kind, f"{kind}s")

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harpy.errors import ParameterError
+from harpy.errors import ParameterError, read_user_file
 
 
 def _param(default: float, unit: str, meaning: str, why: str = "",
@@ -326,19 +326,9 @@ class Parameters:
     @classmethod
     def from_toml(cls, path: str | Path) -> Parameters:
         path = Path(path)
+        text = read_user_file(path, "parameter file", ParameterError)
         try:
-            values = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"parameter file {path} does not exist") from None
-        except IsADirectoryError:
-            raise ParameterError(f"parameter file {path} is a directory; give the path of a"
-                                 " TOML file") from None
-        except UnicodeDecodeError:
-            raise ParameterError(f"parameter file {path} is not text (not UTF-8); give a"
-                                 " TOML file") from None
-        except OSError as error:
-            raise ParameterError(f"cannot read parameter file {path}: {error.strerror}"
-                                 ) from None
+            values = tomllib.loads(text)
         except tomllib.TOMLDecodeError as error:
             raise ParameterError(f"parameter file {path} is not valid TOML: {error}") from None
         return cls.from_dict(values)
@@ -360,6 +350,9 @@ def describe_parameters(params: Parameters | None = None) -> str:
             lines.append(line)
             if f.metadata["why"]:
                 lines.append(f"  {'':<38}why: {f.metadata['why']}")
+            if f.metadata["at_most"]:
+                bound, reason = f.metadata["at_most"]
+                lines.append(f"  {'':<38}at most {bound:g}: {reason}")
     return "\n".join(lines)
 
 

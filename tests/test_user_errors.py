@@ -250,13 +250,19 @@ def test_run_walk_stopped_keeps_whole_samples_and_says_interrupted(robot):
 
 def test_a_folder_holds_one_whole_run(tmp_path, monkeypatch):
     out = tmp_path / "walk"
-    assert run(["walk", "--steps", "1", "--quiet", "--out", str(out)])[0] == 0
+    status, lines, stdout = run(["walk", "--steps", "1", "--out", str(out)])
+    assert status == 0 and lines == []  # no progress bar, no carriage return, off a terminal
+    assert "in MPC tracking scales" in stdout  # the table's legend
+    assert "<title>harpy walk replay</title>" in (out / "replay.html").read_text()
     (out / "left_over.png").write_text("an earlier run's file")
     first = (out / "summary.json").read_text()
     assert run(["walk", "--steps", "1", "--quiet", "--no-thrust", "--out", str(out)])[0] == 0
     assert not (out / "left_over.png").exists() and (out / MARKER).exists()
     assert json.loads((out / "summary.json").read_text())["options"]["thrust"] is False
     assert sorted(os.listdir(tmp_path)) == ["walk"]  # no temporary folder or lock left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask  # not the temporary folder's 0700
 
     # Ctrl-C while writing: the whole earlier run stays, the partial files are marked.
     import harpy.sim.replay

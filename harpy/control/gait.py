@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from harpy.control.bezier import Bezier
-from harpy.errors import HarpyError
+from harpy.errors import HarpyError, read_user_file
 from harpy.params import Parameters
 
 GAIT_FORMAT = "harpy-gait"
@@ -271,19 +271,8 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
         source = "the packaged default gait"
     else:
         source = str(path)
-        try:
-            text = Path(path).read_text()
-        except FileNotFoundError:
-            raise GaitFileError(f"gait file {path} does not exist; design one with"
-                                " `harpy gait design --out FILE`") from None
-        except IsADirectoryError:
-            raise GaitFileError(f"gait file {path} is a directory; give the path of a gait"
-                                " JSON file") from None
-        except UnicodeDecodeError:
-            raise GaitFileError(f"gait file {path} is not text (not UTF-8); give a gait JSON"
-                                " file") from None
-        except OSError as error:
-            raise GaitFileError(f"cannot read gait file {path}: {error.strerror}") from None
+        text = read_user_file(path, "gait file", GaitFileError,
+                              "; design one with `harpy gait design --out FILE`")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:

@@ -95,6 +95,7 @@ class OutputFolder:
     def commit(self) -> Path:
         """Move the finished files into place (replacing an earlier run's folder)."""
         (self.path / MARKER).write_text(f"written by harpy {self.command}\n")
+        os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp's 0700 is for the temporary name
         old = None
         if self.target.exists():
             old = self.parent / f"{self.path.name}.old"
@@ -155,6 +156,12 @@ def _unlock(descriptor: int | None, path: Path) -> None:
         os.close(descriptor)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _read(path: Path) -> str:
     try:
         pid = path.read_text().strip()
@@ -184,6 +191,7 @@ class OutputFile:
         self.path = Path(name)
 
     def commit(self) -> Path:
+        os.chmod(self.path, 0o666 & ~_umask())  # mkstemp's 0600 is for the temporary name
         os.replace(self.path, self.target)
         return self.target
 
