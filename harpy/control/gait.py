@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from harpy.control.bezier import Bezier
-from harpy.errors import HarpyError, read_user_file
+from harpy.errors import HarpyError
 from harpy.params import Parameters
 
 GAIT_FORMAT = "harpy-gait"
@@ -247,7 +247,7 @@ FOOT_SPEED_TOLERANCE = 1e-3
 def check_gait_fits(robot, gait: Gait) -> None:
     """GaitFileError unless x_s0 of ``gait`` has, on ``robot``, the stance foot at the origin,
     the swing foot on the ground, and both at rest: the DS phase holds both feet still."""
-    for foot in (CANONICAL_STANCE, CANONICAL_SWING):
+    for foot in (CANONICAL_STANCE, other_leg(CANONICAL_STANCE)):
         x, z = robot.foot_position(gait.q0, foot)
         speed = float(np.linalg.norm(robot.foot_velocity(gait.q0, gait.v0, foot)))
         if abs(z) > FOOT_HEIGHT_TOLERANCE or (foot == CANONICAL_STANCE
@@ -271,6 +271,8 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
         source = "the packaged default gait"
     else:
         source = str(path)
+        from harpy.errors import read_user_file
+
         text = read_user_file(path, "gait file", GaitFileError,
                               "; design one with `harpy gait design --out FILE`")
     try:

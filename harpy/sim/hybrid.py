@@ -14,7 +14,7 @@ re-integrated state, not at the nearest sample.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -171,6 +171,8 @@ class HybridSimulator:
         self.ss_controller = ss_controller
         self.settings = settings or SimulationSettings()
         if self.settings.control_period is None:
+            from dataclasses import replace
+
             self.settings = replace(self.settings, control_period=robot.params.control.period)
         self.disturbance = disturbance
         self.ds_controller = ds_controller or NominalDsController(gait)
