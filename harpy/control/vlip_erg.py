@@ -57,6 +57,7 @@ from harpy.control.gait import Gait
 from harpy.control.hzd import ControlOutput, Gains, HzdController, OutputTerms
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.vlip import vlip_terms
+from harpy.params import ControlSettings
 
 _FIT_SAMPLES = 80
 _FIT_DEGREE = 12
@@ -139,7 +140,7 @@ class VlipErgController(HzdController):
     """
 
     def __init__(self, robot, gait: Gait, gains: Gains | None = None, use_erg: bool = True,
-                 control_period: float = 1e-3):
+                 control_period: float | None = None):
         super().__init__(robot, gait, gains)
         self.use_erg = use_erg
         self.settings = robot.params.erg
@@ -150,7 +151,7 @@ class VlipErgController(HzdController):
         self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
-                                             dt=control_period)
+                                             dt=control_period or robot.params.control.period)
         self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
         self.last: VlipSample | None = None
 
@@ -298,7 +299,7 @@ class VlipRun:
 
 
 def simulate_vlip(mass: float, gains: Gains, settings, reference, gravity_term, duration: float,
-                  x0: np.ndarray, use_erg: bool, dt: float = 1e-3,
+                  x0: np.ndarray, use_erg: bool, dt: float = ControlSettings().period,
                   force_bounds: tuple[float, float] | None = None) -> VlipRun:
     """The VLIP radial model m l'' = u_v - u_g(t) under the standard control (w = r) or the
     ERG, with ``reference(t)`` and ``gravity_term(t)`` (N) given, integrated exactly between

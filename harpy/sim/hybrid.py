@@ -57,7 +57,7 @@ __all__ = ["PHASE_DS", "PHASE_SS", "VLIP_COLUMN", "VLIP_COLUMNS", "FallError",
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    control_period: float = 1e-3    # s: controllers at 1 kHz, zero-order hold
+    control_period: float | None = None  # s, zero-order hold; None: 1 / params.control.rate
     substeps: int = 2               # RK4 steps of the plant per control period
     touchdown_guard: float = 0.5    # phase s before which a landing is not the touchdown
     max_ss_factor: float = 2.0      # an SS longer than this x nominal is "no touchdown"
@@ -124,6 +124,10 @@ class HybridSimulator:
         self.gait = gait
         self.ss_controller = ss_controller
         self.settings = settings or SimulationSettings()
+        if self.settings.control_period is None:
+            from dataclasses import replace
+
+            self.settings = replace(self.settings, control_period=robot.params.control.period)
         self.disturbance = disturbance
         self.ds_controller = ds_controller or NominalDsController(gait)
         self.ss = robot.single_support(CANONICAL_STANCE)
