@@ -251,7 +251,8 @@ def embed_planar(G2: np.ndarray, g2: np.ndarray, y_diag: np.ndarray | None = Non
     return G3, g3, idx
 
 
-def solve_planar_coulomb_ncp(G2: np.ndarray, g2: np.ndarray, mu: list[float], **kwargs) -> np.ndarray:
+def solve_planar_coulomb_ncp(G2: np.ndarray, g2: np.ndarray, mu: list[float],
+                             **kwargs) -> np.ndarray:
     """G2 (2n x 2n) and g2 (2n) in per-contact (tangential x, normal z) order; returns lambda (2n)
     in the same order.  Planar cone: |lambda_x| <= mu lambda_z.  kwargs go to solve_coulomb_ncp
     (solver='admm'|'pgs', abs_tol, rel_tol, max_iterations, mu_prox, return_info, ...)."""

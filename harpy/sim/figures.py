@@ -89,9 +89,15 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
 
     ds, axis_ms = _stitched(trajectory)
     forces = trajectory["forces"][ds]
+
+    def ratio(tangential, normal):
+        """|lambda_T / lambda_N| where the foot carries a load; a gap where it is in the air."""
+        return np.divide(np.abs(tangential), normal, out=np.full(len(normal), np.nan),
+                         where=normal > 0)
+
     for name, values, ylabel, limit in (
-        ("friction_ratio", [np.abs(forces[:, 0]) / forces[:, 1],
-                            np.abs(forces[:, 2]) / forces[:, 3]], "|lambda_T / lambda_N|", mu_s),
+        ("friction_ratio", [ratio(forces[:, 0], forces[:, 1]), ratio(forces[:, 2], forces[:, 3])],
+         "|lambda_T / lambda_N|", mu_s),
         ("normal_force", [forces[:, 1], forces[:, 3]], "lambda_N (N)", None),
     ):
         figure, axes = _subplots(1, 2, figsize=(10, 4), sharey=True)
