@@ -88,4 +88,5 @@ def test_erg_keeps_u_v_inside_a_limit_the_standard_control_exceeds(gait, tmp_pat
     assert comparison.erg.rms_offset > 0.0 == comparison.standard.rms_offset
     reloaded = ErgComparison.load(comparison.save(tmp_path))
     assert reloaded.table() == comparison.table()
-    np.testing.assert_array_equal(reloaded.erg.vlip, comparison.erg.vlip)
+    for name, values in comparison.erg.vlip.arrays().items():
+        np.testing.assert_array_equal(reloaded.erg.vlip.arrays()[name], values)

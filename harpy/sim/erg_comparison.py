@@ -19,10 +19,9 @@ from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait
 from harpy.control.vlip_erg import VlipErgController
 from harpy.sim import storage
-from harpy.sim.hybrid import PHASE_SS, VLIP_COLUMN, HybridSimulator
+from harpy.sim.hybrid import PHASE_SS, HybridSimulator
+from harpy.sim.records import VlipLog
 from harpy.sim.scenarios import perturbed_post_impact
-
-_MAPPED = [VLIP_COLUMN[f"mapped_{j}"] for j in range(4)]
 
 
 @dataclass(frozen=True)
@@ -37,7 +36,7 @@ class ControllerRun:
     max_mapped_torque: float   # max |Upsilon(u_v)| over joints and samples
     max_applied_torque: float  # max |u| the robot applied in SS
     rms_offset: float          # RMS of w - r over the SS samples
-    vlip: np.ndarray = field(repr=False)  # the VLIP log, VLIP_COLUMNS
+    vlip: VlipLog = field(repr=False)
 
     def within(self, bounds: tuple[float, float], torque_limit: float) -> bool:
         """u_v inside ``bounds`` and the mapped torques inside the torque limit."""
@@ -76,12 +75,14 @@ class ErgComparison:
         for name in ("standard", "erg"):
             summary[name].pop("vlip")
         return storage.save(out, "erg_comparison.json", summary, "erg_comparison.npz",
-                            {"standard": self.standard.vlip, "erg": self.erg.vlip})
+                            {**self.standard.vlip.arrays("standard_"),
+                             **self.erg.vlip.arrays("erg_")})
 
     @classmethod
     def load(cls, out: str | Path) -> ErgComparison:
         summary, logs = storage.load(out, "erg_comparison.json", "erg_comparison.npz")
-        runs = {name: ControllerRun(**summary.pop(name), vlip=logs[name])
+        runs = {name: ControllerRun(**summary.pop(name),
+                                    vlip=VlipLog.from_arrays(logs, f"{name}_"))
                 for name in ("standard", "erg")}
         return cls(hip_velocity=tuple(summary["hip_velocity"]),
                    torso_rate=summary["torso_rate"],
@@ -95,16 +96,15 @@ def _run(robot, gait: Gait, use_erg: bool, q, v, steps: int) -> ControllerRun:
     q, v, _, _ = simulator.double_support_phase(q, v)
     log = simulator.run(steps, q, v)
     trajectory = log.arrays()
-    vlip = trajectory["vlip"]
+    vlip = VlipLog.from_records(log.vlip)
     ss = trajectory["phase"] == PHASE_SS
-    offset = vlip[:, VLIP_COLUMN["governed"]] - vlip[:, VLIP_COLUMN["reference"]]
+    offset = vlip.governed - vlip.reference
     return ControllerRun(
         name="ERG" if use_erg else "standard",
         steps_completed=sum(report.completed for report in log.steps),
         fall_reason=log.fall_reason or None,
-        max_force=float(vlip[:, VLIP_COLUMN["force"]].max()),
-        min_force=float(vlip[:, VLIP_COLUMN["force"]].min()),
-        max_mapped_torque=float(np.abs(vlip[:, _MAPPED]).max()),
+        max_force=float(vlip.force.max()), min_force=float(vlip.force.min()),
+        max_mapped_torque=float(np.abs(vlip.mapped).max()),
         max_applied_torque=float(np.abs(trajectory["u"][ss]).max()),
         rms_offset=float(np.sqrt(np.mean(offset**2))), vlip=vlip)
 

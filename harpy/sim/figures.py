@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
-from harpy.sim.hybrid import PHASE_DS, PHASE_SS, VLIP_COLUMN
+from harpy.sim.records import PHASE_DS, PHASE_SS, VlipLog
 
 LEG_COLOURS = {"left": "black", "right": "tab:red"}
 
@@ -123,16 +123,16 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
     axis.grid(alpha=0.3)
     paths.append(_save(figure, out, "thrust"))
 
-    vlip = trajectory.get("vlip")
-    if vlip is not None and len(vlip):
+    if len(trajectory.get("vlip_t", ())):
+        vlip = VlipLog.from_arrays(trajectory)
         figure, axis = _subplots(figsize=(8, 4))
-        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["standard_force"]], color="gray",
+        axis.plot(vlip.t, vlip.standard_force, color="gray",
                   lw=1, label="what the standard control (w = r) asks")
-        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color="tab:blue", lw=1,
+        axis.plot(vlip.t, vlip.force, color="tab:blue", lw=1,
                   label="applied (ERG on unless --no-erg)")
-        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force_high"]], "k--", lw=0.8,
+        axis.plot(vlip.t, vlip.force_high, "k--", lw=0.8,
                   label="limits")
-        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force_low"]], "k--", lw=0.8)
+        axis.plot(vlip.t, vlip.force_low, "k--", lw=0.8)
         axis.set_xlabel("time (s), SS samples")
         axis.set_ylabel("u_v (N)")
         axis.set_title("Control input in the VLIP model: ERG vs standard control")
@@ -142,9 +142,9 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
 
         figure, axes = _subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
-            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], lw=1,
+            axis.plot(vlip.t, vlip.mapped[:, j], lw=1,
                       color="tab:blue", label="Upsilon(u_v)")
-            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"applied_{j}"]], lw=1,
+            axis.plot(vlip.t, vlip.applied[:, j], lw=1,
                       color="tab:red", label="applied")
             axis.axhline(torque_limit, color="gray", ls="--", lw=0.8)
             axis.axhline(-torque_limit, color="gray", ls="--", lw=0.8)
@@ -170,7 +170,7 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     figure, axis = _subplots(figsize=(8, 4))
     for label, run, colour in runs:
         vlip = run.vlip
-        axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN["force"]], color=colour, lw=1.2,
+        axis.plot(vlip.t, vlip.force, color=colour, lw=1.2,
                   label=label)
     for bound in comparison.force_bounds:
         axis.axhline(bound, color="k", ls="--", lw=0.8)
@@ -185,7 +185,7 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
         for label, run, colour in runs:
             vlip = run.vlip
-            axis.plot(vlip[:, VLIP_COLUMN["t"]], vlip[:, VLIP_COLUMN[f"mapped_{j}"]], color=colour,
+            axis.plot(vlip.t, vlip.mapped[:, j], color=colour,
                       lw=1, ls="--" if run is comparison.standard else "-", label=label)
         for sign in (1, -1):
             axis.axhline(sign * comparison.torque_limit, color="k", ls=":", lw=0.8)

@@ -41,17 +41,16 @@ from harpy.sim.plant import (
 from harpy.sim.records import (
     PHASE_DS,
     PHASE_SS,
-    VLIP_COLUMN,
-    VLIP_COLUMNS,
     ContactEventRecord,
     ImpactReport,
     JointEvent,
     StepReport,
+    VlipRecord,
     WalkLog,
     friction_ratio,
 )
 
-__all__ = ["PHASE_DS", "PHASE_SS", "VLIP_COLUMN", "VLIP_COLUMNS", "FallError",
+__all__ = ["PHASE_DS", "PHASE_SS", "FallError",
            "HybridSimulator", "SimulationSettings", "StepReport", "WalkLog"]
 
 
@@ -177,15 +176,6 @@ class HybridSimulator:
         log.modes.append((modes["left"], modes["right"]))
         log.s.append(s)
 
-    @staticmethod
-    def _log_vlip(log: WalkLog, sample: VlipSample | None, u: np.ndarray) -> None:
-        if sample is None:
-            return
-        log.vlip.append((log.t[-1], sample.length, sample.reference, sample.governed,
-                         sample.force, sample.standard_force, *sample.mapped_torques,
-                         *sample.mapped_standard_torques, sample.force_bounds[0],
-                         sample.force_bounds[1], float(sample.active), *u))
-
     def _check_state(self, report: StepReport, t: float, state: PlantState,
                      stance: str) -> None:
         """A fall ends the walk: non-finite, hip low, torso over, a joint at its stop."""
@@ -263,7 +253,8 @@ class HybridSimulator:
                 raise FallError(f"contact: {failure}") from None
             self._log(log, t, PHASE_SS, report, foot_x, state, u, 0.0, result,
                       output.terms.s)
-            self._log_vlip(log, self.ss_controller.last, u)
+            if self.ss_controller.last is not None:
+                log.vlip.append(VlipRecord(t, self.ss_controller.last, u.copy()))
             if push is not None or impulse is not None:
                 report.pushed = True
             report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
@@ -287,7 +278,7 @@ class HybridSimulator:
                 report.ss_duration = t - t_start
                 if len(log.vlip) > vlip_first:
                     report.erg_active_fraction = float(np.mean(
-                        [row[VLIP_COLUMN["erg_active"]] for row in log.vlip[vlip_first:]]))
+                        [record.sample.active for record in log.vlip[vlip_first:]]))
                 return state, t
             if t > t_max:
                 raise FallError(f"no touchdown within {settings.max_ss_factor} x the nominal SS")

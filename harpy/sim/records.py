@@ -4,17 +4,70 @@ physical coordinates (the legs' real names, world x)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from harpy.control.vlip_erg import VlipSample
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, FEET
 
 PHASE_SS, PHASE_DS = 0, 1
-VLIP_COLUMNS = ("t", "length", "reference", "governed", "force", "standard_force",
-                *(f"mapped_{j}" for j in range(4)), *(f"mapped_standard_{j}" for j in range(4)),
-                "force_low", "force_high", "erg_active", *(f"applied_{j}" for j in range(4)))
-VLIP_COLUMN = {name: i for i, name in enumerate(VLIP_COLUMNS)}  # name -> column of the log
+
+
+@dataclass(frozen=True)
+class VlipRecord:
+    """One SS sample of a VLIP/ERG controller: its VLIP quantities and the torques the
+    joints applied (N m, canonical labels, B_e order)."""
+
+    t: float          # s
+    sample: VlipSample
+    applied: np.ndarray
+
+
+@dataclass(frozen=True)
+class VlipLog:
+    """The VLIP quantities of a run, one entry per SS sample (lengths m, forces N, torques
+    N m in canonical labels, B_e order)."""
+
+    t: np.ndarray
+    length: np.ndarray
+    reference: np.ndarray        # r(s)
+    governed: np.ndarray         # w
+    force: np.ndarray            # u_v the applied torques produce
+    standard_force: np.ndarray   # u_v the standard control (w = r) asks
+    mapped: np.ndarray           # (n, 4) Upsilon(u_v)
+    mapped_standard: np.ndarray  # (n, 4) Upsilon(standard u_v)
+    force_low: np.ndarray        # the effective u_v bounds of each sample
+    force_high: np.ndarray
+    erg_active: np.ndarray       # bool: the governor held w away from r
+    applied: np.ndarray          # (n, 4) the torques the joints applied
+
+    @classmethod
+    def from_records(cls, records: list[VlipRecord]) -> VlipLog:
+        n = len(ACTUATED_JOINT_NAMES)
+        samples = [r.sample for r in records]
+        return cls(
+            t=np.array([r.t for r in records]),
+            length=np.array([s.length for s in samples]),
+            reference=np.array([s.reference for s in samples]),
+            governed=np.array([s.governed for s in samples]),
+            force=np.array([s.force for s in samples]),
+            standard_force=np.array([s.standard_force for s in samples]),
+            mapped=np.array([s.mapped_torques for s in samples]).reshape(-1, n),
+            mapped_standard=np.array([s.mapped_standard_torques for s in samples]
+                                     ).reshape(-1, n),
+            force_low=np.array([s.force_bounds[0] for s in samples]),
+            force_high=np.array([s.force_bounds[1] for s in samples]),
+            erg_active=np.array([s.active for s in samples], dtype=bool),
+            applied=np.array([r.applied for r in records]).reshape(-1, n))
+
+    def arrays(self, prefix: str = "vlip_") -> dict[str, np.ndarray]:
+        """The fields as named arrays, for an .npz beside the other samples."""
+        return {prefix + f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str = "vlip_") -> VlipLog:
+        return cls(**{f.name: arrays[prefix + f.name] for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -109,10 +162,7 @@ class WalkLog:
     s: list[float] = field(default_factory=list)
     steps: list[StepReport] = field(default_factory=list)
     section_states: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
-    # One row per SS sample of a VLIP/ERG controller: t, l, r, w, u_v, u_v standard,
-    # Upsilon(u_v) (4), Upsilon(u_v standard) (4), lowest and highest u_v, ERG active, the
-    # applied torques (4, N m); torques in canonical labels (B_e order).
-    vlip: list[tuple[float, ...]] = field(default_factory=list)
+    vlip: list[VlipRecord] = field(default_factory=list)  # SS samples of a VLIP controller
     fell: bool = False
     fall_reason: str = ""
     fall_step: int | None = None
@@ -126,8 +176,7 @@ class WalkLog:
                 "thrust": np.array(self.thrust),
                 "forces": np.array(self.forces).reshape(-1, 4),
                 "modes": np.array(self.modes, dtype=int).reshape(-1, len(FEET)),
-                "s": np.array(self.s),
-                "vlip": np.array(self.vlip).reshape(-1, len(VLIP_COLUMNS))}
+                "s": np.array(self.s), **VlipLog.from_records(self.vlip).arrays()}
 
 
 def friction_ratio(force: np.ndarray) -> float:
