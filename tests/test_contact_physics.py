@@ -6,13 +6,16 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from pin_ncp import solve_planar_coulomb_ncp
+from scipy.optimize import brentq
 
 from harpy.control.gait import load_gait
 from harpy.control.hzd import HzdController
 from harpy.dynamics.contact import PointContacts
 from harpy.dynamics.coulomb import SEPARATE, SLIDE, STICK, Friction, solve_contacts
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.touchdown import touchdown_reset
 from harpy.errors import InputError
+from harpy.sim.hybrid import HybridSimulator
 from harpy.sim.plant import ContactPlant, PlantState, initial_ground
 
 G = 9.81
@@ -289,3 +292,54 @@ def test_the_plant_drops_a_robot_onto_the_ground_losing_energy_only_at_contacts(
     first = next(k for k in range(1, len(energies)) if energies[k] < energies[0] - 1e-6)
     np.testing.assert_allclose(energies[:first - 1], energies[0], rtol=1e-7)
     assert np.all(np.diff(energies) <= 1e-7)
+
+
+def pinned_walk(robot, gait, controller, steps: int, period: float = 1e-3, substeps: int = 2):
+    """The paper's plant the obvious way: SS pinned at the stance foot (eq. 1, RK4), the
+    touchdown found by root-finding, eq. (3) with both feet held, R_s^d, DS with both feet
+    held (eq. 6) under the gait's nominal inputs. The end-of-DS state of every step."""
+    ss = robot.single_support("right")
+    q, v = gait.q0.copy(), gait.v0.copy()
+    ends = []
+    for _ in range(steps):
+        q_s, v_s = q[2:], v[2:]
+        while True:
+            output = controller.control(q_s, v_s)
+
+            def advance(duration, q_s=q_s, v_s=v_s, u=output.u):
+                def acceleration(a, b):
+                    return ss.forward_dynamics(a, b, u)[0]
+
+                for _ in range(substeps):
+                    q_s, v_s = rk4_step(q_s, v_s, duration / substeps, acceleration)
+                return q_s, v_s
+
+            q_next, v_next = advance(period)
+            if output.terms.s > 0.5 and ss.swing_foot_position(q_next)[1] <= 0.0:
+                tau = brentq(lambda t, advance=advance: ss.swing_foot_position(advance(t)[0])[1],
+                             1e-9, period, xtol=1e-12)
+                q_s, v_s = advance(tau)
+                break
+            q_s, v_s = q_next, v_next
+        touchdown = touchdown_reset(robot, *ss.embed(q_s, v_s))
+        q, v = touchdown.q, touchdown.v
+        anchors = robot.double_support_contacts.positions(q)
+        for k in range(round(gait.ds_duration / period)):
+            u, thrust = gait.nominal_ds_input(k * period)
+            q, v = robot.double_support_step(q, v, u, thrust, period, anchors)
+        ends.append((q, v))
+    return ends
+
+
+def test_a_walk_whose_feet_all_stick_is_the_paper_s_pinned_walk(robot):
+    """Two steps of the HZD controller with the nominal DS inputs on the faithful plant
+    equal the pinned walk (to 1e-12) when every contact sticks, as on the default gait."""
+    gait = load_gait()
+    log = HybridSimulator(robot, gait, HzdController(robot, gait)).run(2)
+    assert not log.fell, log.fall_reason
+    assert np.all(log.arrays()["modes"][np.array(log.phase) == 1] == 1)  # both stick in DS
+    for (q, v), (q_ref, v_ref) in zip(log.section_states[1:],
+                                      pinned_walk(robot, gait, HzdController(robot, gait), 2),
+                                      strict=True):
+        np.testing.assert_allclose(q, q_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(v, v_ref, atol=1e-12, rtol=0)

@@ -12,7 +12,8 @@ import pytest
 
 from harpy.cli import main
 from harpy.control.gait import load_gait
-from harpy.sim.hybrid import PHASE_DS
+from harpy.sim.plant import MODE_CODES
+from harpy.sim.records import PHASE_DS
 from harpy.sim.walk import TIMING_FIELDS, Push, WalkOptions, WalkResult, run_walk
 
 # N s forward on the torso COM late in step 2 (0.36 m/s for 0.7 kg): its touchdown comes
@@ -36,22 +37,55 @@ def assert_within_limits(robot, result):
     assert np.abs(trajectory["u"]).max() <= limits.torque_limit
     assert limits.thrust_min <= trajectory["thrust"].min()
     assert trajectory["thrust"].max() <= limits.thrust_max
-    ds = trajectory["phase"] == PHASE_DS
-    forces = trajectory["forces"][ds]
-    assert np.all(forces[:, [1, 3]] > 0.0)
-    assert np.all(np.abs(forces[:, [0, 2]]) <= limits.mu_s * forces[:, [1, 3]])
+    assert_physical(robot, result)
 
 
-def test_default_walk_completes_within_every_limit(robot, default_walk):
+def assert_physical(robot, result):
+    """Sample by sample, as a physicist reads the log: a foot that carries force is on the
+    ground, pushed (lambda_N >= 0) and inside its cone when it sticks, on the kinetic cone's
+    edge when it slides; a foot in the air carries nothing; joints inside their ranges."""
+    limits = robot.params.limits
+    trajectory = result.trajectory
+    for k, foot in enumerate(("left", "right")):
+        tangential = trajectory["forces"][:, 2 * k]
+        normal = trajectory["forces"][:, 2 * k + 1]
+        mode = trajectory["modes"][:, k]
+        air, stick, slide = mode == MODE_CODES["air"], mode == MODE_CODES["stick"], \
+            mode == MODE_CODES["slide"]
+        assert np.all(tangential[air] == 0.0) and np.all(normal[air] == 0.0), foot
+        assert np.all(normal[~air] >= 0.0), foot
+        assert np.all(np.abs(tangential[stick]) <= limits.mu_s * normal[stick] + 1e-12), foot
+        np.testing.assert_allclose(np.abs(tangential[slide]), limits.mu_k * normal[slide],
+                                   rtol=1e-9)
+        heights = np.array([robot.foot_position(q, foot)[1] for q in trajectory["q"]])
+        assert np.all(np.abs(heights[~air]) < 1e-9), foot
+    q = trajectory["q"]
+    for name in robot.actuated_joint_names:
+        low, high = ((limits.hip_min, limits.hip_max) if name.endswith("hip")
+                     else (limits.knee_min, limits.knee_max))
+        assert np.all((low <= q[:, robot.index(name)]) & (q[:, robot.index(name)] <= high))
+
+
+def test_default_walk_completes_within_every_limit(robot, gait, default_walk):
     summary = default_walk.summary
     assert not summary["fell"] and summary["steps_completed"] == 5
-    assert summary["slip_steps"] == []
+    # The paper's contact assumptions hold on the faithful plant: every two-point impact is
+    # one the ground can give, no foot slides, no joint meets a stop or its rate limit.
+    for key in ("slip_steps", "inadmissible_impact_steps", "one_foot_impact_steps",
+                "joint_limit_steps", "joint_rate_steps"):
+        assert summary[key] == [], key
     assert summary["max_ss_friction_ratio"] < robot.params.limits.mu_s
     assert_within_limits(robot, default_walk)
+    trajectory = default_walk.trajectory
+    ds = trajectory["phase"] == PHASE_DS
+    assert np.all(trajectory["modes"][ds] == MODE_CODES["stick"])  # both feet down in DS
     for step in summary["steps"]:
         assert step["invariance_error"] < step["post_impact_error"]
         assert step["mpc_fallbacks"] == 0
-        assert step["step_length_m"] == pytest.approx(0.20, abs=0.01)
+        assert step["step_length_m"] == pytest.approx(gait.step_length, abs=0.01)
+        assert step["impact"]["admissible"] and set(step["impact"]["modes"].values()) == {
+            "stick"}
+        assert all(value < 1e-9 for value in step["slip_m"].values())
     for key in ("steps_completed", "fell", "fall_reason", "fall_step", "wall_time_s",
                 "simulated_time_s", "real_time_factor", "mu_s", "torque_limit",
                 "thrust_bounds", "steps"):
@@ -59,7 +93,8 @@ def test_default_walk_completes_within_every_limit(robot, default_walk):
     for key in ("duration_s", "step_length_m", "speed_mps", "invariance_error",
                 "post_impact_error", "max_friction_ratio", "min_normal_force_n",
                 "peak_torque_nm", "peak_thrust_n", "mpc_step_us_median", "mpc_step_us_max",
-                "mpc_fallbacks", "erg_active_fraction"):
+                "mpc_fallbacks", "erg_active_fraction", "impact", "contact_events", "slip_m",
+                "joint_limit_events", "joint_rate_events"):
         assert key in summary["steps"][0]
 
 

@@ -96,7 +96,8 @@ class PlantState:
 
 @dataclass(frozen=True)
 class ContactEvent:
-    """A foot changing mode at time ``t`` (s, from the start of the period)."""
+    """A foot changing mode (air, stick, slide) at time ``t`` (s, from the start of the
+    period); a landing is an event from air even if the foot bounces off."""
 
     t: float
     foot: str
@@ -460,23 +461,22 @@ class ContactPlant:
         if foot == stop_foot:
             result.touchdown = True
             return
-        feet = tuple(f for f in FEET if f in state.ground or f == foot)
-        result.events.append(ContactEvent(t, foot, AIR, "impact"))
-        state.ground[foot] = FootContact(STICK, anchor=None)
-        self._impact(state, feet, t, result)
+        self._impact(state, tuple(f for f in FEET if f in state.ground or f == foot), t,
+                     result, landing=foot)
 
-    def _impact(self, state, feet, t, result, impulse=None) -> None:
+    def _impact(self, state, feet, t, result, impulse=None, landing=None) -> None:
         """A complementarity impact of ``feet`` (with an external generalized ``impulse``,
-        N s): each sticks, slides or leaves."""
+        N s): each sticks, slides or leaves. The ``landing`` foot's event is recorded even
+        when it bounces straight off (air to air)."""
         impact = self._contacts(feet).complementarity_impact(state.q, state.v, impulse)
+        before = {foot: state.mode(foot) for foot in feet}
         state.v = impact.v_plus
         result.impacts.append(ImpactRecord(t, feet, impact.impulses, impact.modes))
-        before = {foot: state.mode(foot) for foot in feet}
         for foot in feet:
             state.ground.pop(foot, None)
         state.ground.update(ground_after_impact(self.robot, state.q, state.v, feet))
         for foot in feet:
-            if state.mode(foot) != before[foot]:
+            if state.mode(foot) != before[foot] or foot == landing:
                 result.events.append(ContactEvent(t, foot, before[foot], state.mode(foot)))
 
 
