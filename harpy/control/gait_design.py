@@ -57,6 +57,14 @@ class GaitTargets:
     friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
     #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
+    impulse_margin: float = 0.01  # N s, least normal impulse of each foot at the two-point
+    #                               impact: the simulated touchdown differs slightly
+    guess_hip_height: float = 0.44  # m, hip height of the initial guess
+    guess_hip_behind: float = 0.0  # m, hip behind the midpoint of the feet at touchdown in
+    #                               the initial guess
+    touchdown_directions: tuple[float, float] = (-150.0, -85.0)  # deg from +x, the range of
+    #                               the arriving foot's velocity: a foot moving down and back
+    #                               loads the rear foot at the impact (DESIGN.md)
 
     def validate(self, ds_duration: float) -> None:
         for name in ("step_length", "speed", "clearance", "touchdown_speed"):
@@ -152,12 +160,12 @@ def _initial_guess(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
     configurations (nodes, 7)."""
     step = targets.step_length
     tau = np.linspace(0.0, 1.0, nodes)
-    theta = -0.5 * step + step * tau
+    theta = -0.5 * step - targets.guess_hip_behind + step * tau
     smooth = 3 * tau**2 - 2 * tau**3
     swing_x = -step + 2 * step * smooth
     swing_z = 2.5 * targets.clearance * 16 * tau**2 * (1 - tau) ** 2
     q = np.array([robot.configuration_from_feet(
-        hip=(theta[k], 0.44), torso_pitch=0.0,
+        hip=(theta[k], targets.guess_hip_height), torso_pitch=0.0,
         feet={STANCE: (0.0, 0.0), SWING: (swing_x[k], swing_z[k])}) for k in range(nodes)])
     return q
 
@@ -245,6 +253,11 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         elif k == n:
             constrain(swing - ca.DM([step, 0.0]))
             constrain(swing_velocity[1], -np.inf, -targets.touchdown_speed)
+            # Inside the wedge between the two directions: v x d_low <= 0 <= v x d_high.
+            for angle, low, high in zip(np.radians(targets.touchdown_directions),
+                                        (-np.inf, 0.0), (0.0, np.inf), strict=True):
+                constrain(np.sin(angle) * swing_velocity[0] - np.cos(angle) * swing_velocity[1],
+                          low, high)
         else:
             profile = 16 * (k / n) ** 2 * (1 - k / n) ** 2
             constrain(swing[1], targets.clearance * profile, np.inf)
@@ -257,13 +270,14 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     v_guess[:, 0] = hip_speed_guess
 
     # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
-    # The arriving foot's impulse must lie in the friction cone. The paper's two-point
-    # impact holds the rear foot down whatever its impulse; its sign is reported by
-    # `harpy gait check`, not constrained (constraining it leaves no walking gait here).
+    # Eq. (3) holds both feet down; that is physical only if the ground pushes both
+    # (normal impulse >= the margin) within the friction cone, else the rear foot leaves
+    # or a foot slides and there is no double support.
     v_plus = variable("v_plus", 7, -np.inf, np.inf, v_guess[-1] * 0.6)
-    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.01, 0.0, 0.05])
+    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05])
     constrain(model.impact(q_minus, v_minus, v_plus, impulse))
-    friction(impulse[2], impulse[3], least_normal=0.0)
+    friction(impulse[0], impulse[1], least_normal=targets.impulse_margin)
+    friction(impulse[2], impulse[3], least_normal=targets.impulse_margin)
 
     # DS, relabelled: hip relative to the new stance (old swing) foot at the origin.
     p_guess = np.array([q_guess[0, 0], q_guess[0, 1], q_guess[0, 2]])
