@@ -57,6 +57,8 @@ class GaitTargets:
     friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
     #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
+    torque_fraction: float = 1.0  # design |u| within this fraction of the torque limit: the
+    #                               controller's feedback needs headroom
     impulse_margin: float = 0.01  # N s, least normal impulse of each foot at the two-point
     #                               impact: the simulated touchdown differs slightly
     guess_hip_height: float = 0.44  # m, hip height of the initial guess
@@ -184,7 +186,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     n, m, degree = targets.ss_intervals, targets.ds_intervals, targets.bezier_degree
     h_ss, h_ds = ss_duration / n, ds_duration / m
     mu = limits.mu_s * targets.friction_margin
-    f_min, u_max = limits.min_normal_force, limits.torque_limit
+    f_min, u_max = limits.min_normal_force, limits.torque_limit * targets.torque_fraction
 
     variables, lower, upper, guess = [], [], [], []
     constraints, c_lower, c_upper = [], [], []

@@ -3,6 +3,10 @@
 The closed loop (HZD controller, nominal DS inputs) walks ``steps`` steps from the gait's
 x_s0; every sample is held against the limits, and the Poincare map on the end-of-DS
 section gives the periodicity error of x_s0 and the eigenvalues at the fixed point.
+
+The two-point impact of eq. (3) holds both feet down; it is physically admissible only if
+the ground pushes both feet (normal impulse >= 0) within the static friction cone. Its
+impulses are checked at the designed touchdown state and at every simulated touchdown.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harpy.control.gait import Gait
+from harpy.control.gait import CANONICAL_STANCE, CANONICAL_SWING, Gait, other_leg
 from harpy.control.hzd import HzdController
 from harpy.sim.hybrid import HybridSimulator
 from harpy.sim.poincare import PoincareMap, PoincareResult, section_coordinates
@@ -31,6 +35,9 @@ class GaitCheck:
     periodicity_error: float
     poincare: PoincareResult | None
     margins: dict[str, tuple[float, float, bool]] = field(default_factory=dict)
+    # Two-point impact impulses (tangential, normal) in N s of the rear (old stance) and the
+    # arriving foot: of the design's touchdown state, then of each simulated touchdown.
+    impacts: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
@@ -44,6 +51,13 @@ class GaitCheck:
         lines.append(f"{'check':<44}{'value':>10}{'limit':>10}  ok")
         for name, (value, limit, ok) in self.margins.items():
             lines.append(f"{name:<44}{value:>10.4f}{limit:>10.4f}  {'yes' if ok else 'NO'}")
+        if self.impacts:
+            lines.append(f"{'two-point impact impulses (N s)':<28}{'rear t':>9}{'rear n':>9}"
+                         f"{'|t/n|':>7}{'arrive t':>10}{'arrive n':>10}{'|t/n|':>7}")
+            for label, rear, arriving in self.impacts:
+                lines.append(f"{label:<28}" + "".join(
+                    f"{impulse[0]:>{width}.4f}{impulse[1]:>9.4f}{_ratio(impulse):>7.3f}"
+                    for impulse, width in ((rear, 9), (arriving, 10))))
         lines.append(f"{'periodicity |P(z0) - z0|':<44}{self.periodicity_error:>10.2e}"
                      f"{PERIODICITY_TOLERANCE:>10.2e}  "
                      f"{'yes' if self.periodicity_error <= PERIODICITY_TOLERANCE else 'NO'}")
@@ -55,6 +69,17 @@ class GaitCheck:
                          f" fixed point {self.poincare.distance_to_gait:.2e} from x_s0")
         lines.append(f"verdict: {'PASS' if self.passed else 'FAIL'}")
         return "\n".join(lines)
+
+
+def _ratio(impulse: np.ndarray) -> float:
+    """|tangential / normal| of an impulse, infinite if the ground does not push."""
+    return abs(impulse[0]) / impulse[1] if impulse[1] > 0 else np.inf
+
+
+def design_impact(robot, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (3)'s impulses (rear, arriving) at the gait's designed touchdown state."""
+    impact = robot.impact(gait.ss_q[-1], gait.ss_v[-1])
+    return impact.impulses[CANONICAL_STANCE], impact.impulses[CANONICAL_SWING]
 
 
 def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> GaitCheck:
@@ -72,10 +97,17 @@ def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> Gai
     ds_forces = [min(r.ds_min_normal_force.values()) for r in reports if r.ds_min_normal_force]
     ds_ratios = [max(r.ds_max_friction_ratio.values()) for r in reports
                  if r.ds_max_friction_ratio]
-    if reports:
-        def margin(name, value, limit, upper=True):
-            check.margins[name] = (value, limit, value <= limit if upper else value >= limit)
+    check.impacts.append(("design (touchdown state)", *design_impact(robot, gait)))
+    for r in reports:
+        if r.impulses:
+            check.impacts.append((f"step {r.index + 1} ({r.stance} rear)",
+                                  np.asarray(r.impulses[r.stance]),
+                                  np.asarray(r.impulses[other_leg(r.stance)])))
 
+    def margin(name, value, limit, upper=True):
+        check.margins[name] = (value, limit, value <= limit if upper else value >= limit)
+
+    if reports:
         margin("peak joint torque requested (N m)",
                max(r.peak_requested_torque for r in reports), limits.torque_limit)
         margin("peak thrust (N)", max(r.peak_thrust for r in reports),
@@ -90,6 +122,12 @@ def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> Gai
             margin("DS max friction ratio, both feet", max(ds_ratios), limits.mu_s)
         margin("swing foot min height, 0.1 < s < 0.9 (m)",
                min(r.min_swing_height for r in reports), 0.0, upper=False)
+    # The design's impact counts even if the simulation fell before its first touchdown.
+    impulses = [impulse for _, *pair in check.impacts for impulse in pair]
+    margin("impact min normal impulse, both feet (N s)", min(float(i[1]) for i in impulses),
+           0.0, upper=False)
+    margin("impact max friction ratio, both feet", max(_ratio(i) for i in impulses),
+           limits.mu_s)
     if stability and not log.fell:
         check.poincare = PoincareMap(simulator).analyse()
     return check
