@@ -52,7 +52,8 @@ def _gait_design(args: argparse.Namespace) -> int:
     from harpy.sim.gait_check import check_gait
 
     robot = harpy.load(params=_load_params(args.params))
-    targets = GaitTargets(step_length=args.step_length, speed=args.speed)
+    given = {"step_length": args.step_length, "speed": args.speed}
+    targets = GaitTargets(**{name: value for name, value in given.items() if value is not None})
     print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s"
           " (CasADi + IPOPT) ...", flush=True)
     started = time.perf_counter()
@@ -233,8 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     gait = commands.add_parser("gait", help="offline gait design and checking")
     gait_commands = gait.add_subparsers(dest="gait_command", required=True)
     design = gait_commands.add_parser("design", help="find a periodic gait (CasADi + IPOPT)")
-    design.add_argument("--step-length", type=float, default=0.20, help="m (default 0.20)")
-    design.add_argument("--speed", type=float, default=0.40, help="m/s (default 0.40)")
+    design.add_argument("--step-length", type=float, help="m (default: GaitTargets')")
+    design.add_argument("--speed", type=float, help="m/s (default: GaitTargets')")
     design.add_argument("--out", required=True, help="gait JSON file to write")
     design.add_argument("--params", help="TOML file of parameter overrides")
     design.set_defaults(run=_gait_design)

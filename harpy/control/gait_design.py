@@ -16,8 +16,9 @@ One step, in canonical labels (stance = right, at the origin; swing = left):
 
 Integration between nodes assumes a piecewise-linear acceleration (exact cubic positions).
 Constraints: joint and velocity limits, |u| <= torque limit, friction cone and lambda_N >=
-lambda_min at the stance foot in SS and at both feet in DS (and on the impact impulses),
-thrust bounds in DS (no thrust in SS), swing-foot clearance, a downward touchdown.
+lambda_min at the stance foot in SS and at both feet in DS, both impact impulses in the
+cone with a least normal impulse (so that eq. (3) is admissible), thrust bounds in DS (no
+thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of directions.
 Cost: integrated squared torque (plus a small thrust term in DS).
 """
 
@@ -43,9 +44,10 @@ STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
 class GaitTargets:
     """What the user asks of a gait."""
 
-    step_length: float = 0.20   # m, the paper's step
-    speed: float = 0.40         # m/s: Froude number v^2 / (g l) = 0.04 for l = 0.44 m, a
-    #                             slow walk that leaves torque margin under the 2 N m limit
+    step_length: float = 0.30   # m: admissible two-point impacts need a long step and a
+    #                             crouched posture (DESIGN.md, "Contact physics")
+    speed: float = 0.45         # m/s: Froude number v^2 / (g l) = 0.05 for l = 0.44 m; at
+    #                             0.40 m/s the peak requested torque of the check exceeds 2 N m
     clearance: float = 0.02     # m, swing-foot height at mid-step (at least)
     touchdown_speed: float = 0.05  # m/s, least downward foot speed at touchdown
     torso_pitch_bound: float = 0.2  # rad, |torso pitch| during the step: an upright torso
@@ -57,13 +59,15 @@ class GaitTargets:
     friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
     #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
-    torque_fraction: float = 1.0  # design |u| within this fraction of the torque limit: the
-    #                               controller's feedback needs headroom
-    impulse_margin: float = 0.01  # N s, least normal impulse of each foot at the two-point
-    #                               impact: the simulated touchdown differs slightly
-    guess_hip_height: float = 0.44  # m, hip height of the initial guess
-    guess_hip_behind: float = 0.0  # m, hip behind the midpoint of the feet at touchdown in
-    #                               the initial guess
+    impulse_margin: float = 1e-4  # N s, least normal impulse of each foot at the two-point
+    #                               impact: > 0 so that the rear foot is pushed, small because
+    #                               the rear foot's can only be small (the tibia is massless:
+    #                               at most 2e-4 to 2e-3 N s at arriving-foot speeds of 0.5
+    #                               to 2 m/s and 8 rad/s joint rates, by linear programming)
+    guess_hip_height: float = 0.30  # m, hip height of the initial guess: a crouch, where
+    #                               admissible impacts are
+    guess_hip_behind: float = 0.10  # m, hip behind the midpoint of the feet at touchdown in
+    #                               the initial guess, as in the admissible postures
     touchdown_directions: tuple[float, float] = (-150.0, -85.0)  # deg from +x, the range of
     #                               the arriving foot's velocity: a foot moving down and back
     #                               loads the rear foot at the impact (DESIGN.md)
@@ -186,7 +190,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     n, m, degree = targets.ss_intervals, targets.ds_intervals, targets.bezier_degree
     h_ss, h_ds = ss_duration / n, ds_duration / m
     mu = limits.mu_s * targets.friction_margin
-    f_min, u_max = limits.min_normal_force, limits.torque_limit * targets.torque_fraction
+    f_min, u_max = limits.min_normal_force, limits.torque_limit
 
     variables, lower, upper, guess = [], [], [], []
     constraints, c_lower, c_upper = [], [], []

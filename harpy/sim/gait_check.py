@@ -50,14 +50,16 @@ class GaitCheck:
                                                           if self.fell else ", no fall")]
         lines.append(f"{'check':<44}{'value':>10}{'limit':>10}  ok")
         for name, (value, limit, ok) in self.margins.items():
-            lines.append(f"{name:<44}{value:>10.4f}{limit:>10.4f}  {'yes' if ok else 'NO'}")
+            digits = 5 if "impulse" in name else 4  # a rear-foot impulse is ~1e-4 N s
+            lines.append(f"{name:<44}{value:>10.{digits}f}{limit:>10.{digits}f}"
+                         f"  {'yes' if ok else 'NO'}")
         if self.impacts:
-            lines.append(f"{'two-point impact impulses (N s)':<28}{'rear t':>9}{'rear n':>9}"
+            lines.append(f"{'two-point impact impulses (N s)':<28}{'rear t':>10}{'rear n':>10}"
                          f"{'|t/n|':>7}{'arrive t':>10}{'arrive n':>10}{'|t/n|':>7}")
             for label, rear, arriving in self.impacts:
                 lines.append(f"{label:<28}" + "".join(
-                    f"{impulse[0]:>{width}.4f}{impulse[1]:>9.4f}{_ratio(impulse):>7.3f}"
-                    for impulse, width in ((rear, 9), (arriving, 10))))
+                    f"{impulse[0]:>10.5f}{impulse[1]:>10.5f}{_ratio(impulse):>7.3f}"
+                    for impulse in (rear, arriving)))
         lines.append(f"{'periodicity |P(z0) - z0|':<44}{self.periodicity_error:>10.2e}"
                      f"{PERIODICITY_TOLERANCE:>10.2e}  "
                      f"{'yes' if self.periodicity_error <= PERIODICITY_TOLERANCE else 'NO'}")
