@@ -1,0 +1,79 @@
+"""The two-point impact of a gait: designed admissible, checked, failed when inadmissible.
+
+Fixtures in tests/data: ``inadmissible_gait.json`` is the earlier packaged gait (step 0.20 m
+at 0.40 m/s, hip 0.49 m high), whose impact pulls the rear foot; ``admissible_gait.json`` is
+``harpy gait design`` with its default targets.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import harpy
+from harpy.control.gait import load_gait
+from harpy.control.gait_design import GaitTargets, design_gait
+from harpy.sim.gait_check import check_gait, design_impact
+
+DATA = Path(__file__).parent / "data"
+# The NLP meets its bounds to within IPOPT's tolerance (tol = 1e-8; 1e-8 N s measured).
+SOLVER_SLACK = 1e-7  # N s
+NORMAL = "impact min normal impulse, both feet (N s)"
+RATIO = "impact max friction ratio, both feet"
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return harpy.load()
+
+
+def _assert_admissible(robot, gait, margin):
+    mu = robot.params.limits.mu_s
+    for impulse in design_impact(robot, gait):
+        assert impulse[1] >= margin - SOLVER_SLACK
+        assert abs(impulse[0]) <= mu * impulse[1]
+
+
+def test_design_constrains_both_impulses_into_the_cone(robot):
+    targets = GaitTargets()
+    gait = design_gait(robot, targets)
+    # robot.impact recomputes eq. (3) at the designed touchdown state, outside the NLP.
+    rear, arriving = design_impact(robot, gait)
+    cone = robot.params.limits.mu_s * targets.friction_margin
+    for impulse in (rear, arriving):
+        assert impulse[1] >= targets.impulse_margin - SOLVER_SLACK
+        assert abs(impulse[0]) <= cone * impulse[1] + SOLVER_SLACK
+    assert gait.design["wall_time_s"] < 60.0
+
+
+@pytest.mark.xfail(strict=True, reason="the packaged gait's impact pulls the rear foot; no"
+                   " admissible gait found yet passes the HZD check (spectral radius 2.1)")
+def test_packaged_gait_impact_is_admissible(robot):
+    _assert_admissible(robot, load_gait(), GaitTargets().impulse_margin)
+
+
+def test_check_fails_a_gait_whose_impact_pulls_the_rear_foot(robot):
+    gait = load_gait(DATA / "inadmissible_gait.json")
+    rear, _ = design_impact(robot, gait)
+    assert rear[1] < 0  # what the fixture is for
+    check = check_gait(robot, gait, steps=1, stability=False)
+    value, limit, ok = check.margins[NORMAL]
+    assert value < limit and not ok
+    assert not check.passed
+    text = check.format()
+    assert "two-point impact impulses" in text and "verdict: FAIL" in text
+    # Design and the one simulated touchdown, each with its rear and arriving impulses.
+    assert [label.split()[0] for label, *_ in check.impacts] == ["design", "step"]
+
+
+def test_check_passes_the_impact_of_an_admissible_gait(robot):
+    gait = load_gait(DATA / "admissible_gait.json")
+    _assert_admissible(robot, gait, gait.design["targets"]["impulse_margin"])
+    check = check_gait(robot, gait, steps=2, stability=False)
+    assert not check.fell
+    for name in (NORMAL, RATIO):
+        assert check.margins[name][2], name
+    # The simulated touchdowns keep both feet pushed, as designed.
+    for _, rear, arriving in check.impacts:
+        assert rear[1] > 0 and arriving[1] > 0
+    np.testing.assert_allclose(check.impacts[1][1], check.impacts[0][1], rtol=0.3)
