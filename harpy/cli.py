@@ -111,7 +111,8 @@ def _gait_design(args: argparse.Namespace) -> int:
     from harpy.sim.outputs import OutputFile
 
     robot = harpy.load(params=_load_params(args.params))
-    targets = GaitTargets(step_length=args.step_length, speed=args.speed)
+    given = {"step_length": args.step_length, "speed": args.speed}
+    targets = GaitTargets(**{name: value for name, value in given.items() if value is not None})
     targets.validate(robot.params.double_support.duration)
     out = OutputFile(args.out)
     try:
@@ -343,8 +344,10 @@ def build_parser() -> argparse.ArgumentParser:
     gait = commands.add_parser("gait", help="offline gait design and checking")
     gait_commands = gait.add_subparsers(dest="gait_command", required=True)
     design = gait_commands.add_parser("design", help="find a periodic gait (CasADi + IPOPT)")
-    design.add_argument("--step-length", type=_finite, default=0.20, help="m (default 0.20)")
-    design.add_argument("--speed", type=_finite, default=0.40, help="m/s (default 0.40)")
+    design.add_argument("--step-length", type=_finite,
+                        help="m (default: the default targets, GaitTargets.step_length)")
+    design.add_argument("--speed", type=_finite,
+                        help="m/s (default: the default targets, GaitTargets.speed)")
     design.add_argument("--out", required=True, help="gait JSON file to write")
     design.add_argument("--params", help="TOML file of parameter overrides")
     design.set_defaults(run=_gait_design)

@@ -161,9 +161,9 @@ class ErgSettings:
         "The leg can only push on the ground; 15% of the weight keeps the stance foot loaded.",
     )
     vlip_force_max: float = _param(
-        12.0, "N", "highest VLIP leg force u_v",
-        "About 1.75 body weights: walking gaits peak near 1.2 to 1.5 body weights of leg"
-        " force, and the default gait's stance leg pushes at most 8.7 N.",
+        15.0, "N", "highest VLIP leg force u_v",
+        "About 2.2 body weights: the packaged gait's crouched stance leg pushes up to 13.3 N"
+        " (1.9 body weights) with the hip 0.31 m high.",
     )
     length_min: float = _param(0.30, "m", "shortest COM distance from the stance foot",
                                "A deep crouch: knees bent about 100 degrees.")

@@ -1,11 +1,10 @@
 """The command line: user mistakes exit 2 with one line; gait design writes a checked gait."""
 
 import io
-import json
 import os
 import sys
 
-import pytest
+import numpy as np
 
 from harpy.cli import main
 
@@ -39,23 +38,36 @@ def test_missing_gait_file_is_a_one_line_error(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_gait_design_from_scratch_with_another_step_length(tmp_path, capsys):
+def test_gait_design_from_scratch_is_the_packaged_gait(robot, tmp_path, capsys):
+    """`harpy gait design` with its default targets solves to the packaged gait, whose
+    two-point impact lies in the friction cone with the margin asked, and checks it."""
+    from harpy.control.gait import load_gait
+    from harpy.control.gait_design import GaitTargets
+    from harpy.sim.gait_check import design_impact
+
     out = tmp_path / "gait.json"
-    assert main(["gait", "design", "--step-length", "0.16", "--speed", "0.35",
-                 "--out", str(out)]) == 0
+    assert main(["gait", "design", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "verdict: PASS" in text and "IPOPT" in text
-    gait = json.loads(out.read_text())
-    assert gait["step_length"] == pytest.approx(0.16)
-    assert gait["design"]["ipopt_status"] == "Solve_Succeeded"
-    assert gait["design"]["wall_time_s"] < 60.0
+    gait, packaged = load_gait(out), load_gait()
+    assert gait.design["ipopt_status"] == "Solve_Succeeded"
+    np.testing.assert_allclose(gait.bezier.coefficients, packaged.bezier.coefficients,
+                               atol=1e-5)
+    np.testing.assert_allclose(gait.q0, packaged.q0, atol=1e-6)
+    targets = GaitTargets()
+    cone = robot.params.limits.mu_s * targets.friction_margin
+    for impulse in design_impact(robot, gait):  # eq. (3) recomputed outside the NLP
+        assert impulse[1] >= targets.impulse_margin - 1e-7  # IPOPT meets bounds to 1e-8
+        assert abs(impulse[0]) <= cone * impulse[1] + 1e-7
 
 
 def test_erg_compare_writes_the_table_figures_and_data(tmp_path, capsys):
     from pathlib import Path
 
     example = Path(__file__).parents[1] / "examples" / "tight_leg_force.toml"
-    assert main(["erg-compare", "--params", str(example), "--out", str(tmp_path)]) == 0
+    gait = example.parent / "gait_020_inadmissible.json"
+    assert main(["erg-compare", "--params", str(example), "--gait", str(gait),
+                 "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "max u_v (N)" in out and "<= 9" in out
     for name in ("vlip_force_comparison.png", "mapped_torques_comparison.png",

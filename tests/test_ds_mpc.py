@@ -101,14 +101,16 @@ def test_infeasible_qp_falls_back_and_is_counted(gait):
     assert np.all(np.isfinite(np.array(controller.stats.step_us)))
 
 
-def test_no_thrust_means_zero_thrust(robot, gait):
-    q, v = perturbed_post_impact(robot, gait, torso_rate=2.0)
+@pytest.mark.parametrize("torso_rate", [0.0, -2.0])
+def test_no_thrust_means_zero_thrust(robot, gait, torso_rate):
+    """The packaged gait's DS needs the thruster: from its own post-impact state, and from one
+    whose torso turns 2 rad/s faster backward, thrust ends DS nearer x_s0."""
+    q, v = perturbed_post_impact(robot, gait, torso_rate=torso_rate)
     _, _, report, log = ds_phase(robot, gait, LinearizedMpc(robot, gait, use_thrust=False), q, v)
     np.testing.assert_array_equal(log.arrays()["thrust"], 0.0)
     with_thrust = ds_phase(robot, gait, LinearizedMpc(robot, gait), q, v)[2]
-    # The thruster is used when the state is far off, and it helps there.
     assert with_thrust.peak_thrust > 1.0
-    assert with_thrust.invariance_error < report.invariance_error
+    assert with_thrust.invariance_error < 0.7 * report.invariance_error
 
 
 @pytest.mark.parametrize("k", [0, 3, 9])

@@ -3,18 +3,22 @@ the zero dynamics, gait files, and the closed-loop walk on the default gait."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import harpy
 from harpy.control.bezier import Bezier
+from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait, GaitFileError, load_gait
 from harpy.control.hzd import HzdController
 from harpy.control.zero_dynamics import HybridZeroDynamics
 from harpy.params import Parameters
 from harpy.sim.hybrid import HybridSimulator
 from harpy.sim.plant import PlantState, initial_ground
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
 
 
 @pytest.fixture(scope="module")
@@ -115,8 +119,12 @@ def test_lift_puts_the_state_on_the_zero_dynamics_manifold(controller, gait):
         assert terms.dtheta == pytest.approx(0.5, abs=1e-12)
 
 
-def test_hybrid_zero_dynamics_is_stable_near_the_nominal_orbit(controller, gait):
-    fixed = HybridZeroDynamics(controller).fixed_point()
+def test_hybrid_zero_dynamics_is_stable_near_the_nominal_orbit(robot):
+    """On a gait whose impact takes momentum out (the earlier packaged gait, 0.20 m steps);
+    the packaged gait's impact adds momentum, so its open-loop HZD is not stable and the DS
+    MPC is what makes it so (test_twenty_steps_without_a_fall_and_converging)."""
+    gait = load_gait(EXAMPLES / "gait_020_inadmissible.json")
+    fixed = HybridZeroDynamics(HzdController(robot, gait)).fixed_point()
     assert abs(fixed.multiplier) < 1.0
     assert fixed.dtheta_minus == pytest.approx(gait.ss_v[-1][0], rel=0.05)
 
@@ -143,7 +151,8 @@ def test_touchdown_is_located_by_root_finding(robot, gait, controller):
 
 
 def test_twenty_steps_without_a_fall_and_converging(robot, gait, controller):
-    log = HybridSimulator(robot, gait, controller).run(20)
+    """The paper's loop: HZD in SS, the DS MPC with thrust."""
+    log = HybridSimulator(robot, gait, controller, LinearizedMpc(robot, gait)).run(20)
     assert not log.fell, log.fall_reason
     assert all(r.completed for r in log.steps) and len(log.steps) == 20
     starts = np.array([np.concatenate(state) for state in log.section_states])

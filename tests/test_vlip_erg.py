@@ -3,6 +3,7 @@ standard control is the gait's HZD control on the orbit, and, from a perturbed l
 ERG keeps u_v inside a force limit that the standard control exceeds."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,10 @@ from harpy.sim.erg_comparison import ErgComparison, compare_standard_and_erg
 
 @pytest.fixture(scope="module")
 def gait():
-    return load_gait()
+    # The earlier 0.20 m gait: its leg force (up to 8.7 N) leaves room inside the ERG's
+    # bounds for the landings below to cross them. On the packaged crouched gait the force
+    # peaks at 13.3 N late in SS, where the governor has no time left to act.
+    return load_gait(Path(__file__).parents[1] / "examples" / "gait_020_inadmissible.json")
 
 
 def near_orbit_states(gait, rng, count=8):

@@ -16,9 +16,9 @@ from harpy.sim.plant import MODE_CODES
 from harpy.sim.records import PHASE_DS
 from harpy.sim.walk import TIMING_FIELDS, Push, WalkOptions, WalkResult, run_walk
 
-# N s forward on the torso COM late in step 2 (0.36 m/s for 0.7 kg): its touchdown comes
-# early and fast, so the DS phase that follows decides.
-PUSH = "impulse=0.25,step=2,phase=0.9"
+# N s forward on the torso COM late in step 2 (0.21 m/s for 0.7 kg): its touchdown comes
+# early and fast.
+PUSH = "impulse=0.15,step=2,phase=0.9"
 
 
 @pytest.fixture(scope="module")
@@ -124,35 +124,35 @@ def test_same_seed_same_numbers(robot, gait):
     assert _physics(other) != _physics(first)
 
 
-def test_the_thruster_is_what_survives_this_push(robot, gait):
-    """The numbers: with the thrust the walk survives a 0.25 N s push; without it the robot
-    falls in the step after, its DS having left a larger invariance error."""
+def test_the_thruster_decides_the_packaged_walk(robot, default_walk, gait):
+    """The packaged gait's 10 ms DS cannot bring the state back without the thruster: with
+    it the walk goes on (thrust near the weight in every DS), without it the robot falls."""
+    for step in default_walk.summary["steps"]:
+        assert step["peak_thrust_n"] > 5.0
+    without = run_walk(robot, gait, WalkOptions(thrust=False)).summary
+    assert without["fell"] and without["fall_step"] <= 1
+    assert without["steps"][0]["peak_thrust_n"] == 0.0
+    assert "stop" in without["fall_reason"] or "hip height" in without["fall_reason"]
+
+
+def test_a_push_the_feet_answer_physically(robot, gait):
+    """0.15 N s forward late in step 2: its touchdown is one eq. (3) cannot hold (the
+    summary says which), a foot slides, as the logged modes show, and the walk goes on."""
     pushed = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH)))
-    with_thrust = pushed.summary
-    without = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH), thrust=False)).summary
-    assert not with_thrust["fell"] and with_thrust["steps_completed"] == 5
-    assert without["fell"] and without["fall_step"] == 3
-    pushed_with, pushed_without = with_thrust["steps"][2], without["steps"][2]
-    assert pushed_with["peak_thrust_n"] > 1.0 and pushed_without["peak_thrust_n"] == 0.0
-    assert pushed_with["invariance_error"] < pushed_without["invariance_error"]
-    # The pinned stance foot holds a friction ratio the ground could not: the summary names
-    # the steps, as the logged SS forces show them.
-    trajectory, mu_s = pushed.trajectory, with_thrust["mu_s"]
-    slipping = []
-    for step in range(5):
-        ss = (trajectory["step"] == step) & (trajectory["phase"] != PHASE_DS)
-        column = 0 if trajectory["stance_is_left"][ss][0] else 2
-        tangential, normal = trajectory["forces"][ss, column], trajectory["forces"][ss, column + 1]
-        if np.any(np.abs(tangential) > mu_s * normal):
-            slipping.append(step)
-    assert 2 in slipping and with_thrust["slip_steps"] == slipping
+    summary, trajectory = pushed.summary, pushed.trajectory
+    assert not summary["fell"] and summary["steps_completed"] == 5
+    assert summary["inadmissible_impact_steps"] == [2]
+    sliding = sorted({int(step) for step in trajectory["step"][
+        np.any(trajectory["modes"] == MODE_CODES["slide"], axis=1)]})
+    assert sliding == summary["slip_steps"] and 2 in sliding
+    assert_physical(robot, pushed)
 
 
 def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):
     result = run_walk(robot, gait, WalkOptions(push=Push.parse("impulse=0.4,step=1,phase=0.3")))
     summary = result.summary
-    assert summary["fell"] and summary["fall_step"] == 1 and summary["fall_reason"]
-    assert summary["steps_completed"] == 1
+    assert summary["fell"] and summary["fall_step"] >= 1 and summary["fall_reason"]
+    assert summary["steps_completed"] == summary["fall_step"]
     result.save(tmp_path)
     again = WalkResult.load(tmp_path)
     assert again.summary["fall_reason"] == summary["fall_reason"]

@@ -16,8 +16,9 @@ One step, in canonical labels (stance = right, at the origin; swing = left):
 
 Integration between nodes assumes a piecewise-linear acceleration (exact cubic positions).
 Constraints: joint and velocity limits, |u| <= torque limit, friction cone and lambda_N >=
-lambda_min at the stance foot in SS and at both feet in DS (and on the impact impulses),
-thrust bounds in DS (no thrust in SS), swing-foot clearance, a downward touchdown.
+lambda_min at the stance foot in SS and at both feet in DS, both impact impulses in the
+cone with a least normal impulse (so that eq. (3) is admissible), thrust bounds in DS (no
+thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of directions.
 Cost: integrated squared torque (plus a small thrust term in DS).
 """
 
@@ -44,13 +45,16 @@ STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
 class GaitTargets:
     """What the user asks of a gait."""
 
-    step_length: float = 0.20   # m, the paper's step
-    speed: float = 0.40         # m/s: Froude number v^2 / (g l) = 0.04 for l = 0.44 m, a
-    #                             slow walk that leaves torque margin under the 2 N m limit
+    step_length: float = 0.30   # m: admissible two-point impacts need a long step and a
+    #                             crouched posture (DESIGN.md, "Contact physics")
+    speed: float = 0.45         # m/s: Froude number v^2 / (g l) = 0.05 for l = 0.44 m; at
+    #                             0.40 m/s the peak requested torque of the check exceeds 2 N m
     clearance: float = 0.02     # m, swing-foot height at mid-step (at least)
     touchdown_speed: float = 0.05  # m/s, least downward foot speed at touchdown
     torso_pitch_bound: float = 0.2  # rad, |torso pitch| during the step: an upright torso
     knee_margin: float = 0.1    # rad, least knee bend: keeps the legs off full extension
+    hip_margin: float = 0.05    # rad, least distance of the hips from their stops: a gait
+    #                             that grazes a stop meets it at the first disturbance
     joint_speed_bound: float = 8.0  # rad/s: a swing without a whip at touchdown
     bezier_degree: int = 5
     ss_intervals: int = 80
@@ -58,6 +62,18 @@ class GaitTargets:
     friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
     #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
+    impulse_margin: float = 1e-4  # N s, least normal impulse of each foot at the two-point
+    #                               impact: > 0 so that the rear foot is pushed, small because
+    #                               the rear foot's can only be small (the tibia is massless:
+    #                               at most 2e-4 to 2e-3 N s at arriving-foot speeds of 0.5
+    #                               to 2 m/s and 8 rad/s joint rates, by linear programming)
+    guess_hip_height: float = 0.30  # m, hip height of the initial guess: a crouch, where
+    #                               admissible impacts are
+    guess_hip_behind: float = 0.10  # m, hip behind the midpoint of the feet at touchdown in
+    #                               the initial guess, as in the admissible postures
+    touchdown_directions: tuple[float, float] = (-150.0, -85.0)  # deg from +x, the range of
+    #                               the arriving foot's velocity: a foot moving down and back
+    #                               loads the rear foot at the impact (DESIGN.md)
 
     def validate(self, ds_duration: float) -> None:
         for name in ("step_length", "speed", "clearance", "touchdown_speed"):
@@ -153,12 +169,12 @@ def _initial_guess(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
     configurations (nodes, 7)."""
     step = targets.step_length
     tau = np.linspace(0.0, 1.0, nodes)
-    theta = -0.5 * step + step * tau
+    theta = -0.5 * step - targets.guess_hip_behind + step * tau
     smooth = 3 * tau**2 - 2 * tau**3
     swing_x = -step + 2 * step * smooth
     swing_z = 2.5 * targets.clearance * 16 * tau**2 * (1 - tau) ** 2
     q = np.array([robot.configuration_from_feet(
-        hip=(theta[k], 0.44), torso_pitch=0.0,
+        hip=(theta[k], targets.guess_hip_height), torso_pitch=0.0,
         feet={STANCE: (0.0, 0.0), SWING: (swing_x[k], swing_z[k])}) for k in range(nodes)])
     return q
 
@@ -204,10 +220,11 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 
     # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
     knee_min = limits.knee_min + targets.knee_margin
-    q_low = np.array([-targets.torso_pitch_bound, limits.hip_min, knee_min, limits.hip_min,
+    hip_min, hip_max = limits.hip_min + targets.hip_margin, limits.hip_max - targets.hip_margin
+    q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min,
                       knee_min])
-    q_high = np.array([targets.torso_pitch_bound, limits.hip_max, limits.knee_max,
-                       limits.hip_max, limits.knee_max])
+    q_high = np.array([targets.torso_pitch_bound, hip_max, limits.knee_max,
+                       hip_max, limits.knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
 
     q_guess = _initial_guess(robot, targets, n + 1)
@@ -247,6 +264,11 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         elif k == n:
             constrain(swing - ca.DM([step, 0.0]))
             constrain(swing_velocity[1], -np.inf, -targets.touchdown_speed)
+            # Inside the wedge between the two directions: v x d_low <= 0 <= v x d_high.
+            for angle, low, high in zip(np.radians(targets.touchdown_directions),
+                                        (-np.inf, 0.0), (0.0, np.inf), strict=True):
+                constrain(np.sin(angle) * swing_velocity[0] - np.cos(angle) * swing_velocity[1],
+                          low, high)
         else:
             profile = 16 * (k / n) ** 2 * (1 - k / n) ** 2
             constrain(swing[1], targets.clearance * profile, np.inf)
@@ -259,13 +281,14 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     v_guess[:, 0] = hip_speed_guess
 
     # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
-    # The arriving foot's impulse must lie in the friction cone. The paper's two-point
-    # impact holds the rear foot down whatever its impulse; its sign is reported by
-    # `harpy gait check`, not constrained (constraining it leaves no walking gait here).
+    # Eq. (3) holds both feet down; that is physical only if the ground pushes both
+    # (normal impulse >= the margin) within the friction cone, else the rear foot leaves
+    # or a foot slides and there is no double support.
     v_plus = variable("v_plus", 7, -np.inf, np.inf, v_guess[-1] * 0.6)
-    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.01, 0.0, 0.05])
+    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05])
     constrain(model.impact(q_minus, v_minus, v_plus, impulse))
-    friction(impulse[2], impulse[3], least_normal=0.0)
+    friction(impulse[0], impulse[1], least_normal=targets.impulse_margin)
+    friction(impulse[2], impulse[3], least_normal=targets.impulse_margin)
 
     # DS, relabelled: hip relative to the new stance (old swing) foot at the origin.
     p_guess = np.array([q_guess[0, 0], q_guess[0, 1], q_guess[0, 2]])
@@ -286,7 +309,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         knees = ca.vertcat(q_ds[robot.index("left_knee")], q_ds[robot.index("right_knee")])
         constrain(knees, knee_min, limits.knee_max)
         hips = ca.vertcat(q_ds[robot.index("left_hip")], q_ds[robot.index("right_hip")])
-        constrain(hips, limits.hip_min, limits.hip_max)
+        constrain(hips, hip_min, hip_max)
         if j == m:
             break
         u, thrust = ds_inputs[j]

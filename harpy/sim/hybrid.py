@@ -380,11 +380,13 @@ class HybridSimulator:
     # ----------------------------------------------------------------- walk
     def run(self, steps: int, q0: np.ndarray | None = None, v0: np.ndarray | None = None,
             progress=None) -> WalkLog:
-        """Walk ``steps`` steps from the SS start (canonical, default the gait's x_s0, both
-        feet on the ground where they are)."""
+        """Walk ``steps`` steps from the SS start (canonical, default the gait's x_s0): the
+        stance foot put at the origin at rest, the swing foot on the ground or above it."""
         log = WalkLog()
         q_e = np.array(self.gait.q0 if q0 is None else q0, dtype=float)
         v_e = np.array(self.gait.v0 if v0 is None else v0, dtype=float)
+        # The SS start: the stance foot at the origin and at rest, the joints as given.
+        q_e, v_e = self.ss.embed(q_e[2:], v_e[2:])
         state = PlantState(q_e, v_e, initial_ground(self.robot, q_e, FEET))
         stance, foot_x, t = CANONICAL_STANCE, 0.0, 0.0
         log.section_states.append((q_e.copy(), v_e.copy()))

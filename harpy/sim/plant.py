@@ -41,7 +41,8 @@ from harpy.dynamics.coulomb import (
     solve_contacts,
 )
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.robot import FEET, Robot
+from harpy.dynamics.robot import FEET, GROUND_TOLERANCE, Robot
+from harpy.errors import InputError
 
 AIR = "air"  # the mode of a foot off the ground
 MODE_CODES = {AIR: 0, STICK: 1, SLIDE: 2}  # per-sample codes in the trajectory
@@ -500,5 +501,14 @@ def ground_after_impact(robot: Robot, q: np.ndarray, v: np.ndarray, feet: tuple[
 
 def initial_ground(robot: Robot, q: np.ndarray, feet: tuple[str, ...]
                    ) -> dict[str, FootContact]:
-    """``feet`` sticking where they are."""
-    return {foot: FootContact(STICK, robot.foot_position(q, foot).copy()) for foot in feet}
+    """Those of ``feet`` that are on the ground (within ``GROUND_TOLERANCE``), sticking where
+    they are; the others are in the air. A foot below the ground is an InputError."""
+    ground = {}
+    for foot in feet:
+        position = robot.foot_position(q, foot).copy()
+        if position[1] < -GROUND_TOLERANCE:
+            raise InputError(f"the {foot} foot starts {-position[1]:.6f} m below the ground;"
+                             " start from a configuration with both feet at or above z = 0")
+        if position[1] <= GROUND_TOLERANCE:
+            ground[foot] = FootContact(STICK, position)
+    return ground
