@@ -229,6 +229,10 @@ def test_contact_calls_refuse_a_foot_off_the_ground(robot):
         robot.impact(q, np.zeros(7))
     with pytest.raises(InputError, match="from the ground"):
         robot.contact_dynamics(q, np.zeros(7), np.zeros(4), 0.0)
+    # Eq. (6) holds the feet wherever they are; it says when that is not on the ground.
+    assert robot.double_support(q, np.zeros(7), np.zeros(4), 0.0).off_ground == robot.feet
+    assert robot.double_support(robot.neutral(), np.zeros(7), np.zeros(4),
+                                0.0).off_ground == ()
 
 
 # ----------------------------------------------------------------- the plant, all sticking

@@ -68,10 +68,14 @@ CONE_UPPER = (np.inf, 0.0, 0.0)  # the upper bounds of the friction_cone rows
 
 @dataclass(frozen=True)
 class ConstrainedDynamics:
-    """Accelerations and contact forces (N), one array per contact frame, of eq. (6)."""
+    """Accelerations and contact forces (N), one array per contact frame, of eq. (6).
+    ``off_ground`` names the held contacts that are not on the ground (z = 0) where the
+    caller knows the ground (``Robot.double_support``): their forces are those of a foot
+    held in the air, not ones a floor gives."""
 
     a: np.ndarray
     forces: dict[str, np.ndarray]
+    off_ground: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -421,9 +421,17 @@ class Robot:
     def double_support(self, q: np.ndarray, v: np.ndarray, u: np.ndarray,
                        thrust: float) -> ConstrainedDynamics:
         """The DS DAE, eq. (6), with the damping of eq. (5): accelerations ``a`` (7,) and
-        ``forces[foot]`` = (tangential, normal) in N."""
+        ``forces[foot]`` = (tangential, normal) in N, both feet held where they are;
+        ``off_ground`` names a foot that is not on the ground (z = 0), whose force is then
+        no ground's."""
         q, v = self._state(q, v)
-        return self.double_support_contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
+        contacts = self.double_support_contacts
+        result = contacts.dynamics(q, v, self.generalized_force(q, u, thrust))
+        off_ground = tuple(foot for foot, position in contacts.positions(q).items()
+                           if abs(position[1]) > GROUND_TOLERANCE)
+        if off_ground:
+            return ConstrainedDynamics(a=result.a, forces=result.forces, off_ground=off_ground)
+        return result
 
     def double_support_derivatives(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, thrust: float
