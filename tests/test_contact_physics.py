@@ -5,7 +5,6 @@ contact-faithful plant against the pinned SS and DS models it must reproduce."""
 import numpy as np
 import pinocchio as pin
 import pytest
-from pin_ncp import solve_planar_coulomb_ncp
 from scipy.optimize import brentq
 
 from harpy.control.gait import load_gait
@@ -13,6 +12,7 @@ from harpy.control.hzd import HzdController
 from harpy.dynamics.contact import PointContacts
 from harpy.dynamics.coulomb import SEPARATE, SLIDE, STICK, Friction, solve_contacts
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.ncp import solve_coulomb_ncp
 from harpy.dynamics.touchdown import touchdown_reset
 from harpy.errors import InputError
 from harpy.sim.hybrid import HybridSimulator
@@ -132,6 +132,21 @@ def test_a_rod_landing_flat_against_the_hand_solved_impact(vx):
 
 
 # ----------------------------------------------------------------- against Pinocchio's NCP
+def solve_planar_with_pinocchio(G2: np.ndarray, b2: np.ndarray, mu: float) -> np.ndarray:
+    """The planar problem in Pinocchio's 3-D cones: each contact's y row decoupled, with its
+    x row's diagonal and no drift, so that its y force is zero in every mode (sticking needs
+    sigma_y = 0; sliding needs (d + alpha) lambda_y = 0) and the 3-D solutions are the
+    planar ones."""
+    n = len(b2) // 2
+    planar_rows = np.array([[3 * k, 3 * k + 2] for k in range(n)]).ravel()
+    G3, b3 = np.zeros((3 * n, 3 * n)), np.zeros(3 * n)
+    G3[np.ix_(planar_rows, planar_rows)] = G2
+    b3[planar_rows] = b2
+    for k in range(n):
+        G3[3 * k + 1, 3 * k + 1] = G2[2 * k, 2 * k]
+    return solve_coulomb_ncp(G3, b3, [mu] * n)[planar_rows]
+
+
 def test_mode_enumeration_matches_pinocchios_admm_ncp_on_harpy(robot, rng):
     """Seeded random standing states and pushes of Harpy's two feet: the enumeration's
     forces equal those of Pinocchio's ADMM constraint solver on the same Delassus problem
@@ -152,7 +167,7 @@ def test_mode_enumeration_matches_pinocchios_admm_ncp_on_harpy(robot, rng):
             scale=0.3, size=4)
         problem = contacts.contact_problem(q, np.zeros(7), tau)
         ours = solve_contacts(problem.G, problem.b, friction)
-        pinocchio = solve_planar_coulomb_ncp(problem.G, problem.b, [mu, mu])
+        pinocchio = solve_planar_with_pinocchio(problem.G, problem.b, mu)
         np.testing.assert_allclose(ours.forces, pinocchio, atol=1e-7 * (1 + abs(pinocchio).max()))
         modes_seen.update(m.mode for m in ours.modes)
     assert modes_seen == {STICK, SLIDE, SEPARATE}  # the sample exercises every mode

@@ -6,6 +6,7 @@ import pinocchio as pin
 import pytest
 
 from harpy.dynamics import PointContacts
+from harpy.dynamics.coulomb import Friction
 from harpy.errors import UnknownNameError
 
 FEET = ("FL_FOOT", "FR_FOOT")
@@ -72,3 +73,41 @@ def test_generic_contacts_reject_unknown_frames(bolt):
     model, _ = bolt
     with pytest.raises(UnknownNameError, match="FL_FOOT"):
         PointContacts(model, ["left_toe"])
+
+
+def test_bolt_unilateral_coulomb_contacts(bolt, rng):
+    """Bolt's 3-D feet through Pinocchio's ADMM: every force inside its cone, a sticking
+    foot still, a separating one unloaded and leaving, a sliding one on the cone's edge with
+    its slip against its friction; complementarity impacts never add kinetic energy."""
+    model, q0 = bolt
+    friction = Friction(mu_s=0.6, mu_k=0.6)  # at rest, both: one cone for the whole solve
+    contacts = PointContacts(model, FEET, axes="xyz", friction=friction)
+    data = model.createData()
+    modes_seen = set()
+    for _ in range(12):
+        q, v = random_bolt_state(model, q0, rng)
+        tau = np.concatenate([np.zeros(6), rng.normal(scale=2.0, size=6)])
+        result = contacts.complementarity_dynamics(q, np.zeros(model.nv), tau)
+        sigma = contacts.jacobian(q) @ result.a + contacts.drift(q, np.zeros(model.nv))
+        for k, foot in enumerate(FEET):
+            force, response = result.forces[foot], sigma[3 * k:3 * k + 3]
+            scale = 1e-6 * (1.0 + np.abs(sigma).max() + np.abs(force).max())
+            assert np.linalg.norm(force[:2]) <= friction.mu_s * force[2] + scale
+            mode = result.modes[foot]
+            modes_seen.add(mode)
+            if mode == "stick":
+                np.testing.assert_allclose(response, 0.0, atol=scale)
+            elif mode == "separate":
+                np.testing.assert_allclose(force, 0.0, atol=scale)
+                assert response[2] >= -scale
+            else:
+                assert np.linalg.norm(force[:2]) == pytest.approx(friction.mu_s * force[2],
+                                                                  rel=1e-6)
+                assert abs(response[2]) <= scale and force[:2] @ response[:2] < 0
+        impact = contacts.complementarity_impact(q, v)
+        M = pin.crba(model, data, q)
+        assert impact.v_plus @ M @ impact.v_plus <= v @ M @ v * (1 + 1e-9)
+        normal_speeds = (contacts.jacobian(q) @ impact.v_plus)[2::3]
+        assert np.all(normal_speeds >= -1e-7)
+    assert len(modes_seen) >= 2
+

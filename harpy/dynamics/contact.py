@@ -25,6 +25,7 @@ from harpy.dynamics.coulomb import (
     solve_contacts,
     solve_modes,
 )
+from harpy.dynamics.ncp import contact_modes, solve_coulomb_ncp
 from harpy.dynamics.validation import vector
 from harpy.errors import InputError, unknown_name
 
@@ -104,12 +105,12 @@ class ContactProblem:
         return self.a_free + self.Minv_JT @ forces
 
 
-def is_admissible(impulses: np.ndarray, mu_s: float) -> bool:
-    """Each (tangential, normal) pair of ``impulses`` (2n,) with normal >= 0 and inside the
-    static cone: the ground can give it."""
-    pairs = impulses.reshape(-1, 2)
-    return bool(np.all(pairs[:, 1] >= 0.0) and np.all(np.abs(pairs[:, 0])
-                                                      <= mu_s * pairs[:, 1]))
+def is_admissible(impulses: np.ndarray, mu_s: float, per_contact: int = 2) -> bool:
+    """Each contact's impulse in ``impulses`` (tangential rows, then the normal one, per
+    contact) with normal >= 0 and inside the static cone: the ground can give it."""
+    rows = impulses.reshape(-1, per_contact)
+    tangential = np.linalg.norm(rows[:, :-1], axis=1)
+    return bool(np.all(rows[:, -1] >= 0.0) and np.all(tangential <= mu_s * rows[:, -1]))
 
 
 @dataclass(frozen=True)
@@ -154,8 +155,9 @@ class PointContacts:
     Each instance owns its ``pin.Data``.
 
     ``impact`` and ``dynamics`` hold every contact still (eq. 3 and 6). With a ``friction``
-    law and planar axes ("xz"), ``complementarity_impact`` and ``complementarity_dynamics``
-    treat each contact as unilateral Coulomb (stick, slide or separate; coulomb.py).
+    law, ``complementarity_impact`` and ``complementarity_dynamics`` treat each contact as
+    unilateral Coulomb (stick, slide or separate): by exact enumeration of the modes for
+    planar contacts ("xz", coulomb.py), by Pinocchio's ADMM on 3-D cones ("xyz", ncp.py).
     """
 
     def __init__(self, model: pin.Model, frames: Sequence[str], axes: str = "xyz",
@@ -254,8 +256,8 @@ class PointContacts:
         v = vector(v, self.model.nv, "v")
         v_plus = pin.impulseDynamics(self.model, self.data, q, v, jacobian, 0.0, 0.0).copy()
         impulses = self.data.impulse_c.copy()
-        admissible = (None if self.friction is None or not self._planar
-                      else is_admissible(impulses, self.friction.mu_s))
+        admissible = (None if self.friction is None or self.axes not in ("xz", "xyz")
+                      else is_admissible(impulses, self.friction.mu_s, len(self.axes)))
         return ImpactResult(v_plus=v_plus, impulses=self._split(impulses),
                             modes={label: STICK for label in self.labels},
                             admissible=admissible)
@@ -265,13 +267,29 @@ class PointContacts:
     def _planar(self) -> bool:
         return self.axes == "xz"
 
-    def _friction(self) -> Friction:
-        if self.friction is None or not self._planar:
+    def _friction(self, planar_only: bool = False) -> Friction:
+        axes = ("xz",) if planar_only else ("xz", "xyz")
+        if self.friction is None or self.axes not in axes:
             raise InputError(
-                "unilateral Coulomb contacts need planar contacts (axes 'xz') and a friction"
-                f" law: build PointContacts(..., axes='xz', friction=Friction(mu_s, mu_k));"
-                f" these have axes {self.axes!r} and friction {self.friction}")
+                "unilateral Coulomb contacts need a friction law and contact axes"
+                f" {' or '.join(map(repr, axes))}: build PointContacts(..., axes="
+                f"{axes[-1]!r}, friction=Friction(mu_s, mu_k)); these have axes"
+                f" {self.axes!r} and friction {self.friction}")
         return self.friction
+
+    def _solve(self, problem: ContactProblem, slips: tuple[int, ...]
+               ) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Forces and modes: exact enumeration for planar contacts; Pinocchio's ADMM on the
+        3-D cones otherwise, with mu_s for a contact at rest and mu_k for one that slides
+        (Pinocchio's cone has one coefficient; a contact starting to slide in this solve
+        meets mu_s)."""
+        friction = self._friction()
+        if self._planar:
+            solution = solve_contacts(problem.G, problem.b, friction, slips)
+            return solution.forces, tuple(m.mode for m in solution.modes)
+        mu = [friction.mu_k if slip else friction.mu_s for slip in slips]
+        forces = solve_coulomb_ncp(problem.G, problem.b, mu)
+        return forces, contact_modes(forces, problem.G @ forces + problem.b)
 
     def contact_problem(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                         impulse: bool = False) -> ContactProblem:
@@ -296,32 +314,31 @@ class PointContacts:
                               jacobian=jacobian)
 
     def slips(self, q: np.ndarray, v: np.ndarray) -> tuple[int, ...]:
-        """Sign of each contact's tangential velocity (0 below ``REST_SPEED``)."""
-        velocity = self.jacobian(q) @ vector(v, self.model.nv, "v")
-        tangential = velocity[0::2]
-        return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x)) for x in tangential)
+        """Sign of each planar contact's tangential velocity (0 below ``REST_SPEED``); for
+        3-D contacts, 1 for a contact sliding in any direction."""
+        velocity = (self.jacobian(q) @ vector(v, self.model.nv, "v")).reshape(
+            len(self.labels), len(self.axes))
+        if self._planar:
+            return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x)) for x in velocity[:, 0])
+        return tuple(int(np.linalg.norm(x[:-1]) >= REST_SPEED) for x in velocity)
 
     def complementarity_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                                  slips: tuple[int, ...] | None = None) -> ContactDynamics:
         """Forward dynamics with each contact unilateral Coulomb: the mode (stick, slide,
         separate) of each contact found by exact enumeration. ``slips`` (default: from v)
         gives the sign of each contact's present slip."""
-        friction = self._friction()
+        self._friction()
         problem = self.contact_problem(q, v, tau)
-        if slips is None:
-            slips = self.slips(q, v)
-        solution = solve_contacts(problem.G, problem.b, friction, slips)
-        return ContactDynamics(a=problem.response(solution.forces),
-                               forces=self._split(solution.forces.copy()),
-                               modes=dict(zip(self.labels, (m.mode for m in solution.modes),
-                                              strict=True)))
+        forces, modes = self._solve(problem, self.slips(q, v) if slips is None else slips)
+        return ContactDynamics(a=problem.response(forces), forces=self._split(forces.copy()),
+                               modes=dict(zip(self.labels, modes, strict=True)))
 
     def mode_acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                           modes: tuple[ContactMode, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Accelerations and forces (2n,) with each contact held in the given mode (the
         integrator's dynamics between two mode decisions)."""
         problem = self.contact_problem(q, v, tau)
-        forces = solve_modes(problem.G, problem.b, modes, self._friction())
+        forces = solve_modes(problem.G, problem.b, modes, self._friction(planar_only=True))
         return problem.response(forces), forces
 
     def complementarity_impact(self, q: np.ndarray, v: np.ndarray,
@@ -344,15 +361,12 @@ class PointContacts:
                                     admissible=True)
             impulse = np.zeros(self.model.nv)
         problem = self.contact_problem(q, v, impulse, impulse=True)
-        solution = solve_contacts(problem.G, problem.b, friction,
-                                  tuple(0 for _ in self.labels))
-        all_stick = solve_modes(problem.G, problem.b,
-                                tuple(ContactMode(STICK) for _ in self.labels), friction)
+        forces, modes = self._solve(problem, tuple(0 for _ in self.labels))
+        all_stick = np.linalg.lstsq(problem.G, -problem.b, rcond=1e-12)[0]
         return ImpactResult(
-            v_plus=problem.response(solution.forces),
-            impulses=self._split(solution.forces.copy()), model="complementarity",
-            modes=dict(zip(self.labels, (m.mode for m in solution.modes), strict=True)),
-            admissible=is_admissible(all_stick, friction.mu_s))
+            v_plus=problem.response(forces), impulses=self._split(forces.copy()),
+            model="complementarity", modes=dict(zip(self.labels, modes, strict=True)),
+            admissible=is_admissible(all_stick, friction.mu_s, len(self.axes)))
 
     def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> ConstrainedDynamics:
         """Constrained forward dynamics, eq. (6), with the damping of eq. (5)."""
