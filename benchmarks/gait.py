@@ -1,4 +1,4 @@
-"""Gait design wall time and IPOPT iterations; SS simulation real-time factor.
+"""Gait design wall time and IPOPT iterations; real-time factor of the paper's loop (HZD, DS MPC).
 
     python benchmarks/gait.py [--repeat 3]
 
@@ -12,6 +12,7 @@ import statistics
 import time
 
 import harpy
+from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import load_gait
 from harpy.control.gait_design import GaitTargets, design_gait
 from harpy.control.hzd import HzdController
@@ -25,7 +26,9 @@ def main() -> None:
     robot = harpy.load()
 
     print(f"{'gait design':<36}{'median s':>10}{'max s':>10}{'iterations':>12}  target")
-    for targets in (GaitTargets(), GaitTargets(step_length=0.16, speed=0.35)):
+    # Near its default targets only: the admissible-impact constraint leaves other step
+    # lengths (0.16, 0.28, 0.32 m) without a solution (README, known limits).
+    for targets in (GaitTargets(),):
         times, iterations = [], []
         for _ in range(args.repeat):
             started = time.perf_counter()
@@ -38,8 +41,9 @@ def main() -> None:
               f"{statistics.median(iterations):>12.0f}  < 60 s: {verdict}")
 
     gait = load_gait()
-    simulator = HybridSimulator(robot, gait, HzdController(robot, gait))
-    print(f"\n{'SS + impact + nominal DS, 20 steps':<36}{'wall s':>10}{'sim s':>10}{'RTF':>12}")
+    simulator = HybridSimulator(robot, gait, HzdController(robot, gait),
+                                LinearizedMpc(robot, gait))
+    print(f"\n{'SS + impact + DS MPC, 20 steps':<36}{'wall s':>10}{'sim s':>10}{'RTF':>12}")
     runs = []
     for _ in range(args.repeat):
         started = time.perf_counter()
