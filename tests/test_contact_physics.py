@@ -362,3 +362,24 @@ def test_a_walk_whose_feet_all_stick_is_the_paper_s_pinned_walk(robot):
                                       strict=True):
         np.testing.assert_allclose(q, q_ref, atol=1e-12, rtol=0)
         np.testing.assert_allclose(v, v_ref, atol=1e-12, rtol=0)
+
+
+def test_a_joint_at_its_range_is_a_stop_named_in_the_fall(robot):
+    """Joint ranges are mechanical stops: a knee range narrower than the gait's knee bend
+    ends the walk with the joint, its angle and the stop, never a contact artefact."""
+    import dataclasses
+
+    import harpy
+    from harpy.params import Parameters
+
+    gait = load_gait()
+    knee = max(gait.ss_q[:, robot.index("left_knee")].max(),
+               gait.ss_q[:, robot.index("right_knee")].max())
+    params = Parameters()
+    narrow = harpy.load(params=dataclasses.replace(
+        params, limits=dataclasses.replace(params.limits, knee_max=0.9 * knee)))
+    with pytest.warns(UserWarning, match="limits.knee_max"):  # on purpose
+        log = HybridSimulator(narrow, gait, HzdController(narrow, gait)).run(1)
+    assert log.fell and "knee joint at" in log.fall_reason and "mechanical stop" in log.fall_reason
+    event = log.steps[0].joint_limit_events[0]
+    assert event.value > event.limit == pytest.approx(0.9 * knee)

@@ -172,10 +172,11 @@ class ContactPlant:
             return (), (), np.zeros(0)
         contacts = self._contacts(feet)
         problem = contacts.contact_problem(state.q, state.v, tau)
-        if np.linalg.cond(problem.G) > CONDITION_LIMIT:
+        condition = np.linalg.cond(problem.G)
+        if condition > CONDITION_LIMIT:
             raise ContactError(
                 f"contact Jacobian of the {' and '.join(feet)} foot lost rank (Delassus"
-                f" condition {np.linalg.cond(problem.G):.1e}): a leg is straight")
+                f" condition {condition:.1e}): a leg is straight")
         try:
             solution = solve_contacts(problem.G, problem.b, self.friction,
                                       self._slips(state, feet))
