@@ -3,9 +3,11 @@
 from harpy.dynamics.contact import (
     ConstrainedDynamics,
     ConstrainedDynamicsDerivatives,
+    ContactDynamics,
     ImpactResult,
     PointContacts,
 )
+from harpy.dynamics.coulomb import Friction
 from harpy.dynamics.robot import (
     ACTUATED_JOINT_NAMES,
     COORDINATE_NAMES,
@@ -20,7 +22,8 @@ from harpy.dynamics.vlip import VlipTerms, vlip_joint_torques, vlip_terms
 
 __all__ = [
     "ACTUATED_JOINT_NAMES", "COORDINATE_NAMES", "FEET", "ConstrainedDynamics",
-    "ConstrainedDynamicsDerivatives", "DoubleSupportDerivatives", "Energy", "ImpactResult",
+    "ConstrainedDynamicsDerivatives", "ContactDynamics", "DoubleSupportDerivatives", "Energy",
+    "Friction", "ImpactResult",
     "PointContacts", "Robot", "SingleSupportModel", "SingleSupportTerms", "VlipTerms", "load",
     "vlip_joint_torques", "vlip_terms",
 ]
