@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import brentq
 
-from harpy.dynamics.contact import REST_SPEED
+from harpy.dynamics.contact import REST_SPEED, ImpactResult
 from harpy.dynamics.coulomb import (
     SLIDE,
     STICK,
@@ -414,19 +414,10 @@ class ContactPlant:
         feet = tuple(f for f in FEET if f in state.ground)
         tau = self.generalized_force(state.q, u, thrust, push)
         impulse = (tau - self.robot.bias(state.q, state.v)) * h
-        impact = self._contacts(feet).complementarity_impact(state.q, state.v, impulse)
+        impact = self._impact(state, feet, t0 + h, result, impulse)
         self._record_forces(result, feet, np.concatenate([impact.impulses[f] for f in feet])
                             / h, [impact.modes[f] for f in feet])
-        before = {foot: state.mode(foot) for foot in feet}
-        state.v = impact.v_plus
         state.q = self._integrate(state.q, state.v * h)
-        for foot in feet:
-            state.ground.pop(foot)
-        state.ground.update(ground_after_impact(self.robot, state.q, state.v, feet))
-        for foot in feet:
-            if state.mode(foot) != before[foot]:
-                result.events.append(ContactEvent(t0 + h, foot, before[foot],
-                                                  state.mode(foot)))
         return h
 
     def _project(self, q, v, feet, modes, state) -> tuple[np.ndarray, np.ndarray]:
@@ -466,7 +457,7 @@ class ContactPlant:
         self._impact(state, tuple(f for f in FEET if f in state.ground or f == foot), t,
                      result, landing=foot)
 
-    def _impact(self, state, feet, t, result, impulse=None, landing=None) -> None:
+    def _impact(self, state, feet, t, result, impulse=None, landing=None) -> ImpactResult:
         """A complementarity impact of ``feet`` (with an external generalized ``impulse``,
         N s): each sticks, slides or leaves. The ``landing`` foot's event is recorded even
         when it bounces straight off (air to air)."""
@@ -480,6 +471,7 @@ class ContactPlant:
         for foot in feet:
             if state.mode(foot) != before[foot] or foot == landing:
                 result.events.append(ContactEvent(t, foot, before[foot], state.mode(foot)))
+        return impact
 
 
 def ground_after_impact(robot: Robot, q: np.ndarray, v: np.ndarray, feet: tuple[str, ...]
@@ -490,13 +482,11 @@ def ground_after_impact(robot: Robot, q: np.ndarray, v: np.ndarray, feet: tuple[
     the ground carrying no impulse: the next step's decision says whether it stays.)"""
     ground = {}
     for foot in feet:
-        velocity = robot.foot_velocity(q, v, foot)
-        if velocity[1] > LIFT_OFF_SPEED:
+        if robot.foot_velocity(q, v, foot)[1] > LIFT_OFF_SPEED:
             continue
-        if abs(velocity[0]) < REST_SPEED:
-            ground[foot] = FootContact(STICK, robot.foot_position(q, foot).copy())
-        else:
-            ground[foot] = FootContact(SLIDE, None, int(np.sign(velocity[0])))
+        slip = robot.contacts((foot,)).slips(q, v)[0]
+        ground[foot] = (FootContact(SLIDE, None, slip) if slip
+                        else FootContact(STICK, robot.foot_position(q, foot).copy()))
     return ground
 
 
