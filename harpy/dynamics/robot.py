@@ -536,6 +536,16 @@ class Robot:
         return "\n".join(lines)
 
 
+def robot_from_urdf_text(text: str, params: Parameters, source: str) -> Robot:
+    """The Robot of a URDF ``text`` of urdf_text's form, whose body is ``params.body``."""
+    try:
+        model = pin.buildModelFromXML(text)
+    except (RuntimeError, ValueError) as error:
+        raise ModelError(f"could not build the model from the {source}: {error}") from None
+    model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
+    return Robot(model, params, source)
+
+
 def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:
     """Load Harpy.
 
@@ -559,24 +569,20 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
     if urdf is None and params == Parameters():
         urdf = packaged_urdf_path()
     if urdf is None:
-        source = "parameters (generated in memory)"
-        try:
-            model = pin.buildModelFromXML(urdf_text(params))
-        except (RuntimeError, ValueError) as error:
-            raise ModelError(f"could not build the model from the parameters: {error}") from None
-    else:
-        path = Path(urdf)
-        source = str(path)
-        if path.is_dir():
-            raise ModelError(f"URDF file {path} is a directory; pass the path of a URDF file")
-        if not path.is_file():
-            raise ModelError(f"URDF file {path} does not exist; pass the path of a URDF, or"
-                             " no path for the packaged model")
-        try:
-            model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as error:
-            raise ModelError(f"URDF file {path} is malformed: {error}") from None
-        check_structure(model, source)
-        params = parameters_from_urdf(path, model, params)
+        return robot_from_urdf_text(urdf_text(params), params,
+                                    "parameters (generated in memory)")
+    path = Path(urdf)
+    source = str(path)
+    if path.is_dir():
+        raise ModelError(f"URDF file {path} is a directory; pass the path of a URDF file")
+    if not path.is_file():
+        raise ModelError(f"URDF file {path} does not exist; pass the path of a URDF, or"
+                         " no path for the packaged model")
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as error:
+        raise ModelError(f"URDF file {path} is malformed: {error}") from None
+    check_structure(model, source)
+    params = parameters_from_urdf(path, model, params)
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
     return Robot(model, params, source)

@@ -30,12 +30,15 @@ _LEG_COLOURS = {"right": "0.85 0.33 0.10 1", "left": "0.20 0.45 0.75 1"}
 LEGS = ("right", "left")
 
 
-def _rod_inertial(mass: float, length: float, direction: int) -> str:
-    """Inertial block of a uniform rod along +z (direction=1) or -z (direction=-1)."""
+def _rod_inertial(mass: float, length: float, direction: int,
+                  offset: tuple[float, float] = (0.0, 0.0)) -> str:
+    """Inertial block of a uniform rod along +z (direction=1) or -z (direction=-1), its
+    centre of mass moved by ``offset`` (x, z in m) from the rod's middle."""
     inertia = mass * length**2 / 12.0
+    x, z = offset[0], direction * length / 2 + offset[1]
     return (
         f'    <inertial>\n'
-        f'      <origin xyz="0 0 {direction * length / 2:.9g}" rpy="0 0 0"/>\n'
+        f'      <origin xyz="{x:.9g} 0 {z:.9g}" rpy="0 0 0"/>\n'
         f'      <mass value="{mass:.9g}"/>\n'
         f'      <inertia ixx="{inertia:.9g}" ixy="0" ixz="0" iyy="{inertia:.9g}" iyz="0"'
         f' izz="0"/>\n'
@@ -79,8 +82,11 @@ def _joint(name: str, kind: str, parent: str, child: str, z: float = 0.0, axis: 
     return text + "  </joint>\n"
 
 
-def urdf_text(params: Parameters | None = None) -> str:
-    """The URDF of Harpy for ``params`` (defaults: the paper's Table I)."""
+def urdf_text(params: Parameters | None = None,
+              torso_com_offset: tuple[float, float] = (0.0, 0.0)) -> str:
+    """The URDF of Harpy for ``params`` (defaults: the paper's Table I). ``torso_com_offset``
+    (x forward, z along the torso, m) moves the torso's centre of mass off the middle of its
+    rod: a model error, for a plant that differs from the controllers' model."""
     params = params or Parameters()
     body, limits = params.body, params.limits
     tibia = body.tibia_length
@@ -102,7 +108,7 @@ def urdf_text(params: Parameters | None = None) -> str:
         _joint("torso_pitch", "revolute", "hip_z_slider", "torso", axis="0 1 0",
                limits=(-_FREE_ANGLE, _FREE_ANGLE, 0.0, 100.0)),
         '  <link name="torso">\n',
-        _rod_inertial(body.m_T, 2.0 * body.l_T, +1),
+        _rod_inertial(body.m_T, 2.0 * body.l_T, +1, torso_com_offset),
         _cylinder_visual(2.0 * body.l_T, 0.025, +1, "0.6 0.6 0.6 1"),
         "  </link>\n",
         _joint("hip_mass", "fixed", "torso", "hip"),

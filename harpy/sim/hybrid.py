@@ -107,17 +107,46 @@ class NominalDsController:
         return self.gait.nominal_ds_input(t)
 
 
+# Why a walk ended early, the category of its ``fall_reason`` (for tables of many walks).
+FALL_CAUSES = ("non-finite state", "hip low", "torso over", "joint stop", "contact failure",
+               "no touchdown", "controller failure", "stopped")
+
+
 class FallError(Exception):
-    """Raised inside the simulation loop to end the walk; the walk log records it."""
+    """Raised inside the simulation loop to end the walk; the walk log records it with its
+    ``cause``, one of FALL_CAUSES."""
+
+    def __init__(self, message: str, cause: str):
+        if cause not in FALL_CAUSES:
+            raise ValueError(f"fall cause {cause!r} is not one of {FALL_CAUSES}")
+        super().__init__(message)
+        self.cause = cause
+
+
+def _check_same_kinematics(robot, plant_robot) -> None:
+    """ParameterError unless the two models place every joint and frame alike."""
+    models = robot.model, plant_robot.model
+    same = (all(a.isApprox(b) for a, b in zip(models[0].jointPlacements,
+                                              models[1].jointPlacements, strict=True))
+            and all(a.placement.isApprox(b.placement) for a, b in zip(models[0].frames,
+                                                                      models[1].frames,
+                                                                      strict=True)))
+    if not same:
+        raise ParameterError("the plant's robot has other lengths than the controllers'"
+                             " robot; perturb only masses, inertias and the floor")
 
 
 class HybridSimulator:
-    """Walks ``gait`` on ``robot`` with an SS controller and a DS controller."""
+    """Walks ``gait`` on ``robot`` with an SS controller and a DS controller.
+
+    The plant is ``plant_robot`` if given: the true body and floor (``params.limits.mu_s``,
+    ``mu_k``) against the controllers' model ``robot``. It must have the same kinematics,
+    since states are relabelled and measured with ``robot``."""
 
     def __init__(self, robot, gait: Gait, ss_controller: SsController,
                  ds_controller: DsController | None = None,
                  settings: SimulationSettings | None = None,
-                 disturbance: Disturbance | None = None):
+                 disturbance: Disturbance | None = None, plant_robot=None):
         warn_if_made_for_other_parameters(gait, robot.params)
         self.robot = robot
         self.gait = gait
@@ -130,7 +159,9 @@ class HybridSimulator:
         self.disturbance = disturbance
         self.ds_controller = ds_controller or NominalDsController(gait)
         self.ss = robot.single_support(CANONICAL_STANCE)
-        self.plant = ContactPlant(robot, self.settings.substeps)
+        if plant_robot is not None:
+            _check_same_kinematics(robot, plant_robot)
+        self.plant = ContactPlant(plant_robot or robot, self.settings.substeps)
         self.mpc_settings = robot.params.mpc
         limits = robot.params.limits
         self._joint_ranges = {
@@ -181,11 +212,13 @@ class HybridSimulator:
         """A fall ends the walk: non-finite, hip low, torso over, a joint at its stop."""
         settings, q_e, v_e = self.settings, state.q, state.v
         if not (np.all(np.isfinite(q_e)) and np.all(np.isfinite(v_e))):
-            raise FallError("non-finite state")
+            raise FallError("non-finite state", "non-finite state")
         if q_e[1] < settings.fall_hip_height:
-            raise FallError(f"hip height {q_e[1]:.3f} m below {settings.fall_hip_height} m")
+            raise FallError(f"hip height {q_e[1]:.3f} m below {settings.fall_hip_height} m",
+                            "hip low")
         if abs(q_e[2]) > settings.fall_torso_pitch:
-            raise FallError(f"torso pitch {q_e[2]:.3f} rad beyond {settings.fall_torso_pitch} rad")
+            raise FallError(f"torso pitch {q_e[2]:.3f} rad beyond"
+                            f" {settings.fall_torso_pitch} rad", "torso over")
         rate_limit = self.robot.params.limits.joint_velocity_limit
         for name in ACTUATED_JOINT_NAMES:
             index = self.robot.index(name)
@@ -197,7 +230,7 @@ class HybridSimulator:
                 report.joint_limit_events.append(JointEvent(t, physical, float(q_e[index]),
                                                             bound))
                 raise FallError(f"{physical} joint at {q_e[index]:+.3f} rad reached its"
-                                f" mechanical stop at {bound:+.3f} rad")
+                                f" mechanical stop at {bound:+.3f} rad", "joint stop")
             rate = abs(float(v_e[index]))
             report.max_joint_rate = max(report.max_joint_rate, rate)
             if rate > rate_limit and not any(e.joint == physical
@@ -250,7 +283,7 @@ class HybridSimulator:
                 result = self.plant.period(state, u, 0.0, period, push,
                                            stop_foot=CANONICAL_SWING if armed else None)
             except ContactError as failure:
-                raise FallError(f"contact: {failure}") from None
+                raise FallError(f"contact: {failure}", "contact failure") from None
             self._log(log, t, PHASE_SS, report, foot_x, state, u, 0.0, result,
                       output.terms.s)
             if self.ss_controller.last is not None:
@@ -281,7 +314,8 @@ class HybridSimulator:
                         [record.sample.active for record in log.vlip[vlip_first:]]))
                 return state, t
             if t > t_max:
-                raise FallError(f"no touchdown within {settings.max_ss_factor} x the nominal SS")
+                raise FallError(f"no touchdown within {settings.max_ss_factor} x the nominal SS",
+                                "no touchdown")
 
     def _stance_x(self, state: PlantState) -> float:
         return float(self.robot.foot_position(state.q, CANONICAL_STANCE)[0])
@@ -293,7 +327,7 @@ class HybridSimulator:
         """The step's impact at the swing foot's landing, then R_s^d. The physical impact is
         the complementarity one; eq. (3)'s two-point map is what the paper assumes, and it is
         admissible when both feet are down and its impulses are ones the ground can give."""
-        robot, stance = self.robot, report.stance
+        robot, stance = self.plant.robot, report.stance
         q_minus, v_minus = state.q, state.v
         both_down = CANONICAL_STANCE in state.ground
         all_stick = robot.contacts(FEET).impact(q_minus, v_minus) if both_down else None
@@ -340,7 +374,7 @@ class HybridSimulator:
             try:
                 result = self.plant.period(state, u, thrust, period)
             except ContactError as failure:
-                raise FallError(f"contact: {failure}") from None
+                raise FallError(f"contact: {failure}", "contact failure") from None
             self._log(log, t, PHASE_DS, report, foot_x, state, u, thrust, result, math.nan)
             for foot in minimum:
                 if foot in state.ground:
@@ -403,12 +437,14 @@ class HybridSimulator:
                 state, t = self._double_support(log, report, state, t, foot_x)
             except FallError as fall:
                 log.fell, log.fall_reason, log.fall_step = True, str(fall), index
+                log.fall_cause = fall.cause
                 break
             except (np.linalg.LinAlgError, SolverError) as failure:
                 # A controller that cannot compute (a singular decoupling matrix, a solver
                 # error) ends the walk as a result too.
                 log.fell, log.fall_step = True, index
                 log.fall_reason = f"controller failure: {failure}"
+                log.fall_cause = "controller failure"
                 break
             report.speed = report.step_length / (report.ss_duration + self.gait.ds_duration)
             report.invariance_error = state_distance(state.q, state.v, self.gait.q0,

@@ -165,6 +165,7 @@ class WalkLog:
     vlip: list[VlipRecord] = field(default_factory=list)  # SS samples of a VLIP controller
     fell: bool = False
     fall_reason: str = ""
+    fall_cause: str = ""  # one of hybrid.FALL_CAUSES
     fall_step: int | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:

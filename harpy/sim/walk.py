@@ -244,7 +244,10 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
     }
 
 
-def build_simulator(robot, gait: Gait, options: WalkOptions) -> HybridSimulator:
+def build_simulator(robot, gait: Gait, options: WalkOptions, plant_robot=None
+                    ) -> HybridSimulator:
+    """The walk's simulator; ``plant_robot`` is the true body and floor if they differ
+    from the controllers' model ``robot``."""
     ss_controller = VlipErgController(robot, gait, use_erg=options.erg)
     if options.mpc == "nmpc":
         from harpy.control.ds_nmpc import NonlinearMpc
@@ -253,7 +256,8 @@ def build_simulator(robot, gait: Gait, options: WalkOptions) -> HybridSimulator:
     else:
         ds_controller = LinearizedMpc(robot, gait, use_thrust=options.thrust)
     disturbance = PushDisturbance(options.push) if options.push else None
-    return HybridSimulator(robot, gait, ss_controller, ds_controller, disturbance=disturbance)
+    return HybridSimulator(robot, gait, ss_controller, ds_controller, disturbance=disturbance,
+                           plant_robot=plant_robot)
 
 
 def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -285,7 +289,7 @@ class _Stoppable:
     def control(self, *args):
         if self._stop():
             self.stopped = True
-            raise WalkStoppedError("stopped by the user")
+            raise WalkStoppedError("stopped by the user", "stopped")
         return self._controller.control(*args)
 
     def __getattr__(self, name: str):
@@ -306,13 +310,14 @@ LEGEND = {
 
 def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=None,
              gait_source: str = "the packaged default gait",
-             stop: Callable[[], bool] | None = None) -> WalkResult:
+             stop: Callable[[], bool] | None = None, plant_robot=None) -> WalkResult:
     """Walk ``options.steps`` steps. ``stop`` (e.g. set by a Ctrl-C handler) is asked at every
-    controller sample; once true, the walk ends there and the result says ``interrupted``."""
+    controller sample; once true, the walk ends there and the result says ``interrupted``.
+    ``plant_robot``: the true body and floor, if not the controllers' ``robot``."""
     options = options or WalkOptions()
     options.validate(gait)
     check_gait_fits(robot, gait)
-    simulator = build_simulator(robot, gait, options)
+    simulator = build_simulator(robot, gait, options, plant_robot)
     stoppable = []
     if stop is not None:
         stoppable = [_Stoppable(simulator.ss_controller, stop),
@@ -324,15 +329,16 @@ def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=Non
     wall = time.perf_counter() - started
     interrupted = any(controller.stopped for controller in stoppable)
     if interrupted:
-        log.fell, log.fall_reason, log.fall_step = False, "", None
-    summary = summarise(robot, gait, options, log, wall, gait_source)
+        log.fell, log.fall_reason, log.fall_cause, log.fall_step = False, "", "", None
+    summary = summarise(simulator.plant.robot, gait, options, log, wall, gait_source)
     summary.update(interrupted=interrupted, legend=LEGEND)
     return WalkResult(summary=summary, trajectory=log.arrays())
 
 
-def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
+def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
               gait_source: str) -> dict[str, Any]:
-    limits = robot.params.limits
+    """The walk's summary; its limits (friction, torque, thrust) are the plant's."""
+    limits = plant_robot.params.limits
     simulated = log.t[-1] if log.t else 0.0
     option_values = asdict(options)
     # The paper's models pin the stance foot (SS, section II-A) and both feet (DS, eq. 3);
@@ -347,6 +353,7 @@ def summarise(robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float
         "steps_completed": sum(r.completed for r in log.steps),
         "steps_requested": options.steps,
         "fell": log.fell, "fall_reason": log.fall_reason or None,
+        "fall_cause": log.fall_cause or None,
         "fall_step": log.fall_step,
         "slip_steps": slipped,
         "inadmissible_impact_steps": inadmissible,
