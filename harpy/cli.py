@@ -15,6 +15,7 @@ import math
 import os
 import signal
 import sys
+from typing import NamedTuple
 
 from harpy.errors import HarpyError, InputError
 
@@ -205,29 +206,77 @@ def _walk_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _walk(args: argparse.Namespace) -> int:
+# The walk options a campaign sample fixes (``harpy walk --campaign``), by their flags.
+_SAMPLE_FIXES = {"steps": "--steps", "gait": "--gait", "params": "--params", "push": "--push",
+                 "seed": "--seed", "initial_noise": "--initial-noise", "no_erg": "--no-erg",
+                 "no_thrust": "--no-thrust"}
+_WALK_DEFAULTS = {"steps": 5, "seed": 0, "initial_noise": 0.0}
+
+
+class _WalkSetup(NamedTuple):
+    robot: object
+    gait: object
+    options: object
+    plant_robot: object
+    gait_source: str
+    replayed: object  # (campaign folder, row) for a replayed sample, else None
+
+
+def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
     import harpy
     from harpy.control.gait import load_gait
+    from harpy.sim.walk import Push, WalkOptions
+
+    if args.campaign is None:
+        if args.sample is not None or args.variant is not None:
+            raise InputError("--sample and --variant replay a campaign sample; give its"
+                             " folder with --campaign DIR")
+        values = {name: getattr(args, name) if getattr(args, name) is not None else default
+                  for name, default in _WALK_DEFAULTS.items()}
+        params = _load_params(args.params)
+        robot = harpy.load(params=params)
+        gait = load_gait(args.gait, params)
+        options = WalkOptions(steps=values["steps"], mpc=args.mpc, erg=not args.no_erg,
+                              thrust=not args.no_thrust,
+                              push=Push.parse(args.push) if args.push is not None else None,
+                              seed=values["seed"], initial_noise=values["initial_noise"])
+        options.validate(gait)
+        return _WalkSetup(robot, gait, options, None,
+                          args.gait or "the packaged default gait", None)
+    from dataclasses import replace
+
+    from harpy.campaign.campaign import replay_setup
+    from harpy.campaign.sample import nominal_model
+
+    fixed = [flag for name, flag in _SAMPLE_FIXES.items() if getattr(args, name) not in
+             (None, False)]
+    if fixed:
+        raise InputError(f"--campaign replays a sample as the campaign walked it; drop"
+                         f" {', '.join(fixed)}")
+    if args.sample is None:
+        raise InputError("--campaign DIR needs --sample K, the sample to replay")
+    setup, variant, row = replay_setup(args.campaign, args.sample, args.variant)
+    robot, gait = nominal_model()
+    options = replace(setup.options(variant), mpc=args.mpc)
+    return _WalkSetup(robot, gait, options, setup.plant_robot(robot.params),
+                      f"the packaged default gait, campaign {args.campaign} sample"
+                      f" {args.sample} ({variant.name})", (args.campaign, row))
+
+
+def _walk(args: argparse.Namespace) -> int:
     from harpy.sim.figures import write_figures
     from harpy.sim.outputs import OutputFolder
     from harpy.sim.replay import write_replay
-    from harpy.sim.walk import Push, WalkOptions, contact_verdict, run_walk
+    from harpy.sim.walk import contact_verdict, run_walk
 
-    params = _load_params(args.params)
-    robot = harpy.load(params=params)
-    gait = load_gait(args.gait, params)
-    options = WalkOptions(steps=args.steps, mpc=args.mpc, erg=not args.no_erg,
-                          thrust=not args.no_thrust,
-                          push=Push.parse(args.push) if args.push is not None else None,
-                          seed=args.seed, initial_noise=args.initial_noise)
-    options.validate(gait)
-    progress = _ProgressBar(args.steps, not args.quiet)
+    robot, gait, options, plant_robot, gait_source, replayed = _walk_setup(args)
+    progress = _ProgressBar(options.steps, not args.quiet)
     with OutputFolder(args.out, "walk") as folder:
         try:
             with _StopOnInterrupt() as stop:
                 result = run_walk(robot, gait, options, progress=progress,
-                                  gait_source=args.gait or "the packaged default gait",
-                                  stop=stop)
+                                  gait_source=gait_source, stop=stop,
+                                  plant_robot=plant_robot)
         except KeyboardInterrupt:
             raise UserInterruptError(f"interrupted; {args.out} was not written") from None
         finally:
@@ -238,7 +287,7 @@ def _walk(args: argparse.Namespace) -> int:
                               " written")
         try:
             result.save(folder.path)
-            limits = robot.params.limits
+            limits = (plant_robot or robot).params.limits
             write_figures(result.trajectory, folder.path, limits.mu_s,
                           (limits.thrust_min, limits.thrust_max), limits.torque_limit)
             write_replay(robot, result.trajectory, folder.path / "replay.html")
@@ -252,13 +301,74 @@ def _walk(args: argparse.Namespace) -> int:
     verdict = (f"FELL at step {summary['fall_step']}: {summary['fall_reason']}"
                if summary["fell"] else "no fall")
     verdict += f"; {contact_verdict(summary)}"
-    print(f"{summary['steps_completed']}/{args.steps} steps, {verdict};"
+    print(f"{summary['steps_completed']}/{options.steps} steps, {verdict};"
           f" {summary['simulated_time_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s"
           f" (real-time factor {summary['real_time_factor']:.2f}); wrote {out}/")
+    if replayed is not None and not summary["interrupted"]:
+        from harpy.campaign.campaign import compare_with_row
+
+        print(compare_with_row(summary, options.steps, *replayed))
     if summary["interrupted"]:
         raise UserInterruptError(f"interrupted at {summary['simulated_time_s']:.2f} s, after"
-                          f" {summary['steps_completed']} of {args.steps} steps; wrote what"
+                          f" {summary['steps_completed']} of {options.steps} steps; wrote what"
                           f" was simulated to {out}/ (\"interrupted\": true in summary.json)")
+    return 0
+
+
+def _campaign_spec(args: argparse.Namespace):
+    from pathlib import Path
+
+    from harpy.campaign.campaign import folder_spec
+    from harpy.campaign.spec import load_spec
+
+    if args.spec is None and args.resume and Path(args.out).is_dir():
+        spec = folder_spec(Path(args.out))
+        if spec is None:
+            raise InputError(f"--out {args.out}: there is no campaign to resume there; run"
+                             " without --resume to start one")
+    else:
+        spec = load_spec(args.spec)
+    return spec.with_overrides(samples=args.samples, seed=args.seed)
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from harpy.campaign.campaign import headline, run_campaign
+
+    spec = _campaign_spec(args)
+    if args.workers is not None and (isinstance(args.workers, bool) or args.workers < 1):
+        raise InputError(f"--workers {args.workers}: give 1 or more worker processes")
+    if args.workers is not None and args.scheduler not in (None, "local"):
+        raise InputError("--workers sizes a local pool or --scheduler local; a remote"
+                         " scheduler has the workers it has: drop --workers")
+    workers = args.workers or os.cpu_count() or 1
+    names = ", ".join(v.name for v in spec.variants)
+    print(f"campaign: {spec.samples} samples x {len(spec.variants)} variants ({names}),"
+          f" {spec.steps} steps each, seed {spec.seed}", flush=True)
+
+    def progress(done: int, total: int):
+        from tqdm import tqdm
+
+        # disable=None: drawn on a terminal only (a log file gets no carriage returns)
+        bar = tqdm(total=total, initial=done, unit="sample",
+                   disable=True if args.quiet else None, dynamic_ncols=True, smoothing=0.05)
+        return bar.update
+
+    with _StopOnInterrupt() as stop:
+        result = run_campaign(spec, args.out, workers=workers, scheduler=args.scheduler,
+                              resume=args.resume, progress=progress, stop=stop)
+    summary = result.summary
+    print(headline(summary))
+    print(f"{summary['samples_done']}/{spec.samples} samples done; wrote {result.folder}/"
+          " (results.parquet, summary.json, "
+          f"{', '.join(p.name for p in result.figures) or 'no figures yet'})")
+    resume = f"`harpy campaign --out {args.out} --resume` completes it"
+    if result.failure is not None:
+        print(f"harpy campaign: stopped: {result.failure}; {resume}", file=sys.stderr)
+        return 1
+    if result.stopped:
+        raise UserInterruptError(f"interrupted after {summary['samples_done']} of"
+                                 f" {spec.samples} samples, kept in {result.folder}/;"
+                                 f" {resume}")
     return 0
 
 
@@ -299,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     walk = commands.add_parser(
         "walk", help="the full thruster-assisted walk on a gait (default: the packaged gait)")
-    walk.add_argument("--steps", type=int, default=5, help="steps to walk (default 5)")
+    walk.add_argument("--steps", type=int, help="steps to walk (default 5)")
     walk.add_argument("--out", default="harpy-output", help="output folder (default"
                       " harpy-output)")
     walk.add_argument("--mpc", choices=("qp", "nmpc"), default="qp",
@@ -308,15 +418,37 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument("--no-thrust", action="store_true", help="thrust forced to zero")
     walk.add_argument("--push", help="push on the torso during SS, e.g. 'impulse=0.15,step=2,"
                       "phase=0.3' (N s) or 'force=2,duration=0.1,at=1.0,angle=0' (N, s, deg)")
-    walk.add_argument("--seed", type=int, default=0,
+    walk.add_argument("--seed", type=int,
                       help="seed of the initial-state perturbation (see --initial-noise)")
-    walk.add_argument("--initial-noise", type=_finite, default=0.0,
+    walk.add_argument("--initial-noise", type=_finite,
                       help="random perturbation of x_s0's rates, in MPC tracking scales"
                       " (default 0: start on the orbit)")
     walk.add_argument("--gait", help="gait JSON (default: the packaged gait)")
     walk.add_argument("--params", help="TOML file of parameter overrides")
     walk.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    walk.add_argument("--campaign", metavar="DIR", help="replay a sample of the campaign in"
+                      " DIR, with the same numbers (with --sample, and --variant)")
+    walk.add_argument("--sample", type=int, metavar="K", help="the campaign sample to replay")
+    walk.add_argument("--variant", help="the campaign variant to replay (default: its first)")
     walk.set_defaults(run=_walk)
+
+    campaign = commands.add_parser(
+        "campaign", help="robustness campaign: seeded pushes, floors and model errors, walked"
+        " by every controller variant (default: the packaged campaign)")
+    campaign.add_argument("--spec", help="campaign TOML (default: the packaged"
+                          " default_campaign.toml)")
+    campaign.add_argument("--samples", type=int, help="samples (default: the spec's)")
+    campaign.add_argument("--seed", type=int, help="seed of the samples (default: the spec's)")
+    campaign.add_argument("--out", default="harpy-campaign",
+                          help="output folder (default harpy-campaign)")
+    campaign.add_argument("--workers", type=int, help="local worker processes (default: all"
+                          " cores), or the size of --scheduler local")
+    campaign.add_argument("--scheduler", metavar="ADDRESS", help="run on Dask distributed:"
+                          " tcp://HOST:8786, or local for a LocalCluster (the cluster extra)")
+    campaign.add_argument("--resume", action="store_true",
+                          help="complete the campaign in --out, without redoing what is done")
+    campaign.add_argument("--quiet", action="store_true", help="no progress bar")
+    campaign.set_defaults(run=_campaign)
 
     info = commands.add_parser("info", help="print the model summary and every parameter")
     info.add_argument("--params", help="TOML file of parameter overrides")

@@ -8,6 +8,9 @@ anything. The operating system releases the lock of a run that dies, so no stale
 block the next one. A run that stops while writing leaves its files in ``NAME.incomplete/``
 with a file ``INCOMPLETE`` that says so; the folder of the last whole run is untouched.
 
+A campaign's folder grows in place instead (``GrowingFolder``), under the same lock: its
+writer keeps every file in it whole as rows arrive.
+
 Only an empty folder or one that harpy wrote (it holds the marker file ``.harpy-output``)
 is replaced: ``--out .`` or ``--out ~/Documents`` is refused, not emptied.
 
@@ -50,6 +53,19 @@ def _parent_of(path: Path, option: str, target: object) -> Path:
     return parent
 
 
+def _check_replaceable(target: Path, where: str) -> None:
+    """InputError unless ``target`` is a folder that is empty or that harpy wrote."""
+    if not target.is_dir():
+        raise InputError(f"{where} exists and is not a folder; choose a folder name")
+    try:
+        entries = {entry.name for entry in target.iterdir()}
+    except OSError as error:
+        raise InputError(f"{where}: cannot read it ({error.strerror})") from None
+    if entries and MARKER not in entries:
+        raise InputError(f"{where} holds files that harpy did not write (no {MARKER}"
+                         " marker); choose a new or an empty folder")
+
+
 class OutputFolder:
     """``with OutputFolder(out) as folder:`` write into ``folder.path``, then
     ``folder.commit()``. Leaving the block without commit keeps the files written so far in
@@ -59,35 +75,14 @@ class OutputFolder:
         self.target = _named(target, option)
         self.command, self.option, self.given = command, option, target
         if self.target.exists():
-            self._check_replaceable()
+            _check_replaceable(self.target, f"{option} {target}")
         self.parent = _parent_of(self.target, option, target)
         self.path: Path | None = None
         self._lock: int | None = None
 
-    def _check_replaceable(self) -> None:
-        where = f"{self.option} {self.given}"
-        if not self.target.is_dir():
-            raise InputError(f"{where} exists and is not a folder; choose a folder name")
-        try:
-            entries = {entry.name for entry in self.target.iterdir()}
-        except OSError as error:
-            raise InputError(f"{where}: cannot read it ({error.strerror})") from None
-        if entries and MARKER not in entries:
-            raise InputError(f"{where} holds files that harpy did not write (no {MARKER}"
-                             " marker); choose a new or an empty folder")
 
     def __enter__(self) -> OutputFolder:
-        lock_path = self.parent / f".{self.target.name}.lock"
-        try:
-            self._lock = _locked(lock_path)
-        except BlockingIOError:
-            owner = _read(lock_path)
-            raise InputError(f"{self.option} {self.given}: another harpy run{owner} is writing"
-                             " it; wait for it to end or choose another folder") from None
-        except OSError as error:
-            raise InputError(f"{self.option} {self.given}: cannot write in {self.parent}"
-                             f" ({error.strerror}); choose a writable place") from None
-        self._lock_path = lock_path
+        self._lock, self._lock_path = _lock_folder(self.target, self.option, self.given)
         self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".partial",
                                           dir=self.parent))
         return self
@@ -129,6 +124,51 @@ class OutputFolder:
     @property
     def incomplete_path(self) -> Path:
         return self.parent / f"{self.target.name}.incomplete"
+
+
+def _lock_folder(target: Path, option: str, given: object) -> tuple[int, Path]:
+    """The held lock of folder ``target`` and its path, or an InputError naming the run that
+    holds it."""
+    lock_path = target.parent / f".{target.name}.lock"
+    try:
+        return _locked(lock_path), lock_path
+    except BlockingIOError:
+        owner = _read(lock_path)
+        raise InputError(f"{option} {given}: another harpy run{owner} is writing it; wait"
+                         " for it to end or choose another folder") from None
+    except OSError as error:
+        raise InputError(f"{option} {given}: cannot write in {target.parent}"
+                         f" ({error.strerror}); choose a writable place") from None
+
+
+class GrowingFolder:
+    """A folder written in place while results arrive (a campaign), for as long as the run
+    lasts: ``with GrowingFolder(out, command) as folder:``. It is locked like an
+    OutputFolder, made only from nothing, an empty folder or one harpy wrote, and marked
+    as harpy's at once; keeping each file valid as it grows is the writer's part."""
+
+    def __init__(self, target: object, command: str, option: str = "--out"):
+        self.target = _named(target, option)
+        self.command, self.option, self.given = command, option, target
+        if self.target.exists():
+            _check_replaceable(self.target, f"{option} {target}")
+        _parent_of(self.target, option, target)
+        self.path = self.target
+        self._lock: int | None = None
+
+    def __enter__(self) -> GrowingFolder:
+        self._lock, self._lock_path = _lock_folder(self.target, self.option, self.given)
+        try:
+            self.target.mkdir(exist_ok=True)
+            (self.target / MARKER).write_text(f"written by harpy {self.command}\n")
+        except OSError as error:
+            _unlock(self._lock, self._lock_path)
+            raise InputError(f"{self.option} {self.given}: cannot write it"
+                             f" ({error.strerror}); choose a writable place") from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _unlock(self._lock, self._lock_path)
 
 
 def _locked(path: Path) -> int:

@@ -1,0 +1,294 @@
+"""The campaign's table (``results.parquet``, one row per sample and variant), the journal
+that keeps finished samples safe while a campaign runs, and the summary statistics.
+
+Rows reach the journal (``parts/``, a Parquet file per batch, each written whole and renamed
+into place) as samples finish; ``results.parquet`` is the journal's rows sorted by sample
+and variant order, rewritten whole the same way. Whatever stops a campaign, both are valid
+tables of the samples finished so far, and ``done_samples`` tells a resumed run where to go on.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from harpy.campaign.sample import INPUT_COLUMNS, CampaignRow, Outcome
+from harpy.campaign.spec import CampaignSpec
+
+RESULTS_FILE = "results.parquet"
+PARTS_FOLDER = "parts"
+# Columns that measure the computer, not the walk: left out when tables are compared.
+TIMING_COLUMNS = ("wall_time_s",)
+CONFIDENCE = 0.95
+
+# Outcome's field annotations (strings, under postponed evaluation) as Arrow types.
+_ARROW_TYPES = {"bool": pa.bool_(), "int": pa.int64(), "float": pa.float64(), "str": pa.string()}
+SCHEMA = pa.schema(
+    [("sample", pa.int64()), ("variant", pa.string()), ("thrust", pa.bool_()),
+     ("erg", pa.bool_()),
+     *((name, pa.int64() if name in ("push_step", "noise_seed") else pa.float64())
+       for name in INPUT_COLUMNS),
+     *((f.name, _ARROW_TYPES[f.type]) for f in fields(Outcome))])
+COLUMNS = tuple(SCHEMA.names)
+
+
+def rows_table(rows: list[CampaignRow]) -> pa.Table:
+    return pa.Table.from_pylist([row.flat() for row in rows], schema=SCHEMA)
+
+
+def _write_whole(table: pa.Table, path: Path) -> None:
+    """Write ``path`` through a temporary file renamed over it: never half a table."""
+    partial = path.with_name(f".{path.name}.partial")
+    pq.write_table(table, partial)
+    os.replace(partial, path)
+
+
+class Journal:
+    """Finished rows on disk as they arrive: ``add`` keeps them, ``flush`` writes them as
+    one part (at most every ``interval`` s unless forced)."""
+
+    def __init__(self, folder: Path, interval: float = 2.0):
+        self.folder = folder
+        self.parts = folder / PARTS_FOLDER
+        self.parts.mkdir(parents=True, exist_ok=True)
+        self.interval = interval
+        self._pending: list[CampaignRow] = []
+        self._flushed = time.monotonic()
+
+    def add(self, rows: list[CampaignRow]) -> None:
+        self._pending += rows
+        if time.monotonic() - self._flushed >= self.interval:
+            self.flush()
+
+    def flush(self) -> None:
+        self._flushed = time.monotonic()
+        if not self._pending:
+            return
+        first = min(row.sample for row in self._pending)
+        name = f"part-{first:08d}-{time.time_ns()}.parquet"
+        _write_whole(rows_table(self._pending), self.parts / name)
+        self._pending = []
+
+
+def read_rows(folder: Path) -> pa.Table:
+    """Every finished row of ``folder``: ``results.parquet`` and the journal's parts, one
+    row per (sample, variant) even if a sample was written twice."""
+    tables = []
+    results = folder / RESULTS_FILE
+    if results.exists():
+        tables.append(pq.read_table(results, schema=SCHEMA))
+    parts = folder / PARTS_FOLDER
+    if parts.is_dir():
+        tables += [pq.read_table(path, schema=SCHEMA) for path in sorted(parts.glob("*.parquet"))]
+    if not tables:
+        return SCHEMA.empty_table()
+    table = pa.concat_tables(tables)
+    keys = list(zip(table.column("sample").to_pylist(), table.column("variant").to_pylist(),
+                    strict=True))
+    first = {}
+    for position, key in enumerate(keys):
+        first.setdefault(key, position)
+    return table.take(sorted(first.values()))
+
+
+def done_samples(table: pa.Table, spec: CampaignSpec) -> set[int]:
+    """Samples whose every variant has its row."""
+    count: dict[int, int] = {}
+    for sample in table.column("sample").to_pylist():
+        count[sample] = count.get(sample, 0) + 1
+    return {sample for sample, n in count.items() if n == len(spec.variants)}
+
+
+def consolidate(folder: Path, spec: CampaignSpec) -> pa.Table:
+    """Write ``results.parquet`` from everything finished, sorted by sample and the spec's
+    variant order, and drop the journal it now holds."""
+    table = read_rows(folder)
+    order = {variant.name: k for k, variant in enumerate(spec.variants)}
+    keys = sorted(range(table.num_rows), key=lambda i: (
+        table.column("sample")[i].as_py(), order.get(table.column("variant")[i].as_py(), -1)))
+    table = table.take(keys)
+    _write_whole(table, folder / RESULTS_FILE)
+    parts = folder / PARTS_FOLDER
+    if parts.is_dir():
+        for path in parts.glob("*.parquet"):
+            path.unlink()
+        parts.rmdir()
+    return table
+
+
+def find_row(folder: Path, sample: int, variant: str) -> CampaignRow | None:
+    table = read_rows(folder)
+    for record in table.to_pylist():
+        if record["sample"] == sample and record["variant"] == variant:
+            return CampaignRow.from_flat(record)
+    return None
+
+
+# ----------------------------------------------------------------- statistics
+@dataclass(frozen=True)
+class Rate:
+    """A success rate with its Wilson score interval at CONFIDENCE."""
+
+    successes: int
+    n: int
+
+    @property
+    def value(self) -> float | None:
+        return self.successes / self.n if self.n else None
+
+    @property
+    def interval(self) -> tuple[float, float] | None:
+        from scipy.stats import binomtest
+
+        if not self.n:
+            return None
+        ci = binomtest(self.successes, self.n).proportion_ci(CONFIDENCE, method="wilson")
+        return float(ci.low), float(ci.high)
+
+    def to_dict(self) -> dict:
+        return {"successes": self.successes, "n": self.n, "rate": self.value,
+                "wilson_95": list(self.interval) if self.interval else None}
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """``better`` against ``baseline`` on the same samples, with McNemar's exact test (a
+    two-sided binomial test of the discordant pairs)."""
+
+    better: str
+    baseline: str
+    both: int
+    only_better: int
+    only_baseline: int
+    neither: int
+
+    @property
+    def n(self) -> int:
+        return self.both + self.only_better + self.only_baseline + self.neither
+
+    @property
+    def difference(self) -> float | None:
+        return (self.only_better - self.only_baseline) / self.n if self.n else None
+
+    @property
+    def mcnemar_p(self) -> float | None:
+        from scipy.stats import binomtest
+
+        discordant = self.only_better + self.only_baseline
+        return float(binomtest(self.only_better, discordant).pvalue) if discordant else None
+
+    @property
+    def significant(self) -> bool:
+        p = self.mcnemar_p
+        return p is not None and p < 1.0 - CONFIDENCE and self.only_better > self.only_baseline
+
+    def to_dict(self) -> dict:
+        return {"better": self.better, "baseline": self.baseline, "pairs": self.n,
+                "both_succeed": self.both, "only_better_succeeds": self.only_better,
+                "only_baseline_succeeds": self.only_baseline, "neither": self.neither,
+                "difference": self.difference, "mcnemar_exact_p": self.mcnemar_p,
+                "significant_at_95": self.significant}
+
+
+class CampaignTable:
+    """The rows of a campaign as arrays per variant, aligned by sample (paired)."""
+
+    def __init__(self, table: pa.Table, spec: CampaignSpec):
+        self.table, self.spec = table, spec
+        samples = sorted(done_samples(table, spec))
+        self.samples = np.array(samples, dtype=int)
+        position = {sample: k for k, sample in enumerate(samples)}
+        self._columns: dict[str, dict[str, np.ndarray]] = {}
+        for variant in spec.variants:
+            self._columns[variant.name] = {}
+        records = [r for r in table.to_pylist() if r["sample"] in position]
+        for variant in spec.variants:
+            mine = sorted((r for r in records if r["variant"] == variant.name),
+                          key=lambda r: r["sample"])
+            for name in COLUMNS:
+                self._columns[variant.name][name] = np.array([r[name] for r in mine])
+
+    def column(self, variant: str, name: str) -> np.ndarray:
+        return self._columns[variant][name]
+
+    def success(self, variant: str, where: np.ndarray | None = None) -> Rate:
+        success = self.column(variant, "success").astype(bool)
+        if where is not None:
+            success = success[where]
+        return Rate(int(success.sum()), int(success.size))
+
+    def paired(self, better: str, baseline: str, where: np.ndarray | None = None
+               ) -> PairedDifference:
+        a = self.column(better, "success").astype(bool)
+        b = self.column(baseline, "success").astype(bool)
+        if where is not None:
+            a, b = a[where], b[where]
+        return PairedDifference(better, baseline, int((a & b).sum()), int((a & ~b).sum()),
+                                int((~a & b).sum()), int((~a & ~b).sum()))
+
+    def impulse_edges(self) -> np.ndarray:
+        """Equal bins over the range push impulses are drawn from (N s)."""
+        dist = self.spec.distributions["push_impulse"]
+        high = max(dist.high, dist.low + 1e-9)  # a fixed impulse: one narrow bin
+        return np.linspace(dist.low, high, self.spec.impulse_bins + 1)
+
+    def impulse_bin(self, edges: np.ndarray) -> np.ndarray:
+        """The bin of each sample's push impulse (the same for every variant)."""
+        impulse = self.column(self.spec.variants[0].name, "push_impulse")
+        return np.clip(np.searchsorted(edges, impulse, side="right") - 1, 0, len(edges) - 2)
+
+
+def summarise(table: pa.Table, spec: CampaignSpec) -> dict:
+    """``summary.json``: success per variant with Wilson intervals, the fall causes, the
+    paired comparisons with McNemar's test, the same per bin of push impulse, and the push
+    impulse from which each comparison's difference is significant."""
+    results = CampaignTable(table, spec)
+    n = len(results.samples)
+    edges = results.impulse_edges()
+    bins = results.impulse_bin(edges) if n else np.zeros(0, dtype=int)
+    variants = {}
+    for variant in spec.variants:
+        causes = results.column(variant.name, "fall_cause")
+        variants[variant.name] = {
+            "thrust": variant.thrust, "erg": variant.erg,
+            "success": results.success(variant.name).to_dict(),
+            "fall_causes": {str(c): int((causes == c).sum()) for c in sorted(set(causes))
+                            if c},
+            "samples_with_slip": int((results.column(variant.name, "slip_steps") > 0).sum()),
+            "samples_with_inadmissible_impact": int(
+                (results.column(variant.name, "inadmissible_impacts") > 0).sum()),
+            "by_impulse": [results.success(variant.name, bins == k).to_dict()
+                           for k in range(len(edges) - 1)],
+        }
+    comparisons = []
+    for comparison in spec.comparisons:
+        by_bin = [results.paired(comparison.better, comparison.baseline, bins == k)
+                  for k in range(len(edges) - 1)]
+        significant = [k for k, pair in enumerate(by_bin) if pair.significant]
+        comparisons.append({
+            **results.paired(comparison.better, comparison.baseline).to_dict(),
+            "by_impulse": [pair.to_dict() for pair in by_bin],
+            "significant_from_impulse_n_s": float(edges[significant[0]]) if significant
+            else None,
+        })
+    return {
+        "samples_done": n, "samples_requested": spec.samples, "complete": n == spec.samples,
+        "seed": spec.seed, "steps": spec.steps, "confidence": CONFIDENCE,
+        "impulse_edges_n_s": edges.tolist(), "variants": variants,
+        "comparisons": comparisons,
+        "legend": {
+            "success": "the walk completed every step without a fall",
+            "wilson_95": "95% Wilson score interval of the success rate",
+            "difference": "paired: (only better succeeds - only baseline succeeds) / pairs",
+            "mcnemar_exact_p": "McNemar's exact test: two-sided binomial test of the"
+                               " discordant pairs",
+            "significant_from_impulse_n_s": "lower edge of the first impulse bin in which"
+                                            " better succeeds significantly more often",
+        },
+    }

@@ -1,0 +1,368 @@
+"""Robustness campaigns: the spec and its seeded samples, the plant a sample makes, the same
+table from every engine, resume after Ctrl-C, the statistics, and the replay of a sample."""
+
+import contextlib
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import Future
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+import pyarrow.parquet as pq
+import pytest
+
+from harpy.campaign.campaign import run_campaign
+from harpy.campaign.engine import run_samples
+from harpy.campaign.results import (
+    RESULTS_FILE,
+    TIMING_COLUMNS,
+    Journal,
+    PairedDifference,
+    Rate,
+    read_rows,
+)
+from harpy.campaign.sample import CampaignRow, Outcome, SampleSetup, nominal_model, run_sample
+from harpy.campaign.spec import FIELDS, load_spec, parse_spec
+from harpy.cli import main
+from harpy.errors import InputError
+from harpy.sim.walk import run_walk
+
+# Six samples of two variants, one step each: a small campaign with a comparison, long
+# enough to be stopped half way.
+TINY = """
+[campaign]
+samples = 6
+seed = 7
+steps = 1
+impulse_bins = 2
+
+[push]
+impulse = { uniform = [0.0, 0.3] }
+angle = { choice = [0.0, 180.0] }
+step = 0
+phase = { uniform = [0.2, 0.8] }
+
+[floor]
+mu_s = { uniform = [0.4, 1.0] }
+mu_k_ratio = 0.8
+
+[body]
+torso_mass_error = { normal = [0.0, 0.03] }
+hip_mass_error = 0.0
+leg_mass_error = { uniform = [-0.1, 0.1] }
+torso_com_x = 0.0
+torso_com_z = { uniform = [-0.01, 0.01] }
+
+[initial]
+noise = 0.5
+
+[[variant]]
+name = "thrust"
+
+[[variant]]
+name = "no thrust"
+thrust = false
+
+[[comparison]]
+better = "thrust"
+baseline = "no thrust"
+"""
+
+
+def tiny_spec(text=TINY):
+    return parse_spec(text, "the test's tiny campaign")
+
+
+def table_without_timing(folder):
+    return pq.read_table(folder / RESULTS_FILE).drop_columns(list(TIMING_COLUMNS))
+
+
+def assert_same_table(a, b):
+    """Equal tables, column by column, a NaN equal to a NaN (a value never measured)."""
+    assert a.schema == b.schema
+    for name in a.column_names:
+        np.testing.assert_array_equal(a[name].to_numpy(),
+                                      b[name].to_numpy(), err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("campaign") / "one"
+    result = run_campaign(tiny_spec(), folder, workers=1)
+    assert result.summary["complete"] and result.failure is None
+    return folder
+
+
+# ----------------------------------------------------------------- the spec
+def test_default_spec_is_a_thousand_paired_samples_and_reads_back():
+    spec = load_spec()
+    assert spec.samples >= 1000 and len(spec.variants) >= 2
+    assert {v.thrust for v in spec.variants} == {True, False}
+    assert {v.erg for v in spec.variants} == {True, False}
+    assert parse_spec(spec.to_toml(), "round trip") == spec
+
+
+def test_a_sample_is_its_own_seed_whatever_was_drawn_before():
+    spec = tiny_spec()
+    later = spec.draw(2)
+    assert [spec.draw(k) for k in (2, 0, 1, 2)][::3] == [later, later]
+    assert spec.draw(1) != later
+    assert spec.with_overrides(seed=8).draw(2) != later
+    # Changing one distribution leaves every other field's draw as it was.
+    other = tiny_spec(TINY.replace("noise = 0.5", "noise = 0.9"))
+    changed = {name for name in FIELDS if other.draw(2)[name] != later[name]}
+    assert changed == {"initial_noise"}
+
+
+def test_draws_follow_their_distributions():
+    spec = load_spec().with_overrides(samples=400)
+    draws = [spec.draw(k) for k in range(400)]
+    impulse = np.array([d["push_impulse"] for d in draws])
+    assert impulse.min() >= 0.0 and impulse.max() <= 0.25
+    assert abs(impulse.mean() - 0.125) < 0.01  # sd of the mean: 0.0036
+    assert {d["push_step"] for d in draws} == {1, 2}
+    normal = parse_spec(TINY, "t").distributions["torso_mass_error"]
+    rng = np.random.default_rng(1)
+    values = np.array([normal.draw(rng) for _ in range(4000)])
+    assert np.abs(values).max() <= 0.09  # cut at 3 sd
+    assert abs(values.std() - 0.03) < 0.002  # a normal cut at 3 sd keeps 98.7% of its sd
+
+
+# Each mistake: the spec's text edited, and what its one line of error says.
+MALFORMED = {
+    "not TOML": (("samples = 6", "samples = = 6"), "not valid TOML"),
+    "unknown section": (("[push]", "[wind]\nspeed = 3\n[push]"),
+                        "unknown section(s) ['wind']"),
+    "unknown field": (("phase = {", "anglee = 3\nphase = {"), "unknown field(s) ['anglee']"),
+    "reversed range": (("uniform = [0.0, 0.3]", "uniform = [0.3, 0.0]"), "low end 0.3 is above"),
+    "unknown distribution": (("{ uniform = [0.0, 0.3] }", "{ beta = [1, 2] }"),
+                             "'beta' is not a distribution"),
+    "push after the walk": (("step = 0", "step = 1"), "give whole steps from 0 to 0"),
+    "negative mass": (("hip_mass_error = 0.0", "hip_mass_error = -2.0"), "reaches outside"),
+    "unknown variant": (('baseline = "no thrust"', 'baseline = "none"'), "is not a variant"),
+    "string number": (("mu_k_ratio = 0.8", 'mu_k_ratio = { uniform = ["0.7", 0.9] }'),
+                      "not a finite number"),
+    "no variant": (("[[variant]]", "[[old_variant]]"), "unknown section(s)"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_a_malformed_spec_is_one_line_and_exit_2(case, tmp_path):
+    (old, new), message = MALFORMED[case]
+    assert old in TINY
+    path = tmp_path / "spec.toml"
+    path.write_text(TINY.replace(old, new, 1))
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        status = main(["campaign", "--spec", str(path), "--out", str(tmp_path / "c")])
+    lines = err.getvalue().splitlines()
+    assert status == 2 and len(lines) == 1, lines
+    assert message in lines[0] and "Traceback" not in lines[0]
+    assert not (tmp_path / "c").exists()  # refused before any work
+
+
+# ----------------------------------------------------------------- the plant of a sample
+def test_the_plant_carries_the_sample_body_and_floor_with_the_same_kinematics():
+    robot, _ = nominal_model()
+    setup = SampleSetup.draw(tiny_spec(), 1)
+    inputs = {**setup.inputs, "torso_mass_error": 0.1, "hip_mass_error": -0.05,
+              "leg_mass_error": 0.02, "torso_com_x": 0.004, "torso_com_z": -0.006}
+    plant = replace(setup, inputs=inputs).plant_robot(robot.params)
+    body = robot.params.body
+    expected = 1.1 * body.m_T + 0.95 * body.m_h + 2 * 1.02 * body.m_k
+    assert pin.computeTotalMass(plant.model) == pytest.approx(expected, rel=1e-12)
+    assert plant.params.limits.mu_s == inputs["mu_s"] == plant.friction.mu_s
+    assert plant.friction.mu_k == pytest.approx(0.8 * inputs["mu_s"], rel=1e-12)
+    q = robot.neutral()
+    for foot in robot.feet:
+        np.testing.assert_allclose(plant.foot_position(q, foot), robot.foot_position(q, foot),
+                                   atol=1e-15)
+    # The COM moves by the torso's share of the offset, in the torso frame (q_T = 0 here).
+    data = plant.model.createData()
+    com = pin.centerOfMass(plant.model, data, q)
+    nominal = replace(setup, inputs={**inputs, "torso_com_x": 0.0, "torso_com_z": 0.0})
+    plain = nominal.plant_robot(robot.params)
+    shift = com - pin.centerOfMass(plain.model, plain.model.createData(), q)
+    np.testing.assert_allclose(shift[[0, 2]], 1.1 * body.m_T * np.array([0.004, -0.006])
+                               / expected, atol=1e-15)
+
+
+def test_a_sample_without_errors_walks_as_the_nominal_walk():
+    robot, gait = nominal_model()
+    setup = SampleSetup.draw(tiny_spec(), 0)
+    limits = robot.params.limits
+    exact = {**setup.inputs, "torso_mass_error": 0.0, "hip_mass_error": 0.0,
+             "leg_mass_error": 0.0, "torso_com_x": 0.0, "torso_com_z": 0.0,
+             "mu_s": limits.mu_s, "mu_k": limits.mu_k}
+    variant = tiny_spec().variants[0]
+    replayed = replace(setup, inputs=exact).walk(variant)
+    plain = run_walk(robot, gait, setup.options(variant))
+    for key in ("q", "v", "u", "forces"):
+        np.testing.assert_allclose(replayed.trajectory[key], plain.trajectory[key],
+                                   rtol=0, atol=1e-12)
+
+
+# ----------------------------------------------------------------- engines and resume
+def test_two_workers_and_a_dask_cluster_give_the_one_worker_table(one_worker, tmp_path):
+    two = tmp_path / "two"
+    run_campaign(tiny_spec(), two, workers=2)
+    dask = tmp_path / "dask"
+    environ = dict(os.environ)
+    run_campaign(tiny_spec(), dask, workers=2, scheduler="local")
+    assert dict(os.environ) == environ  # Dask's worker settings stay out of this process
+    reference = table_without_timing(one_worker)
+    assert reference.num_rows == 12
+    assert_same_table(table_without_timing(two), reference)
+    assert_same_table(table_without_timing(dask), reference)
+    # ... and a row is the walk of its sample, whichever process ran it.
+    assert [row.outcome.success for row in run_sample(tiny_spec(), 2)] == \
+        [r["success"] for r in reference.to_pylist() if r["sample"] == 2]
+
+
+def test_resume_after_ctrl_c_gives_the_uninterrupted_table(one_worker, tmp_path):
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(TINY)
+    folder = tmp_path / "stopped"
+    command = [sys.executable, "-m", "harpy.cli", "campaign", "--spec", str(spec_path),
+               "--out", str(folder), "--workers", "1"]
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list((folder / "parts").glob("*.parquet")) and time.monotonic() < deadline:
+            assert run.poll() is None, run.communicate()
+            time.sleep(0.05)
+        run.send_signal(signal.SIGINT)
+        _, stderr = run.communicate(timeout=120)
+    finally:
+        run.kill()
+    assert run.returncode == 130, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "--resume" in lines[0], stderr
+    partial = pq.read_table(folder / RESULTS_FILE)  # a valid table of what finished
+    assert 0 < partial.num_rows < 12
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["stopped"] and not summary["complete"]
+
+    # Without --resume the folder is refused; with it, only the rest is walked.
+    with pytest.raises(InputError, match="pass --resume"):
+        run_campaign(tiny_spec(), folder)
+    with pytest.raises(InputError, match="another campaign"):
+        run_campaign(tiny_spec().with_overrides(seed=8), folder, resume=True)
+    result = run_campaign(tiny_spec(), folder, workers=1, resume=True)
+    assert result.finished_now == 6 - partial.num_rows // 2
+    assert_same_table(table_without_timing(folder), table_without_timing(one_worker))
+    # The rows kept from before the stop are the ones written then, not recomputed.
+    kept = pq.read_table(folder / RESULTS_FILE).slice(0, partial.num_rows)
+    assert_same_table(kept, partial)
+
+
+class _Engine:
+    """Runs samples in this process; sample 1's worker dies."""
+
+    workers = 1
+    description = "a test engine"
+
+    def submit(self, spec, index):
+        future = Future()
+        if index == 1:
+            future.set_exception(RuntimeError("the worker process died"))
+        else:
+            future.set_result(run_sample(spec, index))
+        return future
+
+    def wait(self, futures, timeout):
+        return {f for f in futures if f.done()}
+
+    def cancel(self, future):
+        return future.cancel()
+
+    def close(self):
+        pass
+
+
+def test_a_lost_worker_ends_the_run_with_what_finished_kept(tmp_path):
+    spec = tiny_spec()
+    journal = Journal(tmp_path)
+    # Samples 0 and 1 go first (two per worker); 1 is lost, so 2 is never submitted.
+    end = run_samples(_Engine(), spec, range(3), journal, lambda: None, lambda: False)
+    assert end.failure is not None and "sample 1 was lost" in end.failure
+    assert not end.stopped
+    rows = read_rows(tmp_path)
+    assert sorted(set(rows["sample"].to_pylist())) == [0]
+
+
+# ----------------------------------------------------------------- statistics
+def _wilson(k, n, z=1.959963984540054):
+    """The Wilson score interval, written out."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return centre - half, centre + half
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 10), (8, 10), (517, 1000), (1000, 1000)])
+def test_wilson_interval_is_the_formula(k, n):
+    assert Rate(k, n).interval == pytest.approx(_wilson(k, n), abs=1e-12)
+
+
+def test_mcnemar_is_the_exact_binomial_test_of_the_discordant_pairs():
+    pair = PairedDifference("a", "b", both=50, only_better=10, only_baseline=2, neither=38)
+    # Two-sided: 2 P(X <= 2), X ~ Binomial(12, 1/2).
+    expected = 2 * sum(math.comb(12, j) for j in range(3)) / 2**12
+    assert pair.mcnemar_p == pytest.approx(expected, rel=1e-12)
+    assert pair.difference == pytest.approx(0.08) and pair.significant
+    assert not PairedDifference("a", "b", 5, 2, 10, 3).significant  # the other way
+
+
+def test_summary_counts_the_table(one_worker):
+    summary = json.loads((one_worker / "summary.json").read_text())
+    table = pq.read_table(one_worker / RESULTS_FILE).to_pylist()
+    for name, variant in summary["variants"].items():
+        mine = [r for r in table if r["variant"] == name]
+        assert variant["success"]["n"] == len(mine) == 6
+        assert variant["success"]["successes"] == sum(r["success"] for r in mine)
+        assert sum(b["n"] for b in variant["by_impulse"]) == 6
+    pair = summary["comparisons"][0]
+    assert pair["pairs"] == 6
+    assert pair["both_succeed"] + pair["only_better_succeeds"] + \
+        pair["only_baseline_succeeds"] + pair["neither"] == 6
+    assert (one_worker / "success_vs_impulse.png").stat().st_size > 0
+    assert (one_worker / "success_map.png").stat().st_size > 0
+
+
+# ----------------------------------------------------------------- replay
+def test_harpy_walk_replays_a_sample_with_its_numbers(one_worker, tmp_path):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(["walk", "--campaign", str(one_worker), "--sample", "1", "--variant",
+                       "no thrust", "--out", str(tmp_path / "walk"), "--quiet"])
+    assert status == 0
+    assert "the same outcome as its row" in out.getvalue()
+    summary = json.loads((tmp_path / "walk" / "summary.json").read_text())
+    row = next(CampaignRow.from_flat(r) for r in
+               pq.read_table(one_worker / RESULTS_FILE).to_pylist()
+               if r["sample"] == 1 and r["variant"] == "no thrust")
+    assert Outcome.from_summary(summary, 1).max_friction_ratio == row.outcome.max_friction_ratio
+    assert summary["mu_s"] == row.inputs["mu_s"]  # the summary's floor is the plant's
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["--sample", "1"], "give its folder with --campaign"),
+    (["--campaign", "{folder}"], "needs --sample"),
+    (["--campaign", "{folder}", "--sample", "6"], "samples 0 to 5"),
+    (["--campaign", "{folder}", "--sample", "0", "--variant", "x"], "valid variants"),
+    (["--campaign", "{folder}", "--sample", "0", "--push", "impulse=1,at=0"], "drop --push"),
+])
+def test_replay_mistakes_are_one_line(one_worker, tmp_path, argv, match):
+    err = io.StringIO()
+    argv = [a.replace("{folder}", str(one_worker)) for a in argv]
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = main(["walk", *argv, "--out", str(tmp_path / "w")])
+    assert status == 2 and match in err.getvalue() and len(err.getvalue().splitlines()) == 1
