@@ -14,7 +14,7 @@ from harpy.cli import main
 from harpy.control.gait import load_gait
 from harpy.sim.plant import MODE_CODES
 from harpy.sim.records import PHASE_DS
-from harpy.sim.walk import TIMING_FIELDS, Push, WalkOptions, WalkResult, run_walk
+from harpy.sim.walk import Push, WalkOptions, WalkResult, run_walk, without_timing
 
 # N s forward on the torso COM late in step 2 (0.21 m/s for 0.7 kg): its touchdown comes
 # early and fast.
@@ -106,22 +106,13 @@ def test_twenty_steps_are_stable(robot, gait):
     assert max(errors[10:]) - min(errors[10:]) < 0.01  # settled on the orbit
 
 
-def _physics(summary):
-    """The summary without the numbers that measure the computer."""
-    if isinstance(summary, dict):
-        return {k: _physics(v) for k, v in summary.items() if k not in TIMING_FIELDS}
-    if isinstance(summary, list):
-        return [_physics(v) for v in summary]
-    return summary
-
-
 def test_same_seed_same_numbers(robot, gait):
     options = WalkOptions(steps=2, seed=7, initial_noise=0.5)
     first = run_walk(robot, gait, options).summary
     second = run_walk(robot, gait, options).summary
-    assert _physics(first) == _physics(second)
+    assert without_timing(first) == without_timing(second)
     other = run_walk(robot, gait, WalkOptions(steps=2, seed=8, initial_noise=0.5)).summary
-    assert _physics(other) != _physics(first)
+    assert without_timing(other) != without_timing(first)
 
 
 def test_the_thruster_decides_the_packaged_walk(robot, default_walk, gait):

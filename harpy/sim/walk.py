@@ -29,6 +29,15 @@ from harpy.sim.hybrid import FallError, HybridSimulator, StepReport, WalkLog
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
 
 
+def without_timing(summary: Any) -> Any:
+    """The summary (or a part of it) without the TIMING_FIELDS, at every depth."""
+    if isinstance(summary, dict):
+        return {k: without_timing(v) for k, v in summary.items() if k not in TIMING_FIELDS}
+    if isinstance(summary, list):
+        return [without_timing(v) for v in summary]
+    return summary
+
+
 @dataclass(frozen=True)
 class Push:
     """A push on the torso COM during single support: an impulse (N s) or a force (N) held
