@@ -1,42 +1,60 @@
-"""Wall time and real-time factor of the full walk (SS HZD + ERG, impact, DS MPC).
+"""Real-time factor of the full walk (SS HZD + ERG, impact, DS MPC), and the wall time of
+``harpy walk`` end to end (5 steps, figures and replay written).
 
-    python benchmarks/walk.py [--repeat 3]
+    python benchmarks/walk.py [--repeat 2] [--rounds 3] [--baseline PATH]
 
-Targets (issue 6): real-time factor at least 1 with the QP MPC (goal 10); 20 steps stable.
+Targets (issue 16): real-time factor at least 10 (goal 20) with the QP MPC and the ERG, 5
+and 20 steps; ``harpy walk`` at most 3 s (goal 2). The real-time factor is the simulated time
+over the wall time of ``run_walk`` (the controllers' set-up included).
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-import harpy
-from harpy.control.gait import load_gait
-from harpy.sim.walk import WalkOptions, run_walk
+from compare import print_table, run
+
+RTF_ROWS = {"5 steps, QP MPC, ERG": ">= 10", "20 steps, QP MPC, ERG": ">= 10",
+            "1 step, CasADi NMPC": ""}
+COMMAND_ROW = "harpy walk (5 steps, files)"
+
+
+def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+    import harpy
+    from harpy.control.gait import load_gait
+    from harpy.sim.walk import WalkOptions, run_walk
+
+    robot, gait = harpy.load(), load_gait()
+    samples: dict[str, list[float]] = {}
+    for row, options in zip(RTF_ROWS, (WalkOptions(steps=5), WalkOptions(steps=20),
+                                       WalkOptions(steps=1, mpc="nmpc")), strict=True):
+        for _ in range(args.repeat if options.mpc == "qp" else 1):
+            started = time.perf_counter()
+            summary = run_walk(robot, gait, options).summary
+            wall = time.perf_counter() - started
+            assert not summary["fell"], summary["fall_reason"]
+            samples.setdefault(row, []).append(summary["simulated_time_s"] / wall)
+    harpy_command = Path(sys.executable).with_name("harpy")
+    for _ in range(args.repeat):
+        with tempfile.TemporaryDirectory() as out:
+            started = time.perf_counter()
+            subprocess.run([str(harpy_command), "walk", "--quiet", "--out", f"{out}/walk"],
+                           check=True, capture_output=True)
+            samples.setdefault(COMMAND_ROW, []).append(time.perf_counter() - started)
+    return samples
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3)
-    args = parser.parse_args()
-    robot, gait = harpy.load(), load_gait()
-    print(f"{'walk':<26}{'wall s':>9}{'sim s':>8}{'RTF':>7}{'fell':>6}  target")
-    for label, options in (("5 steps, QP MPC", WalkOptions(steps=5)),
-                           ("20 steps, QP MPC", WalkOptions(steps=20)),
-                           ("1 step, CasADi NMPC", WalkOptions(steps=1, mpc="nmpc"))):
-        runs = []
-        for _ in range(args.repeat if options.mpc == "qp" else 1):
-            started = time.perf_counter()
-            summary = run_walk(robot, gait, options).summary
-            runs.append((time.perf_counter() - started, summary))
-        wall = statistics.median(w for w, _ in runs)
-        summary = runs[0][1]
-        simulated = summary["simulated_time_s"]
-        target = ("RTF >= 1: " + ("met" if simulated / wall >= 1 else "MISSED")
-                  if options.mpc == "qp" else "")
-        print(f"{label:<26}{wall:>9.2f}{simulated:>8.2f}{simulated / wall:>7.2f}"
-              f"{summary['fell']!s:>6}  {target}")
+    parser.add_argument("--repeat", type=int, default=2, help="runs of each row per worker")
+    _, samples = run(parser, measure)
+    print_table("walk", "RTF", samples, RTF_ROWS, higher_is_better=True)
+    print_table("command", "s", samples, {COMMAND_ROW: "<= 3"})
 
 
 if __name__ == "__main__":
