@@ -208,7 +208,7 @@ def _walk_table(summary: dict) -> str:
 def _walk(args: argparse.Namespace) -> int:
     import harpy
     from harpy.control.gait import load_gait
-    from harpy.sim.figures import write_figures
+    from harpy.sim.drawing import FigureProcess
     from harpy.sim.outputs import OutputFolder
     from harpy.sim.replay import write_replay
     from harpy.sim.walk import Push, WalkOptions, contact_verdict, run_walk
@@ -222,7 +222,7 @@ def _walk(args: argparse.Namespace) -> int:
                           seed=args.seed, initial_noise=args.initial_noise)
     options.validate(gait)
     progress = _ProgressBar(args.steps, not args.quiet)
-    with OutputFolder(args.out, "walk") as folder:
+    with OutputFolder(args.out, "walk") as folder, FigureProcess() as figures:
         try:
             with _StopOnInterrupt() as stop:
                 result = run_walk(robot, gait, options, progress=progress,
@@ -239,9 +239,10 @@ def _walk(args: argparse.Namespace) -> int:
         try:
             result.save(folder.path)
             limits = robot.params.limits
-            write_figures(result.trajectory, folder.path, limits.mu_s,
-                          (limits.thrust_min, limits.thrust_max), limits.torque_limit)
+            drawn = figures.write(result.trajectory, folder.path, limits.mu_s,
+                                  (limits.thrust_min, limits.thrust_max), limits.torque_limit)
             write_replay(robot, result.trajectory, folder.path / "replay.html")
+            drawn.result()
         except KeyboardInterrupt:
             raise UserInterruptError(f"interrupted while writing; the files written so far are in"
                               f" {folder.incomplete_path}/ (marked INCOMPLETE), and"

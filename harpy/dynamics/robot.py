@@ -556,7 +556,8 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
         raise InputError(f"params must be a harpy.Parameters, got {params!r}; build one with"
                          " Parameters.from_dict or Parameters.from_toml")
     params = params or Parameters()
-    if urdf is None and params == Parameters():
+    packaged = urdf is None and params == Parameters()
+    if packaged:
         urdf = packaged_urdf_path()
     if urdf is None:
         source = "parameters (generated in memory)"
@@ -577,6 +578,7 @@ def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Ro
         except (RuntimeError, ValueError) as error:
             raise ModelError(f"URDF file {path} is malformed: {error}") from None
         check_structure(model, source)
-        params = parameters_from_urdf(path, model, params)
+        if not packaged:  # the packaged file is urdf_text() of the defaults (test_model)
+            params = parameters_from_urdf(path, model, params)
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
     return Robot(model, params, source)

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 
 from harpy.errors import ModelError, ParameterError
 from harpy.params import BodyParameters, Parameters
@@ -145,6 +144,8 @@ def parameters_from_urdf(path: Path, model: pin.Model, params: Parameters
     built from the file, is what ``urdf_text`` writes for them: uniform rods, a point hip,
     equal legs with the leg mass split evenly. The controllers read these lengths (leg
     inverse kinematics) and a gait records them, so they must be the file's."""
+    import yourdfpy  # slow to import (trimesh): only for a URDF file of the user's
+
     urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
                               build_collision_scene_graph=False, load_collision_meshes=False)
 

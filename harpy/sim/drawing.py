@@ -1,0 +1,40 @@
+"""The walk's figures drawn in a process of their own (issue 16): it imports matplotlib while
+the walk runs, and draws while the main process writes the data and the replay.
+
+The process ignores Ctrl-C, which the walk in the main process answers; ``close`` waits for
+the figures it was asked for.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from concurrent.futures import Future, ProcessPoolExecutor
+
+
+def _import_figures() -> None:
+    import harpy.sim.figures  # noqa: F401  (matplotlib: the slow import)
+
+
+def _write_figures(*args):
+    from harpy.sim.figures import write_figures
+
+    return write_figures(*args)
+
+
+class FigureProcess:
+    """``with FigureProcess() as figures: ... figures.write(...).result()``: ``write`` takes
+    the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
+
+    def __enter__(self) -> FigureProcess:
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=signal.signal,
+            initargs=(signal.SIGINT, signal.SIG_IGN))
+        self._pool.submit(_import_figures)
+        return self
+
+    def write(self, *args) -> Future:
+        return self._pool.submit(_write_figures, *args)
+
+    def __exit__(self, *exc) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
