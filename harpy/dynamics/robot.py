@@ -309,7 +309,10 @@ class Robot:
     def foot_position(self, q: np.ndarray, foot: str) -> np.ndarray:
         """World (x, z) of a foot (m)."""
         frame_id = self._foot_id(foot)
-        q = vector(q, self.nq, "q")
+        return self._foot_position(vector(q, self.nq, "q"), frame_id)
+
+    def _foot_position(self, q: np.ndarray, frame_id: int) -> np.ndarray:
+        """``foot_position`` unchecked, by frame id (inner loops)."""
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, frame_id).translation[PLANE_ROWS]
 
@@ -317,11 +320,14 @@ class Robot:
         """d(x, z)/dq of a foot, (2, 7), ``LOCAL_WORLD_ALIGNED``."""
         try:
             if q.dtype is FLOAT64 and not configuration_distance(self.model, q, q):
-                return pin.computeFrameJacobian(self.model, self.data, q, self._foot_ids[foot],
-                                                LWA)[PLANE_ROWS]
+                return self._foot_jacobian(q, self._foot_ids[foot])
         except FAST_PATH_MISSES:
             pass
         frame_id, q = self._foot_id(foot), vector(q, self.nq, "q")
+        return self._foot_jacobian(q, frame_id)
+
+    def _foot_jacobian(self, q: np.ndarray, frame_id: int) -> np.ndarray:
+        """``foot_jacobian`` unchecked, by frame id (inner loops)."""
         return pin.computeFrameJacobian(self.model, self.data, q, frame_id, LWA)[PLANE_ROWS]
 
     def foot_drift(self, q: np.ndarray, v: np.ndarray, foot: str) -> np.ndarray:

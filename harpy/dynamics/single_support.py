@@ -47,26 +47,32 @@ class SingleSupportModel:
         self.swing = next(f for f in robot.feet if f != stance)
         self.coordinate_names = robot.coordinate_names[2:]
         self._contact = robot.contacts((stance,))
+        self._stance_id = robot.model.getFrameId(robot.foot_frames[stance])
         self._basis = np.vstack([np.zeros((2, self.nq)), np.eye(self.nq)])
 
     def embed(self, q_s: np.ndarray, v_s: np.ndarray | None = None,
               stance_position: tuple[float, float] = (0.0, 0.0)
               ) -> tuple[np.ndarray, np.ndarray]:
         """The 7-DOF state with the stance foot at ``stance_position`` (x, z) and at rest."""
-        q_s = vector(q_s, self.nq, "q_s")
-        q_e = np.concatenate([np.zeros(2), q_s])
-        q_e[:2] = np.asarray(stance_position, dtype=float) - self.robot.foot_position(
-            q_e, self.stance)
+        q_e = self._configuration(vector(q_s, self.nq, "q_s"),
+                                  np.asarray(stance_position, dtype=float))
         if v_s is None:
             return q_e, np.zeros(7)
-        v_s = vector(v_s, self.nq, "v_s")
-        return q_e, self.basis(q_e) @ v_s
+        return q_e, self._basis_at(q_e) @ vector(v_s, self.nq, "v_s")
+
+    def _configuration(self, q_s: np.ndarray, stance_position: np.ndarray) -> np.ndarray:
+        """q_e of ``embed``, unchecked."""
+        q_e = np.concatenate([np.zeros(2), q_s])
+        q_e[:2] = stance_position - self.robot._foot_position(q_e, self._stance_id)
+        return q_e
 
     def basis(self, q_e: np.ndarray) -> np.ndarray:
         """Phi = d q_e / d q_s, (7, 5), at a 7-DOF configuration with the stance foot down."""
-        jacobian = self.robot.foot_jacobian(q_e, self.stance)
+        return self._basis_at(vector(q_e, 7, "q_e"))
+
+    def _basis_at(self, q_e: np.ndarray) -> np.ndarray:
         basis = self._basis.copy()
-        basis[:2] = -jacobian[:, 2:]
+        basis[:2] = -self.robot._foot_jacobian(q_e, self._stance_id)[:, 2:]
         return basis
 
     def terms(self, q_s: np.ndarray, v_s: np.ndarray) -> SingleSupportTerms:
@@ -103,13 +109,29 @@ class SingleSupportModel:
         Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
         which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
         """
-        q_e, v_e = self.embed(q_s, v_s, stance_position)
-        tau = np.zeros(7)
-        tau[self.robot.actuated_indices] = vector(u, 4, "u")
-        if torso_force is not None:
-            tau += self.robot.torso_force_map(q_e) @ vector(torso_force, 2, "torso_force")
-        result = self._contact.dynamics(q_e, v_e, tau)
-        return result.a[2:], result.forces[self.stance]
+        return self.held_dynamics(u, torso_force, stance_position)(
+            vector(q_s, self.nq, "q_s"), vector(v_s, self.nq, "v_s"))
+
+    def held_dynamics(self, u: np.ndarray, torso_force: np.ndarray | None = None,
+                      stance_position: tuple[float, float] = (0.0, 0.0)):
+        """``forward_dynamics`` as a function of (q_s, v_s) alone, with the inputs held and
+        checked once: the plant's inner loop, which passes float64 arrays of size 5."""
+        u = vector(u, 4, "u")
+        torso_force = None if torso_force is None else vector(torso_force, 2, "torso_force")
+        anchor = np.asarray(stance_position, dtype=float)
+        robot, dynamics = self.robot, self._contact._dynamics
+
+        def held(q_s: np.ndarray, v_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            q_e = self._configuration(q_s, anchor)
+            v_e = self._basis_at(q_e) @ v_s
+            tau = np.zeros(7)
+            tau[robot.actuated_indices] = u
+            if torso_force is not None:
+                tau += robot.torso_force_map(q_e) @ torso_force
+            a, force = dynamics(q_e, v_e, tau)
+            return a[2:], force
+
+        return held
 
     def torso_impulse(self, q_s: np.ndarray, v_s: np.ndarray, impulse: np.ndarray
                       ) -> np.ndarray:

@@ -301,8 +301,7 @@ class ContactPlant:
         swing = FEET[1 - FEET.index(stance)]
         pinned = self._pinned[stance]
         anchor = tuple(state.ground[stance].anchor)
-        forward = partial(pinned.forward_dynamics, u=u, torso_force=push,
-                          stance_position=anchor)
+        forward = pinned.held_dynamics(u, push, anchor)
 
         def acceleration(q_s, v_s):
             return forward(q_s, v_s)[0]
