@@ -1,9 +1,11 @@
 """Microseconds per DS controller step: the linearised MPC on ProxSuite, the same QP on
-OSQP, and the CasADi NMPC (IPOPT), over DS phases from perturbed post-impact states.
+OSQP, and the CasADi NMPC (IPOPT), over DS phases from perturbed post-impact states, and
+the ProxSuite MPC's steps in the default walk.
 
-    python benchmarks/mpc.py [--phases 30] [--nmpc-phases 3]
+    python benchmarks/mpc.py [--phases 30] [--nmpc-phases 3] [--rounds 3] [--baseline PATH]
 
-Target (issue 5): the ProxSuite MPC step (linearise + build + solve) at most 300 us median.
+Target (issue 16): the ProxSuite MPC step (linearise + build + solve) at most 200 us median
+(goal 150).
 """
 
 from __future__ import annotations
@@ -11,59 +13,55 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from compare import print_table, run
 
-import harpy
-from harpy.control.ds_mpc import LinearizedMpc
-from harpy.control.ds_nmpc import NonlinearMpc
-from harpy.control.gait import load_gait
-from harpy.control.hzd import HzdController
-from harpy.sim.hybrid import HybridSimulator
-from harpy.sim.scenarios import perturbed_post_impact
+ROWS = {"ProxSuite (linearised MPC)": "<= 200", "OSQP (same QP)": "",
+        "CasADi NMPC (IPOPT)": "", "ProxSuite, in the default walk": "<= 200"}
 
 
-def run(robot, gait, controller, phases: int, seed: int = 0):
+def _phases(robot, gait, controller, phases: int, seed: int = 0) -> None:
+    from harpy.control.hzd import HzdController
+    from harpy.sim.hybrid import HybridSimulator
+    from harpy.sim.scenarios import perturbed_post_impact
+
     rng = np.random.default_rng(seed)
     simulator = HybridSimulator(robot, gait, HzdController(robot, gait), controller)
-    errors = []
     for _ in range(phases):
         q, v = perturbed_post_impact(robot, gait, hip_velocity=rng.normal(0, 0.03, 2),
                                      torso_rate=rng.normal(0, 0.5))
-        report = simulator.double_support_phase(q, v)[2]
-        errors.append(report.invariance_error)
-    return controller.stats, np.array(errors)
+        simulator.double_support_phase(q, v)
+
+
+def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+    import harpy
+    from harpy.control.ds_mpc import LinearizedMpc
+    from harpy.control.ds_nmpc import NonlinearMpc
+    from harpy.control.gait import load_gait
+    from harpy.sim.walk import WalkOptions, build_simulator
+
+    robot, gait = harpy.load(), load_gait()
+    samples = {}
+    for row, make, phases in (
+            ("ProxSuite (linearised MPC)", lambda: LinearizedMpc(robot, gait), args.phases),
+            ("OSQP (same QP)", lambda: LinearizedMpc(robot, gait, solver="osqp"), args.phases),
+            ("CasADi NMPC (IPOPT)", lambda: NonlinearMpc(robot, gait), args.nmpc_phases)):
+        controller = make()
+        _phases(robot, gait, controller, 1, seed=99)  # warm-up: QP set-up, code generation
+        controller.stats.step_us.clear()
+        _phases(robot, gait, controller, phases)
+        samples[row] = list(controller.stats.step_us)
+    simulator = build_simulator(robot, gait, WalkOptions(steps=5))
+    simulator.run(5)
+    samples["ProxSuite, in the default walk"] = list(simulator.ds_controller.stats.step_us)
+    return samples
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--phases", type=int, default=30)
     parser.add_argument("--nmpc-phases", type=int, default=3)
-    args = parser.parse_args()
-    robot, gait = harpy.load(), load_gait()
-    # Warm-up phase (first QP initialisations, CasADi code generation) not counted.
-    rows = []
-    for name, make, phases in (
-        ("ProxSuite (linearised MPC)", lambda: LinearizedMpc(robot, gait), args.phases),
-        ("OSQP (same QP)", lambda: LinearizedMpc(robot, gait, solver="osqp"), args.phases),
-        ("CasADi NMPC (IPOPT)", lambda: NonlinearMpc(robot, gait), args.nmpc_phases),
-    ):
-        controller = make()
-        run(robot, gait, controller, 1, seed=99)
-        controller.stats.step_us.clear()
-        controller.stats.solve_us.clear()
-        stats, errors = run(robot, gait, controller, phases)
-        rows.append((name, np.median(stats.step_us), np.max(stats.step_us),
-                     np.median(stats.solve_us), len(stats.fallbacks), np.median(errors),
-                     np.median(errors[:args.nmpc_phases])))
-    base = rows[0][1]
-    print(f"{'DS controller step':<28}{'median us':>11}{'max us':>11}{'solve us':>10}"
-          f"{'ratio':>9}{'fallbacks':>10}{'end error':>10}{'common':>8}")
-    for name, median, worst, solve, fallbacks, error, common in rows:
-        print(f"{name:<28}{median:>11.0f}{worst:>11.0f}{solve:>10.0f}{median / base:>9.2f}"
-              f"{fallbacks:>10d}{error:>10.3f}{common:>8.3f}")
-    verdict = "met" if base <= 300 else "MISSED"
-    print(f"\ntarget: ProxSuite step <= 300 us median: {verdict}")
-    print("end error: median distance to x_s0 at the end of DS, in tracking scales, over each"
-          f" row's phases; common: over the first {args.nmpc_phases}, which every row ran")
+    _, samples = run(parser, measure)
+    print_table("DS controller step", "us", samples, ROWS)
 
 
 if __name__ == "__main__":

@@ -256,13 +256,17 @@ class _Horizon:
         self.force_high = np.tile(problem.cone_upper, 2 * N)
         self.C = np.empty((self.n_constraints, self.n_variables))
         self.lower, self.upper = np.empty(self.n_constraints), np.empty(self.n_constraints)
-        # Per stage j (rows) and input block (columns): j minus the block's first stage and
-        # j minus its end, floored at 0 (indices into the cumulative powers S of ``build``).
+        # Per stage j and input block b: S_{j-s} - S_{j-min(e, j)} of ``build`` as a selection
+        # of the cumulative powers S_0..S_N, +1 and -1 (nothing where they are the same):
+        # j minus the block's first stage s and j minus its end e, floored at 0.
         first = np.arange(n_blocks) * problem.input_block
         end = np.minimum(first + problem.input_block, N)
         stage = np.arange(N + 1)[:, None]
-        self.since_start = np.maximum(stage - first, 0)
-        self.since_end = np.maximum(stage - end, 0)
+        block = np.arange(n_blocks)[None, :]
+        self.block_moves = np.zeros((N + 1, n_blocks, N + 1))
+        np.add.at(self.block_moves, (stage, block, np.maximum(stage - first, 0)), 1.0)
+        np.add.at(self.block_moves, (stage, block, np.maximum(stage - end, 0)), -1.0)
+        self.block_moves = self.block_moves.reshape((N + 1) * n_blocks, N + 1)
         self.qp = solver(self.n_variables, self.n_constraints)
         self.soft_qp = _ProxQp(self.n_variables + self.n_constraints, 2 * self.n_constraints)
 
@@ -291,15 +295,17 @@ class LinearizedMpc(DsPredictiveController):
         backend = backends[solver]
         self._horizons = {N: _Horizon(problem, N, backend)
                           for N in range(1, self.horizon + 1)}
-        # Rows of the state that the QP sees: tracked (6), force rows (6, set per sample),
-        # joints (4).
-        self._outputs = np.zeros((16, 14))
+        # Rows of the prediction [x; 1; eta] of ``build`` that the QP sees: tracked (6), force
+        # rows (6, set per sample), joints (4).
+        self._outputs = np.zeros((16, 14 + 1 + N_INPUTS))
         self._outputs[np.arange(6), TRACKED] = 1.0
         self._outputs[np.arange(12, 16), JOINTS] = 1.0
         # x+ = A_base x + A_gain a: q+ = q + dt v + dt^2 / 2 a, v+ = v + dt a.
         self._A_base = np.eye(14)
         self._A_base[:7, 7:] = self.dt * np.eye(7)
         self._A_gain = np.vstack([0.5 * self.dt**2 * np.eye(7), self.dt * np.eye(7)])
+        # One sample of [x; 1; eta]: [[A, c, B], [0, I]], its top rows set per sample.
+        self._transition = np.eye(14 + 1 + N_INPUTS)
         self.previous_plan: np.ndarray | None = None
 
     # ----------------------------------------------------------------- DsController
@@ -347,25 +353,28 @@ class LinearizedMpc(DsPredictiveController):
                   - J @ np.concatenate((x_bar, eta_bar)))
         # One sample with the acceleration held: x+ = A x + B eta + c.
         AB = self._A_gain @ J[:7]                                  # (14, 19)
-        A = self._A_base + AB[:, :14]
-        step = np.column_stack((self._A_gain @ affine[:7], AB[:, 14:]))  # [c, B]
+        transition = self._transition                              # [[A, c, B], [0, I]]
+        np.add(self._A_base, AB[:, :14], out=transition[:14, :14])
+        transition[:14, 14] = self._A_gain @ affine[:7]
+        transition[:14, 15:] = AB[:, 14:]
 
         # Prediction X_j = P_j + G_j eta (j = 0..N), eta the input blocks. With
         # S_m = sum_{i<m} A^i B, a block of stages [s, e) moves X_j by S_{j-s} - S_{j-min(e, j)};
-        # W[j] = [P_j, S_j] runs W[j+1] = A W[j] + [c, B].
-        W = np.empty((N + 1, 14, 1 + n))
-        W[0, :, 0], W[0, :, 1:] = x_bar, 0.0
+        # W[j] = [P_j, S_j; 0, I] runs W[j+1] = transition W[j].
+        W = np.empty((N + 1, 14 + 1 + n, 1 + n))
+        W[0] = transition[:, 14:]
+        W[0, :14] = 0.0
+        W[0, :14, 0] = x_bar
         for j in range(N):
-            np.matmul(A, W[j], out=W[j + 1])
-            W[j + 1] += step
+            np.matmul(transition, W[j], out=W[j + 1])
         # What the QP sees of each X_j: tracked coordinates (6), the force-constraint rows'
         # state part (6), the joints (4); Y_j = P^Y_j + G^Y_j eta.
         force_rows = self.force_rows @ J[7:]                       # (6, 19)
-        self._outputs[6:12] = force_rows[:, :14]
+        self._outputs[6:12, :14] = force_rows[:, :14]
         Y = self._outputs @ W                                      # (N + 1, 16, 1 + n)
-        P_Y, S_Y = Y[:, :, 0], Y[:, :, 1:]
-        G_Y = (S_Y[horizon.since_start] - S_Y[horizon.since_end]).transpose(0, 2, 1, 3).reshape(
-            N + 1, 16, n_variables)
+        P_Y = Y[:, :, 0]
+        moves = (horizon.block_moves @ Y.reshape(N + 1, -1)).reshape(N + 1, -1, 16, 1 + n)
+        G_Y = moves[..., 1:].transpose(0, 2, 1, 3).reshape(N + 1, 16, n_variables)
 
         # Tracking cost on stages 1..N, the terminal weight on the last DS sample.
         tracked_G = G_Y[1:, :6].reshape(6 * N, n_variables)
