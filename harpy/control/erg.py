@@ -77,10 +77,16 @@ class ExplicitReferenceGovernor:
 
     def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
         """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
+        return self._gamma(constraints, w, self._gamma_denominator(constraints))
+
+    def _gamma_denominator(self, constraints: LinearConstraints) -> np.ndarray:
+        """c_i P^-1 c_i^T of eq. (10), the same for every w."""
+        return np.einsum("ij,jk,ik->i", constraints.c_x, self.P_inv, constraints.c_x)
+
+    def _gamma(self, constraints: LinearConstraints, w: float, denominator: np.ndarray
+               ) -> np.ndarray:
         x_w = self.steady_state(w)
-        numerator = np.maximum(constraints.margins(x_w, w), 0.0) ** 2
-        denominator = np.einsum("ij,jk,ik->i", constraints.c_x, self.P_inv, constraints.c_x)
-        return numerator / denominator
+        return np.maximum(constraints.margins(x_w, w), 0.0) ** 2 / denominator
 
     def reset(self, w: float) -> None:
         self.w = float(w)
@@ -90,7 +96,8 @@ class ExplicitReferenceGovernor:
         if self.w is None:
             raise InputError("call reset(w) before the first update")
         w = self.w
-        gamma = float(self.gamma(constraints, w).min())
+        denominator = self._gamma_denominator(constraints)
+        gamma = float(self._gamma(constraints, w, denominator).min())
         lyapunov = self.lyapunov(x, w)
         distance = r - w
         field = distance / max(abs(distance), self.eta)
@@ -101,7 +108,10 @@ class ExplicitReferenceGovernor:
         halvings = 0
         while step != 0.0:
             candidate = w + step
-            if self.lyapunov(x, candidate) <= float(self.gamma(constraints, candidate).min()):
+            at_candidate = (float(self._gamma(constraints, candidate, denominator).min()),
+                            self.lyapunov(x, candidate))
+            if at_candidate[1] <= at_candidate[0]:
+                gamma, lyapunov = at_candidate  # at the new w
                 break
             step *= 0.5
             halvings += 1
@@ -109,5 +119,5 @@ class ExplicitReferenceGovernor:
                 step = 0.0
         self.w = w + step
         active = abs(r - self.w) > 1e-9
-        return ErgStep(w=self.w, gamma=float(self.gamma(constraints, self.w).min()),
-                       lyapunov=self.lyapunov(x, self.w), active=active, halvings=halvings)
+        return ErgStep(w=self.w, gamma=gamma, lyapunov=lyapunov, active=active,
+                       halvings=halvings)
