@@ -1,13 +1,13 @@
 """The walk's figures drawn in a process of their own (issue 16): it imports matplotlib while
 the walk runs, and draws while the main process writes the data and the replay.
 
-The process ignores Ctrl-C, which the walk in the main process answers; ``close`` waits for
-the figures it was asked for.
+The process ignores Ctrl-C, which the walk in the main process answers; leaving the
+``with`` block waits for the figures it was asked for. It starts the platform's way (a fork
+on Linux, so a script that calls the walk needs no ``if __name__ == "__main__"`` guard).
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
 
@@ -27,9 +27,8 @@ class FigureProcess:
     the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
 
     def __enter__(self) -> FigureProcess:
-        self._pool = ProcessPoolExecutor(
-            1, mp_context=multiprocessing.get_context("spawn"), initializer=signal.signal,
-            initargs=(signal.SIGINT, signal.SIG_IGN))
+        self._pool = ProcessPoolExecutor(1, initializer=signal.signal,
+                                         initargs=(signal.SIGINT, signal.SIG_IGN))
         self._pool.submit(_import_figures)
         return self
 
