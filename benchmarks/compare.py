@@ -59,11 +59,12 @@ def print_table(title: str, unit: str, samples: dict[str, Samples], rows: dict[s
     """Medians of ``rows`` (name -> target, e.g. ">= 10", or "") for each tree, the speed-up
     of the new tree over the baseline, and whether the new median meets the target."""
     labels = list(samples)
-    header = f"{title:<36}" + "".join(f"{label + ' ' + unit:>18}" for label in labels)
+    header = f"{title:<36}{'n':>5}" + "".join(f"{label + ' ' + unit:>18}" for label in labels)
     print(header + (f"{'speed-up':>10}" if "baseline" in samples else "") + "  target")
     for row, target in rows.items():
         medians = {label: statistics.median(samples[label][row]) for label in labels}
-        line = f"{row:<36}" + "".join(f"{medians[label]:>18.3f}" for label in labels)
+        line = f"{row:<36}{len(samples['new'][row]):>5}" + "".join(
+            f"{medians[label]:>18.3f}" for label in labels)
         if "baseline" in samples:
             ratio = medians["new"] / medians["baseline"]
             line += f"{ratio if higher_is_better else 1 / ratio:>10.2f}"
@@ -73,5 +74,4 @@ def print_table(title: str, unit: str, samples: dict[str, Samples], rows: dict[s
                    else medians["new"] <= float(bound))
             line += f"  {target}: {'met' if met else 'MISSED'}"
         print(line)
-    counts = ", ".join(f"{label} {len(samples[label][row])}" for label in labels)
-    print(f"(medians of {counts} samples a row, from alternating worker processes)\n")
+    print("(n: samples a row and tree, from alternating worker processes; medians)\n")
