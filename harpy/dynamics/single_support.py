@@ -60,9 +60,11 @@ class SingleSupportModel:
             return q_e, np.zeros(7)
         return q_e, self._basis_at(q_e) @ vector(v_s, self.nq, "v_s")
 
-    def _configuration(self, q_s: np.ndarray, stance_position: np.ndarray) -> np.ndarray:
-        """q_e of ``embed``, unchecked."""
-        q_e = np.concatenate([np.zeros(2), q_s])
+    def _configuration(self, q_s: np.ndarray, stance_position: np.ndarray,
+                       out: np.ndarray | None = None) -> np.ndarray:
+        """q_e of ``embed``, unchecked (into ``out`` if given)."""
+        q_e = np.empty(7) if out is None else out
+        q_e[:2], q_e[2:] = 0.0, q_s
         q_e[:2] = stance_position - self.robot._foot_position(q_e, self._stance_id)
         return q_e
 
@@ -70,8 +72,8 @@ class SingleSupportModel:
         """Phi = d q_e / d q_s, (7, 5), at a 7-DOF configuration with the stance foot down."""
         return self._basis_at(vector(q_e, 7, "q_e"))
 
-    def _basis_at(self, q_e: np.ndarray) -> np.ndarray:
-        basis = self._basis.copy()
+    def _basis_at(self, q_e: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        basis = self._basis.copy() if out is None else out
         basis[:2] = -self.robot._foot_jacobian(q_e, self._stance_id)[:, 2:]
         return basis
 
@@ -116,18 +118,19 @@ class SingleSupportModel:
                       stance_position: tuple[float, float] = (0.0, 0.0)):
         """``forward_dynamics`` as a function of (q_s, v_s) alone, with the inputs held and
         checked once: the plant's inner loop, which passes float64 arrays of size 5."""
-        u = vector(u, 4, "u")
         torso_force = None if torso_force is None else vector(torso_force, 2, "torso_force")
         anchor = np.asarray(stance_position, dtype=float)
         robot, dynamics = self.robot, self._contact._dynamics
+        tau_u = np.zeros(7)
+        tau_u[robot.actuated_indices] = vector(u, 4, "u")
+        # Work arrays of every call: Pinocchio copies what it keeps.
+        q_e, basis = np.empty(7), self._basis.copy()
 
         def held(q_s: np.ndarray, v_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            q_e = self._configuration(q_s, anchor)
-            v_e = self._basis_at(q_e) @ v_s
-            tau = np.zeros(7)
-            tau[robot.actuated_indices] = u
-            if torso_force is not None:
-                tau += robot.torso_force_map(q_e) @ torso_force
+            self._configuration(q_s, anchor, out=q_e)
+            v_e = self._basis_at(q_e, out=basis) @ v_s
+            tau = (tau_u if torso_force is None
+                   else tau_u + robot.torso_force_map(q_e) @ torso_force)
             a, force = dynamics(q_e, v_e, tau)
             return a[2:], force
 
