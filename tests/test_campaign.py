@@ -263,6 +263,23 @@ def test_resume_after_ctrl_c_gives_the_uninterrupted_table(one_worker, tmp_path)
     assert_same_table(kept, partial)
 
 
+def test_no_command_writes_into_another_command_s_folder(tmp_path):
+    walk = tmp_path / "walk"
+    walk.mkdir()
+    (walk / ".harpy-output").write_text("written by harpy walk\n")
+    with pytest.raises(InputError, match="output of another harpy command"):
+        run_campaign(tiny_spec(), walk)
+    assert sorted(p.name for p in walk.iterdir()) == [".harpy-output"]
+    # ... nor a walk into a campaign's (it would replace the folder whole).
+    campaign = tmp_path / "campaign"
+    campaign.mkdir()
+    (campaign / ".harpy-output").write_text("written by harpy campaign\n")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["walk", "--steps", "1", "--out", str(campaign)]) == 2
+    assert "output of another harpy command" in err.getvalue()
+
+
 class _Engine:
     """Runs samples in this process; sample 1's worker dies."""
 

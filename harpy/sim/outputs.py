@@ -11,8 +11,9 @@ with a file ``INCOMPLETE`` that says so; the folder of the last whole run is unt
 A campaign's folder grows in place instead (``GrowingFolder``), under the same lock: its
 writer keeps every file in it whole as rows arrive.
 
-Only an empty folder or one that harpy wrote (it holds the marker file ``.harpy-output``)
-is replaced: ``--out .`` or ``--out ~/Documents`` is refused, not emptied.
+Only an empty folder or one that the same harpy command wrote (it holds the marker file
+``.harpy-output``, which names the command) is replaced: ``--out .`` or ``--out
+~/Documents`` is refused, not emptied, and a walk does not replace a campaign.
 
 A file (``harpy gait design --out``, ``harpy urdf --out``) is written to a temporary file
 beside it and renamed over it, which the system does atomically: of two runs writing the
@@ -53,8 +54,13 @@ def _parent_of(path: Path, option: str, target: object) -> Path:
     return parent
 
 
-def _check_replaceable(target: Path, where: str) -> None:
-    """InputError unless ``target`` is a folder that is empty or that harpy wrote."""
+def _marker_text(command: str) -> str:
+    return f"written by harpy {command}\n"
+
+
+def _check_replaceable(target: Path, where: str, command: str) -> None:
+    """InputError unless ``target`` is a folder that is empty or that harpy ``command``
+    wrote (a walk does not replace a campaign's folder, nor a campaign grow in a walk's)."""
     if not target.is_dir():
         raise InputError(f"{where} exists and is not a folder; choose a folder name")
     try:
@@ -64,6 +70,10 @@ def _check_replaceable(target: Path, where: str) -> None:
     if entries and MARKER not in entries:
         raise InputError(f"{where} holds files that harpy did not write (no {MARKER}"
                          " marker); choose a new or an empty folder")
+    marker = target / MARKER
+    if MARKER in entries and marker.read_text() != _marker_text(command):
+        raise InputError(f"{where} holds the output of another harpy command"
+                         f" ({marker.read_text().strip()}); choose another folder")
 
 
 class OutputFolder:
@@ -75,7 +85,7 @@ class OutputFolder:
         self.target = _named(target, option)
         self.command, self.option, self.given = command, option, target
         if self.target.exists():
-            _check_replaceable(self.target, f"{option} {target}")
+            _check_replaceable(self.target, f"{option} {target}", command)
         self.parent = _parent_of(self.target, option, target)
         self.path: Path | None = None
         self._lock: int | None = None
@@ -89,7 +99,7 @@ class OutputFolder:
 
     def commit(self) -> Path:
         """Move the finished files into place (replacing an earlier run's folder)."""
-        (self.path / MARKER).write_text(f"written by harpy {self.command}\n")
+        (self.path / MARKER).write_text(_marker_text(self.command))
         os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp's 0700 is for the temporary name
         old = None
         if self.target.exists():
@@ -151,7 +161,7 @@ class GrowingFolder:
         self.target = _named(target, option)
         self.command, self.option, self.given = command, option, target
         if self.target.exists():
-            _check_replaceable(self.target, f"{option} {target}")
+            _check_replaceable(self.target, f"{option} {target}", command)
         _parent_of(self.target, option, target)
         self.path = self.target
         self._lock: int | None = None
@@ -160,7 +170,7 @@ class GrowingFolder:
         self._lock, self._lock_path = _lock_folder(self.target, self.option, self.given)
         try:
             self.target.mkdir(exist_ok=True)
-            (self.target / MARKER).write_text(f"written by harpy {self.command}\n")
+            (self.target / MARKER).write_text(_marker_text(self.command))
         except OSError as error:
             _unlock(self._lock, self._lock_path)
             raise InputError(f"{self.option} {self.given}: cannot write it"
