@@ -15,9 +15,15 @@ import math
 import os
 import signal
 import sys
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from harpy.errors import HarpyError, InputError
+
+if TYPE_CHECKING:  # the commands import what they use when they run
+    from harpy.campaign.sample import CampaignRow
+    from harpy.control.gait import Gait
+    from harpy.dynamics.robot import Robot
+    from harpy.sim.walk import WalkOptions
 
 DESCRIPTION = ("Thruster-assisted walking of the planar biped Harpy: walk, design and check"
                " gaits, compare SS controllers, inspect the model.")
@@ -214,12 +220,12 @@ _WALK_DEFAULTS = {"steps": 5, "seed": 0, "initial_noise": 0.0}
 
 
 class _WalkSetup(NamedTuple):
-    robot: object
-    gait: object
-    options: object
-    plant_robot: object
+    robot: Robot
+    gait: Gait
+    options: WalkOptions
+    plant_robot: Robot | None  # the true body and floor, if not ``robot``
     gait_source: str
-    replayed: object  # (campaign folder, row) for a replayed sample, else None
+    replayed: tuple[str, CampaignRow | None] | None  # (campaign folder, its row) of a replay
 
 
 def _walk_setup(args: argparse.Namespace) -> _WalkSetup:

@@ -1,8 +1,8 @@
 """A campaign spec: the distributions a robustness campaign draws from, read from TOML.
 
-Every disturbance of a sample is one named ``Distribution``; a sample is drawn from its own
-generator, seeded by (campaign seed, sample index), so any sample can be drawn again alone
-and whatever order the samples run in. Every controller variant walks the same sample
+Every disturbance of a sample is one named ``Distribution``; each field of a sample is drawn
+from its own generator, spawned from (campaign seed, sample index), so any sample can be
+drawn again alone, in whatever order the samples run. Every controller variant walks the same sample
 (paired comparison). The packaged ``default_campaign.toml`` documents every field.
 """
 
