@@ -249,13 +249,11 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
         options.validate(gait)
         return _WalkSetup(robot, gait, options, None,
                           args.gait or "the packaged default gait", None)
-    from dataclasses import replace
-
     from harpy.campaign.campaign import replay_setup
     from harpy.campaign.sample import nominal_model
 
     fixed = [flag for name, flag in _SAMPLE_FIXES.items() if getattr(args, name) not in
-             (None, False)]
+             (None, False)] + (["--mpc"] if args.mpc != "qp" else [])
     if fixed:
         raise InputError(f"--campaign replays a sample as the campaign walked it; drop"
                          f" {', '.join(fixed)}")
@@ -263,7 +261,7 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
         raise InputError("--campaign DIR needs --sample K, the sample to replay")
     setup, variant, row = replay_setup(args.campaign, args.sample, args.variant)
     robot, gait = nominal_model()
-    options = replace(setup.options(variant), mpc=args.mpc)
+    options = setup.options(variant)
     return _WalkSetup(robot, gait, options, setup.plant_robot(robot.params),
                       f"the packaged default gait, campaign {args.campaign} sample"
                       f" {args.sample} ({variant.name})", (args.campaign, row))
@@ -356,13 +354,19 @@ def _campaign(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         # disable=None: drawn on a terminal only (a log file gets no carriage returns)
-        bar = tqdm(total=total, initial=done, unit="sample",
-                   disable=True if args.quiet else None, dynamic_ncols=True, smoothing=0.05)
-        return bar.update
+        bars.append(tqdm(total=total, initial=done, unit="sample",
+                         disable=True if args.quiet else None, dynamic_ncols=True,
+                         smoothing=0.05))
+        return bars[-1].update
 
-    with _StopOnInterrupt() as stop:
-        result = run_campaign(spec, args.out, workers=workers, scheduler=args.scheduler,
-                              resume=args.resume, progress=progress, stop=stop)
+    bars = []
+    try:
+        with _StopOnInterrupt() as stop:
+            result = run_campaign(spec, args.out, workers=workers, scheduler=args.scheduler,
+                                  resume=args.resume, progress=progress, stop=stop)
+    finally:
+        for bar in bars:
+            bar.close()
     summary = result.summary
     print(headline(summary))
     print(f"{summary['samples_done']}/{spec.samples} samples done; wrote {result.folder}/"
@@ -371,6 +375,11 @@ def _campaign(args: argparse.Namespace) -> int:
     resume = f"`harpy campaign --out {args.out} --resume` completes it"
     if result.failure is not None:
         print(f"harpy campaign: stopped: {result.failure}; {resume}", file=sys.stderr)
+        return 1
+    if summary["samples_with_errors"]:
+        print(f"harpy campaign: a walk raised in {len(summary['samples_with_errors'])}"
+              f" sample(s) (a bug; see fall_reason in results.parquet); {resume} once"
+              " fixed", file=sys.stderr)
         return 1
     if result.stopped:
         raise UserInterruptError(f"interrupted after {summary['samples_done']} of"

@@ -26,6 +26,8 @@ from harpy.campaign.results import (
     Journal,
     PairedDifference,
     Rate,
+    done_samples,
+    error_samples,
     read_rows,
 )
 from harpy.campaign.sample import CampaignRow, Outcome, SampleSetup, nominal_model, run_sample
@@ -107,6 +109,9 @@ def test_default_spec_is_a_thousand_paired_samples_and_reads_back():
     assert {v.thrust for v in spec.variants} == {True, False}
     assert {v.erg for v in spec.variants} == {True, False}
     assert parse_spec(spec.to_toml(), "round trip") == spec
+    # A TOML literal string: a backslash, quotes and a character outside the BMP, as named.
+    named = parse_spec(TINY.replace('"no thrust"', r"""'sans poussée \ "😀"'"""), "names")
+    assert parse_spec(named.to_toml(), "round trip") == named
 
 
 def test_a_sample_is_its_own_seed_whatever_was_drawn_before():
@@ -144,12 +149,14 @@ MALFORMED = {
     "reversed range": (("uniform = [0.0, 0.3]", "uniform = [0.3, 0.0]"), "low end 0.3 is above"),
     "unknown distribution": (("{ uniform = [0.0, 0.3] }", "{ beta = [1, 2] }"),
                              "'beta' is not a distribution"),
-    "push after the walk": (("step = 0", "step = 1"), "give whole steps from 0 to 0"),
+    "push after the walk": (("step = 0", "step = 1"), "from 0 to 0 (campaign.steps = 1)"),
     "negative mass": (("hip_mass_error = 0.0", "hip_mass_error = -2.0"), "reaches outside"),
     "unknown variant": (('baseline = "no thrust"', 'baseline = "none"'), "is not a variant"),
     "string number": (("mu_k_ratio = 0.8", 'mu_k_ratio = { uniform = ["0.7", 0.9] }'),
                       "not a finite number"),
     "no variant": (("[[variant]]", "[[old_variant]]"), "unknown section(s)"),
+    "a step drawn from a range": (("step = 0", "step = { uniform = [0, 0] }"),
+                                  "give a whole step"),
 }
 
 
@@ -166,6 +173,13 @@ def test_a_malformed_spec_is_one_line_and_exit_2(case, tmp_path):
     assert status == 2 and len(lines) == 1, lines
     assert message in lines[0] and "Traceback" not in lines[0]
     assert not (tmp_path / "c").exists()  # refused before any work
+
+
+def test_a_comparison_that_is_not_a_table_is_named():
+    block = '[[comparison]]\nbetter = "thrust"\nbaseline = "no thrust"\n'
+    assert block in TINY
+    with pytest.raises(InputError, match="write each as a \\[\\[comparison\\]\\] table"):
+        parse_spec("comparison = 3\n" + TINY.replace(block, ""), "t")
 
 
 # ----------------------------------------------------------------- the plant of a sample
@@ -315,6 +329,20 @@ def test_a_lost_worker_ends_the_run_with_what_finished_kept(tmp_path):
     assert sorted(set(rows["sample"].to_pylist())) == [0]
 
 
+def test_a_walk_that_raised_is_walked_again_by_resume(tmp_path):
+    spec = tiny_spec()
+    rows = run_sample(spec, 0)
+    broken = [replace(row, outcome=Outcome.error(RuntimeError("a bug"), 0.0)) for row in rows]
+    journal = Journal(tmp_path)
+    journal.add(broken)
+    assert done_samples(read_rows(tmp_path), spec) == set()
+    assert error_samples(read_rows(tmp_path)) == [0]
+    journal.add(rows)  # the resumed walk: its rows win over the error rows
+    table = read_rows(tmp_path)
+    assert done_samples(table, spec) == {0} and error_samples(table) == []
+    assert table["success"].to_pylist() == [row.outcome.success for row in rows]
+
+
 # ----------------------------------------------------------------- statistics
 def _wilson(k, n, z=1.959963984540054):
     """The Wilson score interval, written out."""
@@ -334,8 +362,9 @@ def test_mcnemar_is_the_exact_binomial_test_of_the_discordant_pairs():
     # Two-sided: 2 P(X <= 2), X ~ Binomial(12, 1/2).
     expected = 2 * sum(math.comb(12, j) for j in range(3)) / 2**12
     assert pair.mcnemar_p == pytest.approx(expected, rel=1e-12)
-    assert pair.difference == pytest.approx(0.08) and pair.significant
-    assert not PairedDifference("a", "b", 5, 2, 10, 3).significant  # the other way
+    assert pair.difference == pytest.approx(0.08) and pair.significant()
+    assert not pair.significant(tests=2)  # p = 0.039 > 0.05 / 2
+    assert not PairedDifference("a", "b", 5, 2, 10, 3).significant()  # the other way
 
 
 def test_summary_counts_the_table(one_worker):

@@ -179,9 +179,12 @@ def headline(summary: dict) -> str:
                 f" {comparison['pairs']} pairs ({comparison['only_better_succeeds']} walked"
                 f" only with {better}, {comparison['only_baseline_succeeds']} only with"
                 f" {baseline}; McNemar p = {p:.2g})")
-        start = comparison["significant_from_impulse_n_s"]
-        if start is not None:
-            line += f"; significant from {start:.3g} N s of push"
+        bins = comparison["significant_impulse_bins_n_s"]
+        line += (f"; significant in {len(bins)} of {len(comparison['by_impulse'])} bins of"
+                 " push impulse (Bonferroni)")
         lines.append(line)
+    if summary["samples_with_errors"]:
+        lines.append(f"  ERRORS: a walk raised in sample(s) {summary['samples_with_errors']}"
+                     " (see fall_reason in results.parquet); --resume walks them again")
     return "\n".join(lines)
 

@@ -156,8 +156,9 @@ class RunEnd:
 def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal: Journal,
                 advance: Callable[[], None], stop: Callable[[], bool]) -> RunEnd:
     """Run the samples ``todo`` on ``engine``, each finished sample's rows into ``journal``
-    at once. Once ``stop()`` is true, nothing more is submitted, what has not started is
-    cancelled and what is running is finished and kept."""
+    at once. Once ``stop()`` is true, nothing more is submitted and what the engine can
+    cancel is cancelled (the local pool: what has not started; Dask: all); the rest is
+    finished and kept."""
     queue = iter(todo)
     running: dict[Any, int] = {}
     finished, failure, stopping = 0, None, False
@@ -189,5 +190,4 @@ def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal
             for future in running:
                 engine.cancel(future)
             running.clear()
-    journal.flush()
     return RunEnd(finished=finished, stopped=stopping and failure is None, failure=failure)

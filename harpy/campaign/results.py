@@ -1,7 +1,7 @@
 """The campaign's table (``results.parquet``, one row per sample and variant), the journal
 that keeps finished samples safe while a campaign runs, and the summary statistics.
 
-Rows reach the journal (``parts/``, a Parquet file per batch, each written whole and renamed
+Rows reach the journal (``parts/``, a Parquet file per sample, each written whole and renamed
 into place) as samples finish; ``results.parquet`` is the journal's rows sorted by sample
 and variant order, rewritten whole the same way. Whatever stops a campaign, both are valid
 tables of the samples finished so far, and ``done_samples`` tells a resumed run where to go on.
@@ -10,6 +10,7 @@ tables of the samples finished so far, and ``done_samples`` tells a resumed run 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from harpy.campaign.sample import INPUT_COLUMNS, CampaignRow, Outcome
+from harpy.campaign.sample import ERROR_CAUSE, INPUT_COLUMNS, CampaignRow, Outcome
 from harpy.campaign.spec import CampaignSpec
 
 RESULTS_FILE = "results.parquet"
@@ -50,30 +51,17 @@ def _write_whole(table: pa.Table, path: Path) -> None:
 
 
 class Journal:
-    """Finished rows on disk as they arrive: ``add`` keeps them, ``flush`` writes them as
-    one part (at most every ``interval`` s unless forced)."""
+    """Finished rows on disk as they arrive: each ``add`` (a sample's rows, seconds of
+    walking) is one part, written whole before ``add`` returns."""
 
-    def __init__(self, folder: Path, interval: float = 2.0):
-        self.folder = folder
+    def __init__(self, folder: Path):
         self.parts = folder / PARTS_FOLDER
         self.parts.mkdir(parents=True, exist_ok=True)
-        self.interval = interval
-        self._pending: list[CampaignRow] = []
-        self._flushed = time.monotonic()
 
     def add(self, rows: list[CampaignRow]) -> None:
-        self._pending += rows
-        if time.monotonic() - self._flushed >= self.interval:
-            self.flush()
-
-    def flush(self) -> None:
-        self._flushed = time.monotonic()
-        if not self._pending:
-            return
-        first = min(row.sample for row in self._pending)
-        name = f"part-{first:08d}-{time.time_ns()}.parquet"
-        _write_whole(rows_table(self._pending), self.parts / name)
-        self._pending = []
+        if rows:
+            name = f"part-{rows[0].sample:08d}-{time.time_ns()}.parquet"
+            _write_whole(rows_table(rows), self.parts / name)
 
 
 def read_rows(folder: Path) -> pa.Table:
@@ -89,20 +77,32 @@ def read_rows(folder: Path) -> pa.Table:
     if not tables:
         return SCHEMA.empty_table()
     table = pa.concat_tables(tables)
-    keys = list(zip(table.column("sample").to_pylist(), table.column("variant").to_pylist(),
-                    strict=True))
-    first = {}
+    keys = zip(table.column("sample").to_pylist(), table.column("variant").to_pylist(),
+               strict=True)
+    errors = [cause == ERROR_CAUSE for cause in table.column("fall_cause").to_pylist()]
+    kept: dict[tuple[int, str], int] = {}
     for position, key in enumerate(keys):
-        first.setdefault(key, position)
-    return table.take(sorted(first.values()))
+        # The first row of a (sample, variant), unless a later walk of it did not raise.
+        if key not in kept or (errors[kept[key]] and not errors[position]):
+            kept[key] = position
+    return table.take(sorted(kept.values()))
 
 
 def done_samples(table: pa.Table, spec: CampaignSpec) -> set[int]:
-    """Samples whose every variant has its row."""
+    """Samples whose every variant has its row and none raised (``ERROR_CAUSE``): a
+    resume walks the others again."""
     count: dict[int, int] = {}
-    for sample in table.column("sample").to_pylist():
-        count[sample] = count.get(sample, 0) + 1
+    for sample, cause in zip(table.column("sample").to_pylist(),
+                             table.column("fall_cause").to_pylist(), strict=True):
+        count[sample] = count.get(sample, 0) + (1 if cause != ERROR_CAUSE else 0)
     return {sample for sample, n in count.items() if n == len(spec.variants)}
+
+
+def error_samples(table: pa.Table) -> list[int]:
+    """Samples in which a walk raised instead of ending as a result (a bug)."""
+    return sorted({sample for sample, cause in zip(
+        table.column("sample").to_pylist(), table.column("fall_cause").to_pylist(),
+        strict=True) if cause == ERROR_CAUSE})
 
 
 def consolidate(folder: Path, spec: CampaignSpec) -> pa.Table:
@@ -114,11 +114,8 @@ def consolidate(folder: Path, spec: CampaignSpec) -> pa.Table:
         table.column("sample")[i].as_py(), order.get(table.column("variant")[i].as_py(), -1)))
     table = table.take(keys)
     _write_whole(table, folder / RESULTS_FILE)
-    parts = folder / PARTS_FOLDER
-    if parts.is_dir():
-        for path in parts.glob("*.parquet"):
-            path.unlink()
-        parts.rmdir()
+    # With the parts, any half-written one a killed run left (``.NAME.partial``).
+    shutil.rmtree(folder / PARTS_FOLDER, ignore_errors=True)
     return table
 
 
@@ -183,17 +180,19 @@ class PairedDifference:
         discordant = self.only_better + self.only_baseline
         return float(binomtest(self.only_better, discordant).pvalue) if discordant else None
 
-    @property
-    def significant(self) -> bool:
+    def significant(self, tests: int = 1) -> bool:
+        """``better`` succeeds more often, at 1 - CONFIDENCE shared by ``tests`` tests
+        (Bonferroni)."""
         p = self.mcnemar_p
-        return p is not None and p < 1.0 - CONFIDENCE and self.only_better > self.only_baseline
+        return (p is not None and p < (1.0 - CONFIDENCE) / tests
+                and self.only_better > self.only_baseline)
 
     def to_dict(self) -> dict:
         return {"better": self.better, "baseline": self.baseline, "pairs": self.n,
                 "both_succeed": self.both, "only_better_succeeds": self.only_better,
                 "only_baseline_succeeds": self.only_baseline, "neither": self.neither,
                 "difference": self.difference, "mcnemar_exact_p": self.mcnemar_p,
-                "significant_at_95": self.significant}
+                "significant_at_95": self.significant()}
 
 
 class CampaignTable:
@@ -270,15 +269,16 @@ def summarise(table: pa.Table, spec: CampaignSpec) -> dict:
     for comparison in spec.comparisons:
         by_bin = [results.paired(comparison.better, comparison.baseline, bins == k)
                   for k in range(len(edges) - 1)]
-        significant = [k for k, pair in enumerate(by_bin) if pair.significant]
         comparisons.append({
             **results.paired(comparison.better, comparison.baseline).to_dict(),
             "by_impulse": [pair.to_dict() for pair in by_bin],
-            "significant_from_impulse_n_s": float(edges[significant[0]]) if significant
-            else None,
+            "significant_impulse_bins_n_s": [
+                [float(edges[k]), float(edges[k + 1])] for k, pair in enumerate(by_bin)
+                if pair.significant(tests=len(by_bin))],
         })
     return {
         "samples_done": n, "samples_requested": spec.samples, "complete": n == spec.samples,
+        "samples_with_errors": error_samples(table),
         "seed": spec.seed, "steps": spec.steps, "confidence": CONFIDENCE,
         "impulse_edges_n_s": edges.tolist(), "variants": variants,
         "comparisons": comparisons,
@@ -288,7 +288,10 @@ def summarise(table: pa.Table, spec: CampaignSpec) -> dict:
             "difference": "paired: (only better succeeds - only baseline succeeds) / pairs",
             "mcnemar_exact_p": "McNemar's exact test: two-sided binomial test of the"
                                " discordant pairs",
-            "significant_from_impulse_n_s": "lower edge of the first impulse bin in which"
-                                            " better succeeds significantly more often",
+            "significant_impulse_bins_n_s": "the impulse bins in which better succeeds"
+                                            " more often, significant at 95% over all the"
+                                            " bins together (Bonferroni)",
+            "samples_with_errors": "samples in which a walk raised (a bug, not a fall):"
+                                   " left out of the statistics, walked again by --resume",
         },
     }

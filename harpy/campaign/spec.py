@@ -89,8 +89,9 @@ class Comparison:
     baseline: str
 
 
-# The disturbance fields, their section in the spec, unit and meaning; the order is the order
-# of the draws from a sample's generator.
+# The disturbance fields, their section in the spec, unit and meaning. Field k draws from
+# the k-th generator spawned for a sample: append new fields, since inserting one would
+# change every later field's draws.
 FIELDS: dict[str, tuple[str, str, str]] = {
     "push_impulse": ("push", "N s", "impulse of the push on the torso COM"),
     "push_angle": ("push", "deg", "direction of the push from +x (forward), toward +z (up)"),
@@ -159,9 +160,10 @@ class CampaignSpec:
         if not 1 <= self.samples <= MAX_SAMPLES:
             raise InputError(f"campaign.samples = {self.samples}: give 1 to {MAX_SAMPLES}")
         step = self.distributions["push_step"]
-        if not (step.low >= 0 and step.high < self.steps
+        if not (step.kind in ("fixed", "choice") and step.low >= 0 and step.high < self.steps
                 and all(float(v).is_integer() for v in (*step.values, step.a))):
-            raise InputError(f"push.step = {step.describe()}: give whole steps from 0 to"
+            raise InputError(f"push.step = {step.describe()}: give a whole step, or"
+                             " { choice = [...] } of them, from 0 to"
                              f" {self.steps - 1} (campaign.steps = {self.steps})")
 
     def to_toml(self) -> str:
@@ -175,12 +177,12 @@ class CampaignSpec:
                     lines.append(f"{_key(name).split('.')[1]} = "
                                  f"{_distribution_toml(self.distributions[name])}")
         for variant in self.variants:
-            lines += ["", "[[variant]]", f"name = {json.dumps(variant.name)}",
+            lines += ["", "[[variant]]", f"name = {_toml_string(variant.name)}",
                       f"thrust = {str(variant.thrust).lower()}",
                       f"erg = {str(variant.erg).lower()}"]
         for comparison in self.comparisons:
-            lines += ["", "[[comparison]]", f"better = {json.dumps(comparison.better)}",
-                      f"baseline = {json.dumps(comparison.baseline)}"]
+            lines += ["", "[[comparison]]", f"better = {_toml_string(comparison.better)}",
+                      f"baseline = {_toml_string(comparison.baseline)}"]
         return "\n".join(lines) + "\n"
 
     def draw(self, index: int) -> dict[str, float]:
@@ -192,6 +194,11 @@ class CampaignSpec:
                  for name, child in zip(FIELDS, sequence.spawn(len(FIELDS)), strict=True)}
         draws["noise_seed"] = int(sequence.generate_state(1)[0])
         return draws
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: JSON's escapes are TOML's, for every character left as it is."""
+    return json.dumps(text, ensure_ascii=False)
 
 
 def _distribution_toml(dist: Distribution) -> str:
@@ -276,7 +283,11 @@ def _comparisons(values: dict, variants: tuple[Variant, ...], where: str
                  ) -> tuple[Comparison, ...]:
     names = [v.name for v in variants]
     comparisons = []
-    for entry in values.get("comparison", []):
+    entries = values.get("comparison", [])
+    if not isinstance(entries, list):
+        raise InputError(f"{where}: comparison = {entries!r}; write each as a [[comparison]]"
+                         " table with better and baseline")
+    for entry in entries:
         if not isinstance(entry, dict) or set(entry) != {"better", "baseline"}:
             raise InputError(f"{where}: a [[comparison]] has better and baseline (variant"
                              f" names), got {entry!r}")
