@@ -269,6 +269,9 @@ def test_resume_after_ctrl_c_gives_the_uninterrupted_table(one_worker, tmp_path)
         run_campaign(tiny_spec(), folder)
     with pytest.raises(InputError, match="another campaign"):
         run_campaign(tiny_spec().with_overrides(seed=8), folder, resume=True)
+    with pytest.raises(InputError, match="no campaign to resume"):
+        run_campaign(tiny_spec(), tmp_path / "none", resume=True)
+    assert not (tmp_path / "none").exists()  # a refused run leaves no folder behind
     result = run_campaign(tiny_spec(), folder, workers=1, resume=True)
     assert result.finished_now == 6 - partial.num_rows // 2
     assert_same_table(table_without_timing(folder), table_without_timing(one_worker))

@@ -155,7 +155,9 @@ class GrowingFolder:
     """A folder written in place while results arrive (a campaign), for as long as the run
     lasts: ``with GrowingFolder(out, command) as folder:``. It is locked like an
     OutputFolder, made only from nothing, an empty folder or one harpy wrote, and marked
-    as harpy's at once; keeping each file valid as it grows is the writer's part."""
+    as harpy's at once; keeping each file valid as it grows is the writer's part. A
+    folder it made and that holds nothing but its marker at the end (a run refused before
+    it wrote) is removed."""
 
     def __init__(self, target: object, command: str, option: str = "--out"):
         self.target = _named(target, option)
@@ -168,6 +170,7 @@ class GrowingFolder:
 
     def __enter__(self) -> GrowingFolder:
         self._lock, self._lock_path = _lock_folder(self.target, self.option, self.given)
+        self._made = not self.target.exists()
         try:
             self.target.mkdir(exist_ok=True)
             (self.target / MARKER).write_text(_marker_text(self.command))
@@ -178,7 +181,11 @@ class GrowingFolder:
         return self
 
     def __exit__(self, *exc) -> None:
-        _unlock(self._lock, self._lock_path)
+        try:
+            if self._made and [p.name for p in self.target.iterdir()] == [MARKER]:
+                shutil.rmtree(self.target)
+        finally:
+            _unlock(self._lock, self._lock_path)
 
 
 def _locked(path: Path) -> int:
