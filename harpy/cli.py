@@ -216,7 +216,6 @@ def _walk_table(summary: dict) -> str:
 _SAMPLE_FIXES = {"steps": "--steps", "gait": "--gait", "params": "--params", "push": "--push",
                  "seed": "--seed", "initial_noise": "--initial-noise", "no_erg": "--no-erg",
                  "no_thrust": "--no-thrust"}
-_WALK_DEFAULTS = {"steps": 5, "seed": 0, "initial_noise": 0.0}
 
 
 class _WalkSetup(NamedTuple):
@@ -237,15 +236,15 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
         if args.sample is not None or args.variant is not None:
             raise InputError("--sample and --variant replay a campaign sample; give its"
                              " folder with --campaign DIR")
-        values = {name: getattr(args, name) if getattr(args, name) is not None else default
-                  for name, default in _WALK_DEFAULTS.items()}
+        # Options not given keep WalkOptions' defaults (None: a replay may not set them).
+        given = {name: getattr(args, name) for name in ("steps", "seed", "initial_noise")
+                 if getattr(args, name) is not None}
         params = _load_params(args.params)
         robot = harpy.load(params=params)
         gait = load_gait(args.gait, params)
-        options = WalkOptions(steps=values["steps"], mpc=args.mpc, erg=not args.no_erg,
-                              thrust=not args.no_thrust,
+        options = WalkOptions(mpc=args.mpc, erg=not args.no_erg, thrust=not args.no_thrust,
                               push=Push.parse(args.push) if args.push is not None else None,
-                              seed=values["seed"], initial_noise=values["initial_noise"])
+                              **given)
         options.validate(gait)
         return _WalkSetup(robot, gait, options, None,
                           args.gait or "the packaged default gait", None)
@@ -326,13 +325,10 @@ def _campaign_spec(args: argparse.Namespace):
     from harpy.campaign.campaign import folder_spec
     from harpy.campaign.spec import load_spec
 
-    if args.spec is None and args.resume and Path(args.out).is_dir():
-        spec = folder_spec(Path(args.out))
-        if spec is None:
-            raise InputError(f"--out {args.out}: there is no campaign to resume there; run"
-                             " without --resume to start one")
-    else:
-        spec = load_spec(args.spec)
+    # Resuming with no --spec takes the folder's; a folder without one is refused when the
+    # campaign checks its folder.
+    spec = (folder_spec(Path(args.out)) if args.spec is None and args.resume
+            and Path(args.out).is_dir() else None) or load_spec(args.spec)
     return spec.with_overrides(samples=args.samples, seed=args.seed)
 
 
@@ -340,18 +336,21 @@ def _campaign(args: argparse.Namespace) -> int:
     from harpy.campaign.campaign import headline, run_campaign
 
     spec = _campaign_spec(args)
-    if args.workers is not None and (isinstance(args.workers, bool) or args.workers < 1):
+    if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: give 1 or more worker processes")
     if args.workers is not None and args.scheduler not in (None, "local"):
         raise InputError("--workers sizes a local pool or --scheduler local; a remote"
                          " scheduler has the workers it has: drop --workers")
     workers = args.workers or os.cpu_count() or 1
     names = ", ".join(v.name for v in spec.variants)
-    print(f"campaign: {spec.samples} samples x {len(spec.variants)} variants ({names}),"
-          f" {spec.steps} steps each, seed {spec.seed}", flush=True)
 
     def progress(done: int, total: int):
         from tqdm import tqdm
+
+        # Called once the folder is checked: a refused one prints only its error.
+        resumed = f", {done} done before" if done else ""
+        print(f"campaign: {total} samples x {len(spec.variants)} variants ({names}),"
+              f" {spec.steps} steps each, seed {spec.seed}{resumed}", flush=True)
 
         # disable=None: drawn on a terminal only (a log file gets no carriage returns)
         bars.append(tqdm(total=total, initial=done, unit="sample",

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from harpy.campaign.engine import make_engine, run_samples
+from harpy.campaign.engine import RunEnd, make_engine, run_samples
 from harpy.campaign.figures import write_campaign_figures
 from harpy.campaign.results import (
     RESULTS_FILE,
@@ -95,7 +95,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, workers: int = 1,
         (folder.path / SPEC_FILE).write_text(spec.to_toml())
         todo = [index for index in range(spec.samples) if index not in done]
         advance = progress(len(done), spec.samples) if progress else (lambda: None)
-        end = None
+        end = RunEnd(finished=0, stopped=False, failure=None)
         if todo:
             engine = make_engine(workers, scheduler)
             try:
@@ -105,17 +105,15 @@ def run_campaign(spec: CampaignSpec, out: str | Path, workers: int = 1,
         return _write_results(folder.path, spec, end)
 
 
-def _write_results(folder: Path, spec: CampaignSpec, end) -> CampaignResult:
+def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignResult:
     table = consolidate(folder, spec)
-    summary = summarise(table, spec)
-    summary.update(stopped=bool(end and end.stopped), failure=end.failure if end else None)
-    (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
     results = CampaignTable(table, spec)
+    summary = summarise(results)
+    summary.update(stopped=end.stopped, failure=end.failure)
+    (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
     figures = write_campaign_figures(results, folder) if len(results.samples) else []
     return CampaignResult(folder=folder, table=table, summary=summary, figures=figures,
-                          finished_now=end.finished if end else 0,
-                          stopped=bool(end and end.stopped),
-                          failure=end.failure if end else None)
+                          finished_now=end.finished, stopped=end.stopped, failure=end.failure)
 
 
 def replay_setup(folder: str | Path, sample: int, variant: str | None

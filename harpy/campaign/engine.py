@@ -30,7 +30,6 @@ class Engine(Protocol):
     """Runs samples somewhere: ``workers`` at a time."""
 
     workers: int
-    description: str
 
     def submit(self, spec: CampaignSpec, index: int) -> Any: ...
 
@@ -58,7 +57,6 @@ class LocalPool:
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = workers
-        self.description = f"local pool of {workers} process(es)"
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_ignore_interrupt)
 
@@ -108,8 +106,6 @@ class DaskCluster:
                              " scheduler there (dask scheduler) or use --scheduler local")\
                 from None
         self.workers = max(1, sum(self._client.nthreads().values()))
-        self.description = (f"Dask LocalCluster of {workers} process(es)" if address == "local"
-                            else f"Dask scheduler {address} ({self.workers} thread(s))")
 
     def submit(self, spec: CampaignSpec, index: int):
         return self._client.submit(run_sample, spec, index, pure=False)

@@ -13,6 +13,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass, fields
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -110,9 +111,9 @@ def consolidate(folder: Path, spec: CampaignSpec) -> pa.Table:
     variant order, and drop the journal it now holds."""
     table = read_rows(folder)
     order = {variant.name: k for k, variant in enumerate(spec.variants)}
-    keys = sorted(range(table.num_rows), key=lambda i: (
-        table.column("sample")[i].as_py(), order.get(table.column("variant")[i].as_py(), -1)))
-    table = table.take(keys)
+    samples, variants = table.column("sample").to_pylist(), table.column("variant").to_pylist()
+    table = table.take(sorted(range(table.num_rows),
+                              key=lambda i: (samples[i], order.get(variants[i], -1))))
     _write_whole(table, folder / RESULTS_FILE)
     # With the parts, any half-written one a killed run left (``.NAME.partial``).
     shutil.rmtree(folder / PARTS_FOLDER, ignore_errors=True)
@@ -139,7 +140,7 @@ class Rate:
     def value(self) -> float | None:
         return self.successes / self.n if self.n else None
 
-    @property
+    @cached_property  # a binomial test: computed once per rate
     def interval(self) -> tuple[float, float] | None:
         from scipy.stats import binomtest
 
@@ -173,7 +174,7 @@ class PairedDifference:
     def difference(self) -> float | None:
         return (self.only_better - self.only_baseline) / self.n if self.n else None
 
-    @property
+    @cached_property
     def mcnemar_p(self) -> float | None:
         from scipy.stats import binomtest
 
@@ -200,18 +201,15 @@ class CampaignTable:
 
     def __init__(self, table: pa.Table, spec: CampaignSpec):
         self.table, self.spec = table, spec
-        samples = sorted(done_samples(table, spec))
-        self.samples = np.array(samples, dtype=int)
-        position = {sample: k for k, sample in enumerate(samples)}
+        done = done_samples(table, spec)
+        self.samples = np.array(sorted(done), dtype=int)
+        records = [r for r in table.to_pylist() if r["sample"] in done]
         self._columns: dict[str, dict[str, np.ndarray]] = {}
-        for variant in spec.variants:
-            self._columns[variant.name] = {}
-        records = [r for r in table.to_pylist() if r["sample"] in position]
         for variant in spec.variants:
             mine = sorted((r for r in records if r["variant"] == variant.name),
                           key=lambda r: r["sample"])
-            for name in COLUMNS:
-                self._columns[variant.name][name] = np.array([r[name] for r in mine])
+            self._columns[variant.name] = {name: np.array([r[name] for r in mine])
+                                           for name in COLUMNS}
 
     def column(self, variant: str, name: str) -> np.ndarray:
         return self._columns[variant][name]
@@ -243,11 +241,11 @@ class CampaignTable:
         return np.clip(np.searchsorted(edges, impulse, side="right") - 1, 0, len(edges) - 2)
 
 
-def summarise(table: pa.Table, spec: CampaignSpec) -> dict:
+def summarise(results: CampaignTable) -> dict:
     """``summary.json``: success per variant with Wilson intervals, the fall causes, the
-    paired comparisons with McNemar's test, the same per bin of push impulse, and the push
-    impulse from which each comparison's difference is significant."""
-    results = CampaignTable(table, spec)
+    paired comparisons with McNemar's test, the same per bin of push impulse, and the bins
+    in which each comparison's difference is significant."""
+    table, spec = results.table, results.spec
     n = len(results.samples)
     edges = results.impulse_edges()
     bins = results.impulse_bin(edges) if n else np.zeros(0, dtype=int)

@@ -159,11 +159,10 @@ class SampleSetup:
         text = urdf_text(plant, torso_com_offset=(x["torso_com_x"], x["torso_com_z"]))
         return robot_from_urdf_text(text, plant, f"the plant of campaign sample {self.index}")
 
-    def walk(self, variant: Variant, progress=None, stop=None) -> WalkResult:
+    def walk(self, variant: Variant) -> WalkResult:
         """The walk of ``variant`` on this sample (what ``harpy walk --campaign`` replays)."""
         robot, gait = nominal_model()
-        return run_walk(robot, gait, self.options(variant), progress=progress, stop=stop,
-                        gait_source="the packaged default gait",
+        return run_walk(robot, gait, self.options(variant),
                         plant_robot=self.plant_robot(robot.params))
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from harpy.errors import InputError, read_user_file
+from harpy.sim.walk import MAX_INITIAL_NOISE, check_step_count
 
 DEFAULT_SPEC = files("harpy.campaign") / "default_campaign.toml"
 MAX_SAMPLES = 1_000_000
@@ -52,15 +53,18 @@ class Distribution:
     @property
     def low(self) -> float:
         """The smallest value it can draw."""
-        return {"uniform": self.a, "normal": self.a - NORMAL_CUT * self.b,
-                "fixed": self.a}.get(
-            self.kind, min(self.values) if self.values else self.a)
+        if self.kind == "normal":
+            return self.a - NORMAL_CUT * self.b
+        return min(self.values) if self.kind == "choice" else self.a
 
     @property
     def high(self) -> float:
-        return {"uniform": self.b, "normal": self.a + NORMAL_CUT * self.b,
-                "fixed": self.a}.get(
-            self.kind, max(self.values) if self.values else self.a)
+        """The largest value it can draw."""
+        if self.kind == "normal":
+            return self.a + NORMAL_CUT * self.b
+        if self.kind == "choice":
+            return max(self.values)
+        return self.b if self.kind == "uniform" else self.a
 
     def describe(self) -> str:
         if self.kind == "uniform":
@@ -107,18 +111,13 @@ FIELDS: dict[str, tuple[str, str, str]] = {
     "initial_noise": ("initial", "scales", "perturbation of x_s0's rates, in MPC tracking"
                       " scales (harpy walk --initial-noise)"),
 }
-SECTION_NAMES = {"push": {"impulse", "angle", "step", "phase"},
-                 "floor": {"mu_s", "mu_k_ratio"},
-                 "body": {"torso_mass_error", "hip_mass_error", "leg_mass_error",
-                          "torso_com_x", "torso_com_z"},
-                 "initial": {"noise"}}
 # Bounds every draw must respect: (low, high), inclusive.
 BOUNDS: dict[str, tuple[float, float]] = {
     "push_impulse": (0.0, 5.0), "push_angle": (-360.0, 360.0), "push_phase": (0.0, 1.0),
     "mu_s": (1e-3, 2.0), "mu_k_ratio": (0.01, 1.0),
     "torso_mass_error": (-0.9, 10.0), "hip_mass_error": (-0.9, 10.0),
     "leg_mass_error": (-0.9, 10.0), "torso_com_x": (-0.1, 0.1), "torso_com_z": (-0.1, 0.1),
-    "initial_noise": (0.0, 100.0),
+    "initial_noise": (0.0, MAX_INITIAL_NOISE),
 }
 
 
@@ -126,6 +125,12 @@ def _key(name: str) -> str:
     """The spec's ``section.name`` of a field."""
     section = FIELDS[name][0]
     return f"{section}.{name.removeprefix(section + '_')}"
+
+
+# Each section of the spec and the names in it, in FIELDS' order.
+SECTION_NAMES = {section: {_key(name).split(".")[1] for name, (of, _, _) in FIELDS.items()
+                           if of == section}
+                 for section in dict.fromkeys(of for of, _, _ in FIELDS.values())}
 
 
 @dataclass(frozen=True)
@@ -151,8 +156,6 @@ class CampaignSpec:
         return spec
 
     def validate(self) -> None:
-        from harpy.sim.walk import check_step_count
-
         check_step_count(self.steps, "campaign.steps")
         for name, value in (("samples", self.samples), ("seed", self.seed)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
