@@ -44,11 +44,6 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
-def _ignore_interrupt() -> None:
-    # Ctrl-C is the main process's: it stops submitting and keeps what finished.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 class LocalPool:
     """A pool of ``workers`` fresh (spawned) processes on this machine."""
 
@@ -57,8 +52,10 @@ class LocalPool:
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = workers
+        # Ctrl-C is the main process's: it stops submitting and keeps what finished.
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_ignore_interrupt)
+                                         initializer=signal.signal,
+                                         initargs=(signal.SIGINT, signal.SIG_IGN))
 
     def submit(self, spec: CampaignSpec, index: int):
         return self._pool.submit(run_sample, spec, index)

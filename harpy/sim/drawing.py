@@ -1,4 +1,4 @@
-"""The walk's figures drawn in a process of their own (issue 16): it imports matplotlib while
+"""The walk's figures drawn in a process of their own: it imports matplotlib while
 the walk runs, and draws while the main process writes the data and the replay.
 
 The process ignores Ctrl-C, which the walk in the main process answers; leaving the
