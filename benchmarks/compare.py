@@ -62,6 +62,8 @@ def print_table(title: str, unit: str, samples: dict[str, Samples], rows: dict[s
     header = f"{title:<36}{'n':>5}" + "".join(f"{label + ' ' + unit:>18}" for label in labels)
     print(header + (f"{'speed-up':>10}" if "baseline" in samples else "") + "  target")
     for row, target in rows.items():
+        if not all(samples[label].get(row) for label in labels):
+            continue  # not measured in this run (e.g. --nmpc-phases 0)
         medians = {label: statistics.median(samples[label][row]) for label in labels}
         line = f"{row:<36}{len(samples['new'][row]):>5}" + "".join(
             f"{medians[label]:>18.3f}" for label in labels)

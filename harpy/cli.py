@@ -269,12 +269,14 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
 def _walk(args: argparse.Namespace) -> int:
     from harpy.sim.drawing import FigureProcess
     from harpy.sim.outputs import OutputFolder
-    from harpy.sim.replay import write_replay
+    from harpy.sim.replay import ReplayViewer, write_replay
     from harpy.sim.walk import contact_verdict, run_walk
 
     robot, gait, options, plant_robot, gait_source, replayed = _walk_setup(args)
     progress = _ProgressBar(options.steps, not args.quiet)
-    with OutputFolder(args.out, "walk") as folder, FigureProcess() as figures:
+    # The figures' process and the replay's server start while the walk runs.
+    with (OutputFolder(args.out, "walk") as folder, FigureProcess() as figures,
+          ReplayViewer() as viewer):
         try:
             with _StopOnInterrupt() as stop:
                 result = run_walk(robot, gait, options, progress=progress,
@@ -293,7 +295,7 @@ def _walk(args: argparse.Namespace) -> int:
             limits = (plant_robot or robot).params.limits
             drawn = figures.write(result.trajectory, folder.path, limits.mu_s,
                                   (limits.thrust_min, limits.thrust_max), limits.torque_limit)
-            write_replay(robot, result.trajectory, folder.path / "replay.html")
+            write_replay(robot, result.trajectory, folder.path / "replay.html", viewer=viewer)
             drawn.result()
         except KeyboardInterrupt:
             raise UserInterruptError(f"interrupted while writing; the files written so far are in"

@@ -1,6 +1,17 @@
 """The walk computes the same numbers as main before the speed work (issue 16): the
 summaries and the sampled trajectories of the reference walks in tests/data (written by
-tests/make_reference.py) agree to 1e-9."""
+tests/make_reference.py) agree exactly in every discrete outcome (steps, contact modes,
+events, flags) and to TOLERANCE in every number.
+
+Why TOLERANCE is 1e-6 and not 1e-9: since the speed work, the SS plant and controllers
+evaluate the same equations through CasADi instead of Pinocchio, in another order. D_s has a
+condition number of 360 to 920 along the gait, so the torques differ from the reference's
+in their 14th digit; the walk amplifies that (an unstable torso between impacts) to 1.1e-7
+m/s in v and 1.1e-7 N in the forces at the end of each SS (``python
+benchmarks/roundoff.py`` prints the table: a relative 1e-15 on the torques alone moves the
+walk by 5e-10 to 3e-9 m/s). Matching 1e-9 would take the reference's order of arithmetic;
+1e-6 is ten times what the new order does, and the plant's own contact tolerance
+(``GROUND_TOLERANCE``, 1e-6 m)."""
 
 import json
 import math
@@ -14,7 +25,7 @@ from harpy.control.gait import load_gait
 from harpy.sim.walk import run_walk, without_timing
 
 DATA = Path(__file__).parent / "data"
-TOLERANCE = 1e-9  # absolute, in the units of each number (m, rad, N, J, s, ...)
+TOLERANCE = 1e-6  # absolute, in the units of each number (m, rad, N, J, s, ...)
 
 
 def assert_same(value, reference, where: str = "summary") -> None:

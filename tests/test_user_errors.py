@@ -303,7 +303,7 @@ def _wait_for(condition, timeout):
 
 def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_path):
     out = tmp_path / "walk"
-    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "20",
+    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "200",
                              "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -312,7 +312,7 @@ def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_pa
         line = assert_one_line_error(["walk", "--steps", "1", "--out", str(out)],
                                      "another harpy run")
         assert f"pid {walk.pid}" in line
-        time.sleep(3.0)  # into the walk (20 steps take over 10 s)
+        time.sleep(3.0)  # into the walk (200 steps take over 15 s)
         walk.send_signal(signal.SIGINT)
         stdout, stderr = walk.communicate(timeout=120)
     finally:
@@ -322,7 +322,7 @@ def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_pa
     assert len(lines) == 1 and "interrupted at" in lines[0] and "Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and not summary["fell"]
-    assert summary["steps_completed"] < 20
+    assert summary["steps_completed"] < 200
     with np.load(out / "trajectory.npz") as data:
         assert 0 < data["t"][-1] == pytest.approx(summary["simulated_time_s"])
     assert (out / "replay.html").stat().st_size > 0 and "steps" in stdout

@@ -81,6 +81,11 @@ class Bezier:
             return self._second_power @ float(s) ** self._exponents[:width]
         return _evaluate(self._second, s)
 
+    def symbolic(self, s):
+        """(h_d, dh_d/ds, d^2 h_d/ds^2) at a CasADi symbol s, in the Bernstein forms."""
+        return tuple(bezier_value(coefficients, s)
+                     for coefficients in (self.coefficients, self._first, self._second))
+
     @classmethod
     def fit(cls, s: np.ndarray, values: np.ndarray, degree: int) -> Bezier:
         """Least-squares Bezier of ``degree`` through samples ``values`` (n_outputs, len(s))."""

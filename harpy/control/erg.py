@@ -53,9 +53,11 @@ class ErgStep:
 
 
 class ExplicitReferenceGovernor:
-    """ERG for a scalar reference; ``steady_state(w)`` gives x_w (default [w, 0, ...])."""
+    """ERG for a scalar reference whose steady state is x_w = G w (``steady_state`` G,
+    default [1, 0, ...]: the first state tracks w)."""
 
-    def __init__(self, P: np.ndarray, kappa: float, eta: float, dt: float, steady_state=None):
+    def __init__(self, P: np.ndarray, kappa: float, eta: float, dt: float,
+                 steady_state: np.ndarray | None = None):
         P = np.asarray(P, dtype=float)
         if P.ndim != 2 or P.shape[0] != P.shape[1] or np.linalg.eigvalsh(P).min() <= 0:
             raise InputError("P must be a symmetric positive definite matrix")
@@ -63,30 +65,42 @@ class ExplicitReferenceGovernor:
             raise InputError("kappa, eta and dt must be positive")
         self.P, self.P_inv = P, np.linalg.inv(P)
         self.kappa, self.eta, self.dt = float(kappa), float(eta), float(dt)
-        self.steady_state = steady_state or self._default_steady_state
+        self.G = (np.eye(P.shape[0])[0] if steady_state is None
+                  else np.asarray(steady_state, dtype=float))
+        if self.G.shape != (P.shape[0],):
+            raise InputError(f"steady_state must be a vector of {P.shape[0]} (x_w = G w)")
         self.w: float | None = None
+        # Per read-only c_x (a controller passes the same at every sample): the rows'
+        # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def _default_steady_state(self, w: float) -> np.ndarray:
-        x_w = np.zeros(self.P.shape[0])
-        x_w[0] = w
-        return x_w
+    def steady_state(self, w: float) -> np.ndarray:
+        """x_w = G w."""
+        return self.G * w
 
     def lyapunov(self, x: np.ndarray, w: float) -> float:
-        error = x - self.steady_state(w)
+        error = x - self.G * w
         return float(error @ self.P @ error)
 
     def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
         """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
-        return self._gamma(constraints, w, self._gamma_denominator(constraints))
+        return self._gamma(constraints, w, *self._row_terms(constraints))
 
-    def _gamma_denominator(self, constraints: LinearConstraints) -> np.ndarray:
-        """c_i P^-1 c_i^T of eq. (10), the same for every w."""
-        return np.einsum("ij,jk,ik->i", constraints.c_x, self.P_inv, constraints.c_x)
+    def _row_terms(self, constraints: LinearConstraints) -> tuple[np.ndarray, np.ndarray]:
+        """c_i P^-1 c_i^T of eq. (10) and c_x,i G + c_w,i: the same for every w."""
+        c_x, c_w = constraints.c_x, constraints.c_w
+        if self._rows is not None and self._rows[0] is c_x and self._rows[1] is c_w:
+            return self._rows[2:]
+        terms = np.einsum("ij,jk,ik->i", c_x, self.P_inv, c_x), c_x @ self.G + c_w
+        if not (c_x.flags.writeable or c_w.flags.writeable):
+            self._rows = (c_x, c_w, *terms)
+        return terms
 
-    def _gamma(self, constraints: LinearConstraints, w: float, denominator: np.ndarray
-               ) -> np.ndarray:
-        x_w = self.steady_state(w)
-        return np.maximum(constraints.margins(x_w, w), 0.0) ** 2 / denominator
+    @staticmethod
+    def _gamma(constraints: LinearConstraints, w: float, denominator: np.ndarray,
+               slope: np.ndarray) -> np.ndarray:
+        # The margins at x_w: c_x G w + c_w w + c_lim.
+        return np.maximum(slope * w + constraints.c_lim, 0.0) ** 2 / denominator
 
     def reset(self, w: float) -> None:
         self.w = float(w)
@@ -96,9 +110,8 @@ class ExplicitReferenceGovernor:
         if self.w is None:
             raise InputError("call reset(w) before the first update")
         w = self.w
-        denominator = self._gamma_denominator(constraints)
-        gamma = float(self._gamma(constraints, w, denominator).min())
-        lyapunov = self.lyapunov(x, w)
+        gamma_at, lyapunov_at = self._sample_functions(x, constraints)
+        gamma, lyapunov = gamma_at(w), lyapunov_at(w)
         distance = r - w
         field = distance / max(abs(distance), self.eta)
         step = self.dt * self.kappa * max(gamma - lyapunov, 0.0) * field
@@ -108,8 +121,7 @@ class ExplicitReferenceGovernor:
         halvings = 0
         while step != 0.0:
             candidate = w + step
-            at_candidate = (float(self._gamma(constraints, candidate, denominator).min()),
-                            self.lyapunov(x, candidate))
+            at_candidate = gamma_at(candidate), lyapunov_at(candidate)
             if at_candidate[1] <= at_candidate[0]:
                 gamma, lyapunov = at_candidate  # at the new w
                 break
@@ -121,3 +133,22 @@ class ExplicitReferenceGovernor:
         active = abs(r - self.w) > 1e-9
         return ErgStep(w=self.w, gamma=gamma, lyapunov=lyapunov, active=active,
                        halvings=halvings)
+
+    def _sample_functions(self, x: np.ndarray, constraints: LinearConstraints):
+        """min_i Gamma_i(w) and V(x, w) of this sample as functions of w alone, on Python
+        floats (a handful of numbers: cheaper than arrays), the formulas of ``gamma`` and
+        ``lyapunov``."""
+        denominator, slope = self._row_terms(constraints)
+        rows = tuple(zip(slope.tolist(), constraints.c_lim.tolist(), denominator.tolist(),
+                         strict=True))
+        state, direction, P = x.tolist(), self.G.tolist(), self.P.tolist()
+
+        def gamma_at(w: float) -> float:
+            return min(max(a * w + c, 0.0) ** 2 / d for a, c, d in rows)
+
+        def lyapunov_at(w: float) -> float:
+            error = [x_i - g_i * w for x_i, g_i in zip(state, direction, strict=True)]
+            return sum(e_i * p_ij * e_j for e_i, row in zip(error, P, strict=True)
+                       for p_ij, e_j in zip(row, error, strict=True))
+
+        return gamma_at, lyapunov_at

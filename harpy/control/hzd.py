@@ -14,12 +14,14 @@ defined by the stance leg and torso alone, and its rate is the walking speed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
+import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
 from harpy.control.gait import Gait
+from harpy.dynamics.kernel import Kernel
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
 
@@ -35,8 +37,9 @@ class OutputTerms:
     dtheta: float          # m/s
     LgLfh: np.ndarray      # (4, 4) decoupling matrix
     Lf2h: np.ndarray       # (4,)
-    ss: SingleSupportTerms
     inverse_d: np.ndarray  # (5, 5): D_s^-1 [B_s, H_s]
+    theta_row: np.ndarray  # (5,): d theta / d q_s, the first row of Phi
+    theta_drift: float     # m/s^2, (dJ v)_x of the stance foot
 
     def acceleration(self, u: np.ndarray) -> np.ndarray:
         """q_s'' of eq. (1) under torques u: D_s^-1 (B_s u - H_s)."""
@@ -44,7 +47,10 @@ class OutputTerms:
 
     def theta_acceleration(self, a_s: np.ndarray) -> float:
         """theta'' (m/s^2) for q_s'' = a_s: Phi[0] a_s - (dJ v)_x."""
-        return float(self.ss.Phi[0] @ a_s - self.ss.drift[0])
+        return float(self.theta_row @ a_s - self.theta_drift)
+
+
+OUTPUT_FIELDS = tuple(f.name for f in fields(OutputTerms))
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,22 @@ class HzdController:
         self.saturate = saturate
         self.ss = robot.single_support(CANONICAL_STANCE)
         self.torque_limit = robot.params.limits.torque_limit
+        # Everything a sample needs in one CasADi evaluation (harpy.dynamics.kernel).
+        self._kernel = self._controller_kernel("ss_controller", self._symbolic_outputs,
+                                               OUTPUT_FIELDS)
+
+    def _controller_kernel(self, name: str, outputs, keep: tuple[str, ...]) -> Kernel:
+        """The kernel of the ``keep`` entries of ``outputs(q_s, v_s)`` (a dict of CasADi
+        symbols by name), shared by the controllers of this robot, gait and gains."""
+        def build() -> Kernel:
+            q_s, v_s = ca.SX.sym("q_s", self.ss.nq), ca.SX.sym("v_s", self.ss.nq)
+            symbols = outputs(q_s, v_s)
+            return Kernel(name, [q_s, v_s], [symbols[key] for key in keep], ["q_s", "v_s"],
+                          keep)
+
+        gait = self.gait
+        return self.robot.kernel((name, gait.bezier.coefficients.tobytes(), gait.theta_start,
+                                  gait.theta_end, self.gains), build)
 
     # The VLIP quantities of the last sample: None here, set by controllers that have them.
     last = None
@@ -92,24 +114,32 @@ class HzdController:
         """theta(q_s) (m): hip x relative to the stance foot."""
         return float(self.ss.embed(q_s)[0][0])
 
-    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms:
-        ss = self.ss.terms(q_s, v_s)
+    def _symbolic_outputs(self, q_s: ca.SX, v_s: ca.SX) -> dict[str, ca.SX]:
+        """The fields of ``OutputTerms`` in CasADi symbols, by name, with the SS terms they
+        are made of (``SingleSupportTerms``' fields: q_e, v_e, Phi, drift, ...)."""
+        ss = self.ss.symbolic_terms(q_s, v_s)
         gait = self.gait
         width = gait.theta_range
         theta, dtheta = ss.q_e[0], ss.v_e[0]
         s = gait.phase(theta)
         ds = dtheta / width
-        bezier = gait.bezier
-        h, dh, ddh = bezier.value(s), bezier.first(s), bezier.second(s)
-        y = q_s[1:] - h
-        dy = v_s[1:] - dh * ds
+        h, dh, ddh = gait.bezier.symbolic(s)
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
-        jh = np.eye(5)[1:] - np.outer(dh, ss.Phi[0]) / width
-        inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
-        LgLfh = jh @ inverse_d[:, :4]
-        Lf2h = -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2
-        return OutputTerms(y=y, dy=dy, s=float(s), theta=float(theta), dtheta=float(dtheta),
-                           LgLfh=LgLfh, Lf2h=Lf2h, ss=ss, inverse_d=inverse_d)
+        jh = ca.DM.eye(5)[1:, :] - dh @ ss.Phi[0, :] / width
+        inverse_d = ca.solve(ss.D_s, ca.horzcat(ss.B_s, ss.H_s))
+        outputs = {
+            "y": q_s[1:] - h, "dy": v_s[1:] - dh * ds, "s": s, "theta": theta,
+            "dtheta": dtheta, "LgLfh": jh @ inverse_d[:, :4],
+            "Lf2h": -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2,
+            "inverse_d": inverse_d, "theta_row": ss.Phi[0, :].T, "theta_drift": ss.drift[0]}
+        return outputs | {f.name: getattr(ss, f.name) for f in fields(SingleSupportTerms)}
+
+    @staticmethod
+    def _output_terms(values: dict[str, np.ndarray]) -> OutputTerms:
+        return OutputTerms(**{name: values[name] for name in OUTPUT_FIELDS})
+
+    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms:
+        return self._output_terms(self._kernel.named(q_s, v_s))
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray,
                 extra_v: np.ndarray | None = None) -> ControlOutput:
@@ -122,7 +152,10 @@ class HzdController:
         v = -self.gains.kp * terms.y - self.gains.kd * terms.dy
         if extra_v is not None:
             v = v + extra_v
-        requested = np.linalg.solve(terms.LgLfh, v - terms.Lf2h)
+        return self._output(np.linalg.solve(terms.LgLfh, v - terms.Lf2h), terms)
+
+    def _output(self, requested: np.ndarray, terms: OutputTerms) -> ControlOutput:
+        """The ``requested`` torques, saturated and reported."""
         saturated = bool(np.abs(requested).max() > self.torque_limit)
         applied = (np.clip(requested, -self.torque_limit, self.torque_limit)
                    if self.saturate else requested)

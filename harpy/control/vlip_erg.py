@@ -45,18 +45,19 @@ they produce.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
+import bisect
+import functools
+from dataclasses import dataclass, fields
 
+import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from harpy.control.bezier import Bezier
 from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
 from harpy.control.gait import Gait
-from harpy.control.hzd import ControlOutput, Gains, HzdController, OutputTerms
+from harpy.control.hzd import OUTPUT_FIELDS, ControlOutput, Gains, HzdController, OutputTerms
 from harpy.dynamics.robot import CANONICAL_STANCE
-from harpy.dynamics.vlip import vlip_terms
+from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
 
 _FIT_SAMPLES = 80
@@ -67,13 +68,24 @@ def vlip_constraints(mass: float, gains: Gains, control_force: tuple[float, floa
                      position: tuple[float, float]) -> LinearConstraints:
     """Eq. (7) rows on x = [x_1, x_2] and w for the VLIP loop's control force
     m (-Kp (x_1 - w) - Kd x_2) within ``control_force`` (N) and x_1 within ``position`` (m)."""
-    m, kp, kd = mass, gains.kp, gains.kd
     low, high = control_force
-    return LinearConstraints(
-        c_x=np.array([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]]),
-        c_w=np.array([-m * kp, m * kp, 0.0, 0.0]),
-        c_lim=np.array([high, -low, position[1], -position[0]]),
-        names=("u_v <= highest", "u_v >= lowest", "l <= length_max", "l >= length_min"))
+    c_x, c_w = _vlip_rows(mass, gains.kp, gains.kd)
+    return LinearConstraints(c_x=c_x, c_w=c_w,
+                             c_lim=np.array([high, -low, position[1], -position[0]]),
+                             names=_VLIP_ROW_NAMES)
+
+
+_VLIP_ROW_NAMES = ("u_v <= highest", "u_v >= lowest", "l <= length_max", "l >= length_min")
+
+
+@functools.lru_cache(maxsize=8)
+def _vlip_rows(m: float, kp: float, kd: float) -> tuple[np.ndarray, np.ndarray]:
+    """c_x and c_w of ``vlip_constraints``, the same at every sample (read-only, which lets
+    the ERG keep what it derives from them)."""
+    c_x = np.array([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]])
+    c_w = np.array([-m * kp, m * kp, 0.0, 0.0])
+    c_x.flags.writeable = c_w.flags.writeable = False
+    return c_x, c_w
 
 
 @dataclass(frozen=True)
@@ -85,11 +97,23 @@ class _Ahead:
     force_max: np.ndarray   # max of f_0 over [s, 1], N
     force_min: np.ndarray
 
+    def __post_init__(self) -> None:
+        # The three curves on one grid, as Python floats: one interpolation weight serves
+        # them all, and a sample reads six numbers.
+        object.__setattr__(self, "_grid", self.phases.tolist())
+        object.__setattr__(self, "_table", list(zip(self.force.tolist(),
+                                                    self.force_max.tolist(),
+                                                    self.force_min.tolist(), strict=True)))
+
     def rise_and_fall(self, s: float) -> tuple[float, float]:
-        """How far f_0 rises and falls ahead of phase s on the nominal step (N)."""
-        now = np.interp(s, self.phases, self.force)
-        return (float(np.interp(s, self.phases, self.force_max) - now),
-                float(now - np.interp(s, self.phases, self.force_min)))
+        """How far f_0 rises and falls ahead of phase s on the nominal step (N), the curves
+        interpolated linearly (held beyond the first and last phases, as ``np.interp``)."""
+        grid = self._grid
+        k = min(max(bisect.bisect_left(grid, s), 1), len(grid) - 1)
+        weight = min(max((s - grid[k - 1]) / (grid[k] - grid[k - 1]), 0.0), 1.0)
+        now, high, low = (a + (b - a) * weight
+                          for a, b in zip(self._table[k - 1], self._table[k], strict=True))
+        return high - now, now - low
 
 
 @dataclass(frozen=True)
@@ -125,9 +149,14 @@ class _VlipTerms:
     gravity_force: float    # m (g cos phi - l phi'^2), N
     known_force: float      # gravity_force + m r_ss s'^2: f_0 without m r_s s'', N
     r_s: float              # dr/ds, m
-    length_row: np.ndarray  # (5,): l'' = length_row a_s + length_drift
-    length_drift: float     # m/s^2
+    effect_rows: np.ndarray     # (2, 4): [u_v (N), s'' (1/s^2)] = rows u + offsets
+    effect_offsets: np.ndarray  # (2,)
     dl_dq_b: np.ndarray     # (4,) m/rad
+    u_standard: np.ndarray  # (4,) N m, the I/O linearisation's torques for e = 0
+    u_per_offset: np.ndarray  # (4,) N m/m, their change per metre of e
+
+
+_VLIP_FIELDS = tuple(f.name for f in fields(_VlipTerms) if f.name != "outputs")
 
 
 class VlipErgController(HzdController):
@@ -148,6 +177,9 @@ class VlipErgController(HzdController):
         self.gravity = robot.params.body.gravity
         self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
         self.nominal_length = self._fit_nominal_length()
+        # The fitted r(s) follows from the robot and the gait, which key the kernel.
+        self._vlip_kernel = self._controller_kernel(
+            "vlip_controller", self._symbolic_vlip_terms, OUTPUT_FIELDS + _VLIP_FIELDS)
         self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
@@ -194,41 +226,67 @@ class VlipErgController(HzdController):
         slope = float(curve.first(end)[0])
         return float(curve.value(end)[0]) + slope * (s - end), slope, 0.0
 
-    def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
-        """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
-        stance-knee row replaced by l - r(s)."""
-        terms = self.output_terms(q_s, v_s)
-        ss, robot = terms.ss, self.robot
-        vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
+    def _symbolic_nominal(self, s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """``nominal`` at a CasADi symbol."""
+        end = ca.fmin(ca.fmax(s, 0.0), 1.0)
+        value, slope, curvature = (x[0] for x in self.nominal_length.symbolic(end))
+        return value + slope * (s - end), slope, ca.if_else(s == end, curvature, 0.0)
+
+    def _symbolic_vlip_terms(self, q_s: ca.SX, v_s: ca.SX) -> dict[str, ca.SX]:
+        """The fields of ``_VlipTerms`` in CasADi symbols, by name, with those of its
+        ``outputs`` (the stance-knee row replaced by l - r(s))."""
+        terms = self._symbolic_outputs(q_s, v_s)
+        q_e, v_e, Phi, drift = terms["q_e"], terms["v_e"], terms["Phi"], terms["drift"]
+        vlip = symbolic_vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
         # a_e = Phi a_s + [-stance drift; 0]: l'' = row a_s + drift.
         p, jacobian = vlip.com_from_foot, vlip.com_jacobian
-        velocity = jacobian @ ss.v_e
-        com_drift = robot.com_drift(ss.q_e, ss.v_e) - jacobian[:, :2] @ ss.drift
-        length_row = p @ jacobian @ ss.Phi / vlip.length
-        length_drift = float(p @ com_drift + velocity @ velocity
-                             - vlip.length_rate**2) / vlip.length
+        velocity = jacobian @ v_e
+        com_drift = self.robot.symbolic().com_drift(q_e, v_e) - jacobian[:, :2] @ drift
+        length_row = (p.T @ jacobian @ Phi).T / vlip.length
+        length_drift = (p.T @ com_drift + velocity.T @ velocity
+                        - vlip.length_rate**2) / vlip.length
         # y = l - r(s) - e: y'' = l'' - r_ss s'^2 - r_s s'', s'' = (Phi[0] a_s - (dJ v)_x) / width.
-        width, ds = self.gait.theta_range, terms.dtheta / self.gait.theta_range
-        r, r_s, r_ss = self.nominal(terms.s)
-        row = length_row - r_s * ss.Phi[0] / width
-        inverse_d = terms.inverse_d
+        width = self.gait.theta_range
+        ds = terms["dtheta"] / width
+        r, r_s, r_ss = self._symbolic_nominal(terms["s"])
+        row = length_row.T - r_s * Phi[0, :] / width
+        inverse_d = terms["inverse_d"]
         i = self.length_row
-        y, dy = terms.y.copy(), terms.dy.copy()
-        LgLfh, Lf2h = terms.LgLfh.copy(), terms.Lf2h.copy()
-        x = np.array([vlip.length - r, vlip.length_rate - r_s * ds])
-        y[i], dy[i] = x
-        LgLfh[i] = row @ inverse_d[:, :4]
-        Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * ss.drift[0] / width
+        x = ca.vertcat(vlip.length - r, vlip.length_rate - r_s * ds)
+        y, dy, LgLfh, Lf2h = (ca.SX(terms[name]) for name in ("y", "dy", "LgLfh", "Lf2h"))
+        y[i], dy[i] = x[0], x[1]
+        LgLfh[i, :] = row @ inverse_d[:, :4]
+        Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * drift[0] / width
                    - r_ss * ds**2)
-        gravity_force = self.mass * (self.gravity * np.cos(vlip.angle)
+        gravity_force = self.mass * (self.gravity * ca.cos(vlip.angle)
                                      - vlip.length * vlip.angle_rate**2)
-        return _VlipTerms(
-            outputs=dataclasses.replace(terms, y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
-            nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
-            gravity_force=float(gravity_force),
-            known_force=float(gravity_force + self.mass * r_ss * ds**2), r_s=r_s,
-            length_row=length_row, length_drift=length_drift, dl_dq_b=vlip.dl_dq_b)
+        # The torques are linear in the ERG's offset e of the COM-distance output.
+        kp, kd = self.gains.kp, self.gains.kd
+        per_offset = ca.DM.zeros(4)
+        per_offset[i] = kp
+        torques = ca.solve(LgLfh, ca.horzcat(-kp * y - kd * dy - Lf2h, per_offset))
+        # What torques u do, linear in u through a_s = D_s^-1 (B_s u - H_s): the VLIP force
+        # u_v = gravity_force + m l'' and s'' = (Phi[0] a_s - (dJ v)_x) / width.
+        rows = ca.vertcat(length_row.T, Phi[0, :] / width)
+        effect_rows = rows @ inverse_d[:, :4]
+        effect_offsets = -rows @ inverse_d[:, 4] + ca.vertcat(length_drift, -drift[0] / width)
+        effect_rows[0, :] *= self.mass
+        effect_offsets[0] = gravity_force + self.mass * effect_offsets[0]
+        return terms | {
+            "y": y, "dy": dy, "LgLfh": LgLfh, "Lf2h": Lf2h, "x": x, "nominal_length": r,
+            "length": vlip.length, "length_rate": vlip.length_rate,
+            "gravity_force": gravity_force,
+            "known_force": gravity_force + self.mass * r_ss * ds**2, "r_s": r_s,
+            "effect_rows": effect_rows, "effect_offsets": effect_offsets, "dl_dq_b": vlip.dl_dq_b,
+            "u_standard": torques[:, 0], "u_per_offset": torques[:, 1]}
+
+    def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
+        """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
+        stance-knee row replaced by l - r(s)."""
+        values = self._vlip_kernel.named(q_s, v_s)
+        return _VlipTerms(outputs=self._output_terms(values),
+                          **{name: values[name] for name in _VLIP_FIELDS})
 
     def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
         """The u_v range this sample: the VLIP force range and |Upsilon(u_v)| <= limit."""
@@ -248,16 +306,13 @@ class VlipErgController(HzdController):
 
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
-        a_s = terms.outputs.acceleration(u)
-        force = terms.gravity_force + self.mass * (terms.length_row @ a_s + terms.length_drift)
-        return float(force), terms.outputs.theta_acceleration(a_s) / self.gait.theta_range
+        force, phase_acceleration = (terms.effect_rows @ u + terms.effect_offsets).tolist()
+        return force, phase_acceleration
 
     def _control_at(self, terms: _VlipTerms, offset: float) -> ControlOutput:
-        """The I/O linearisation with the COM-distance output l - r(s) - offset."""
-        outputs = terms.outputs
-        y = outputs.y.copy()
-        y[self.length_row] -= offset
-        return self.linearising_control(dataclasses.replace(outputs, y=y))
+        """The I/O linearisation with the COM-distance output l - r(s) - offset (m);
+        ``terms.outputs`` are those of offset 0."""
+        return self._output(terms.u_standard + offset * terms.u_per_offset, terms.outputs)
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
         terms = self.vlip_terms(q_s, v_s)
@@ -304,6 +359,8 @@ def simulate_vlip(mass: float, gains: Gains, settings, reference, gravity_term, 
     """The VLIP radial model m l'' = u_v - u_g(t) under the standard control (w = r) or the
     ERG, with ``reference(t)`` and ``gravity_term(t)`` (N) given, integrated exactly between
     samples (the closed loop is linear with the inputs held)."""
+    from scipy.linalg import expm  # here: scipy.linalg takes a third of a second to import
+
     low, high = force_bounds or (settings.vlip_force_min, settings.vlip_force_max)
     kp, kd = gains.kp, gains.kd
     P = np.diag([mass * kp, mass])

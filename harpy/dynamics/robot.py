@@ -17,9 +17,11 @@ Every angle is a rotation about +y. Feet positions, Jacobians and contact forces
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -173,6 +175,8 @@ class Robot:
         self._weightless_data = self._weightless_model.createData()
         self.friction = Friction(mu_s=params.limits.mu_s, mu_k=params.limits.mu_k)
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
+        self._symbolic = None
+        self._kernels: dict[tuple, Any] = {}
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
     # ----------------------------------------------------------------- names and helpers
@@ -510,6 +514,22 @@ class Robot:
         """R_s^d as a (14, 14) permutation acting on the state [q; v]."""
         permutation = np.eye(self.nq)[self._swap_permutation]
         return np.kron(np.eye(2), permutation)
+
+    def symbolic(self):
+        """The CasADi transcription of this model (``HarpySymbolic``), built once."""
+        if self._symbolic is None:
+            from harpy.dynamics.symbolic import HarpySymbolic
+
+            self._symbolic = HarpySymbolic(self)
+        return self._symbolic
+
+    def kernel(self, key: tuple, build: Callable[[], Any]):
+        """The ``Kernel`` (harpy.dynamics.kernel) that ``build()`` makes of this model, made
+        once per ``key``: every simulator and controller of this robot shares it (one
+        evaluation at a time: kernels are not thread-safe)."""
+        if key not in self._kernels:
+            self._kernels[key] = build()
+        return self._kernels[key]
 
     def single_support(self, stance: str):
         """The SS model pinned at ``stance`` foot (5 DOF), derived from this 7-DOF model."""

@@ -15,8 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
+from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.kernel import Kernel
 from harpy.dynamics.validation import vector
 
 
@@ -166,3 +169,62 @@ class SingleSupportModel:
         """(x, z) of the swing foot relative to the stance foot (m)."""
         q_e, _ = self.embed(q_s)
         return self.robot.foot_position(q_e, self.swing)
+
+    def symbolic_terms(self, q_s: ca.SX, v_s: ca.SX) -> SingleSupportTerms:
+        """``terms`` in CasADi symbols, the stance foot at the origin, from the transcription
+        of the same ``pin.Model`` (``robot.symbolic()``)."""
+        sym = self.robot.symbolic()
+        q_e = self._symbolic_configuration(q_s)
+        Phi = ca.vertcat(-sym.foot_jacobian[self.stance](q_e)[:, 2:], ca.SX.eye(self.nq))
+        v_e = Phi @ v_s
+        D_e, H_e = sym.mass_matrix(q_e), sym.bias(q_e, v_e)
+        drift = sym.foot_drift[self.stance](q_e, v_e)
+        return SingleSupportTerms(
+            D_s=Phi.T @ D_e @ Phi, H_s=Phi.T @ (H_e - D_e[:, :2] @ drift),
+            B_s=Phi.T @ ca.DM(self.robot.actuation_matrix()), q_e=q_e, v_e=v_e, Phi=Phi,
+            D_e=D_e, H_e=H_e, drift=drift)
+
+    def _symbolic_configuration(self, q_s: ca.SX) -> ca.SX:
+        """q_e with the stance foot at the origin."""
+        foot = self.robot.symbolic().foot_position[self.stance]
+        return ca.vertcat(-foot(ca.vertcat(0.0, 0.0, q_s)), q_s)
+
+    def steps_kernel(self, steps: int) -> Kernel:
+        """``steps`` RK4 steps of eq. (1) with the inputs held, as one CasADi evaluation:
+        ``(q_s, v_s, u, push, h) -> (q_s, v_s after each step of h s (5, steps), the stance
+        force at each step's start (2, steps; N, tangential and normal), the swing-foot
+        height above the stance foot at the start and after each step (steps + 1,; m),
+        q_e and v_e after the last step with the stance foot at the origin)``; ``push`` is
+        a world force (x, z) in N at the torso COM."""
+        sym = self.robot.symbolic()
+        q_s, v_s = ca.SX.sym("q_s", self.nq), ca.SX.sym("v_s", self.nq)
+        u, push, h = ca.SX.sym("u", 4), ca.SX.sym("push", 2), ca.SX.sym("h")
+        B_e = ca.DM(self.robot.actuation_matrix())
+
+        def dynamics(q_s, v_s):
+            terms = self.symbolic_terms(q_s, v_s)
+            tau = B_e @ u + sym.torso_force_map(terms.q_e) @ push
+            a_s = ca.solve(terms.D_s, terms.Phi.T @ tau - terms.H_s)
+            a_e = terms.Phi @ a_s - ca.vertcat(terms.drift, ca.SX.zeros(self.nq))
+            # The hip rows of eq. (2), where the foot Jacobian's hip block is the identity.
+            return a_s, (terms.D_e @ a_e + terms.H_e - tau)[:2]
+
+        def swing_height(q_s):
+            return sym.foot_position[self.swing](self._symbolic_configuration(q_s))[1]
+
+        q, v, forces, heights = q_s, v_s, [], [swing_height(q_s)]
+        positions, velocities = [], []
+        for _ in range(steps):
+            a0, force = dynamics(q, v)
+            q, v = rk4_step(q, v, h, lambda q, v: dynamics(q, v)[0], a0=a0)
+            forces.append(force)
+            heights.append(swing_height(q))
+            positions.append(q)
+            velocities.append(v)
+        q_e = self._symbolic_configuration(q)
+        v_e = ca.vertcat(-sym.foot_jacobian[self.stance](q_e)[:, 2:], ca.SX.eye(self.nq)) @ v
+        return Kernel("pinned_steps", [q_s, v_s, u, push, h],
+                      [ca.horzcat(*positions), ca.horzcat(*velocities), ca.horzcat(*forces),
+                       ca.vertcat(*heights), q_e, v_e],
+                      ["q_s", "v_s", "u", "push", "h"],
+                      ["q_s", "v_s", "force", "swing_height", "q_e", "v_e"])

@@ -198,23 +198,31 @@ class SymbolicModel:
 
 
 class HarpySymbolic:
-    """Harpy's symbolic terms in the plane: M, h, B, feet (x, z), Jacobians, drift, thrust.
+    """Harpy's symbolic terms in the plane: M, h, B, feet (x, z), Jacobians, drift, thrust,
+    the COM (x, z) with its Jacobian and drift, and the map of a world force at the torso COM.
 
     Built from ``robot.model``; every function takes and returns CasADi or numpy values.
     """
 
     def __init__(self, robot):
-        from harpy.dynamics.robot import PLANE_ROWS, THRUSTER_FRAME
+        from harpy.dynamics.robot import PLANE_ROWS, THRUSTER_FRAME, TORSO_COM_FRAME
 
         self.robot = robot
         frames = list(robot.foot_frames.values())
-        self.model = SymbolicModel(robot.model, frames)
+        self.model = SymbolicModel(robot.model, [*frames, TORSO_COM_FRAME])
         q, v = self.model.q, self.model.v
         self.mass_matrix = self.model.mass_matrix
         self.bias = self.model.bias
         self.actuation_matrix = robot.actuation_matrix().copy()
         self.thrust_map = self.model.frame_force_map(THRUSTER_FRAME, (0.0, 0.0, 1.0))
-        self.com = ca.Function("com_xz", [q], [self.model.com(q)[PLANE_ROWS]])
+        com = self.model.com(q)[PLANE_ROWS]
+        com_jacobian = ca.jacobian(com, q)
+        self.com = ca.Function("com_xz", [q], [com])
+        self.com_jacobian = ca.Function("com_jacobian", [q], [com_jacobian])
+        self.com_drift = ca.Function("com_drift", [q, v],
+                                     [ca.jacobian(com_jacobian @ v, q) @ v])
+        torso = self.model.frame_jacobian[TORSO_COM_FRAME](q)[PLANE_ROWS, :]
+        self.torso_force_map = ca.Function("torso_force_map", [q], [torso.T])
         self.foot_position, self.foot_jacobian, self.foot_drift = {}, {}, {}
         for foot, frame in robot.foot_frames.items():
             position = self.model.frame_position[frame](q)[PLANE_ROWS]

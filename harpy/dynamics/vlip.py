@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 
@@ -45,6 +46,23 @@ def vlip_terms(robot, q: np.ndarray, v: np.ndarray, stance: str) -> VlipTerms:
         length=length, length_rate=float(dl_dq @ v), angle=float(np.arctan2(x, z)),
         angle_rate=float(angle_rate), dl_dq=dl_dq,
         dl_dq_b=robot.actuation_matrix().T @ dl_dq, com_from_foot=com_from_foot,
+        com_jacobian=com_jacobian)
+
+
+def symbolic_vlip_terms(robot, q: ca.SX, v: ca.SX, stance: str) -> VlipTerms:
+    """``vlip_terms`` in CasADi symbols, from the transcription ``robot.symbolic()``."""
+    sym = robot.symbolic()
+    com_from_foot = sym.com(q) - sym.foot_position[stance](q)
+    com_jacobian = sym.com_jacobian(q)
+    jacobian = com_jacobian - sym.foot_jacobian[stance](q)
+    x, z = com_from_foot[0], com_from_foot[1]
+    length = ca.sqrt(x**2 + z**2)
+    dl_dq = (com_from_foot.T @ jacobian / length).T
+    velocity = jacobian @ v
+    return VlipTerms(
+        length=length, length_rate=dl_dq.T @ v, angle=ca.atan2(x, z),
+        angle_rate=(z * velocity[0] - x * velocity[1]) / length**2, dl_dq=dl_dq,
+        dl_dq_b=ca.DM(robot.actuation_matrix()).T @ dl_dq, com_from_foot=com_from_foot,
         com_jacobian=com_jacobian)
 
 

@@ -18,9 +18,20 @@ from harpy.sim.records import PHASE_DS, PHASE_SS, VlipLog
 LEG_COLOURS = {"left": "black", "right": "tab:red"}
 
 
+# Margins around the axes (inches): fixed, since measuring every label to fit them
+# (``tight_layout``) took half the drawing time.
+MARGINS = {"left": 0.85, "right": 0.2, "bottom": 0.55, "top": 0.4, "between": 0.75,
+           "suptitle": 0.3}
+
+
 def _save(figure, out: Path, name: str) -> Path:
     path = out / f"{name}.png"
-    figure.tight_layout()
+    width, height = figure.get_size_inches()
+    top = MARGINS["top"] + (MARGINS["suptitle"] if figure.get_suptitle() else 0.0)
+    figure.subplots_adjust(
+        left=MARGINS["left"] / width, right=1 - MARGINS["right"] / width,
+        bottom=MARGINS["bottom"] / height, top=1 - top / height,
+        wspace=MARGINS["between"] / (width / 2), hspace=MARGINS["between"] / (height / 2))
     figure.savefig(path, dpi=110)
     return path
 

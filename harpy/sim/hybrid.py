@@ -64,6 +64,31 @@ class SimulationSettings:
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
 
 
+@dataclass(frozen=True)
+class _JointTable:
+    """The actuated joints' coordinates, mechanical ranges (rad) and physical names with
+    either leg in stance, as the fall check reads them at every sample."""
+
+    indices: tuple[int, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    physical_names: dict[str, tuple[str, ...]]  # by the physical stance leg
+
+    @classmethod
+    def of(cls, robot) -> _JointTable:
+        limits = robot.params.limits
+        ranges = [(limits.hip_min, limits.hip_max) if name.endswith("hip")
+                  else (limits.knee_min, limits.knee_max) for name in ACTUATED_JOINT_NAMES]
+        names = {}
+        for stance in FEET:
+            names[stance] = tuple(
+                name.replace(leg, leg if stance == CANONICAL_STANCE else other_leg(leg))
+                for name in ACTUATED_JOINT_NAMES for leg in [name.split("_")[0]])
+        return cls(indices=tuple(robot.index(name) for name in ACTUATED_JOINT_NAMES),
+                   low=tuple(r[0] for r in ranges), high=tuple(r[1] for r in ranges),
+                   physical_names=names)
+
+
 class SsController(Protocol):
     """What the simulator asks of an SS controller (``HzdController`` and its kind)."""
 
@@ -163,10 +188,7 @@ class HybridSimulator:
             _check_same_kinematics(robot, plant_robot)
         self.plant = ContactPlant(plant_robot or robot, self.settings.substeps)
         self.mpc_settings = robot.params.mpc
-        limits = robot.params.limits
-        self._joint_ranges = {
-            name: ((limits.hip_min, limits.hip_max) if name.endswith("hip")
-                   else (limits.knee_min, limits.knee_max)) for name in ACTUATED_JOINT_NAMES}
+        self._joints = _JointTable.of(robot)
         n_ds = gait.ds_duration / self.settings.control_period
         self.ds_samples = round(n_ds)
         if not math.isclose(n_ds, self.ds_samples, rel_tol=1e-9):
@@ -210,33 +232,29 @@ class HybridSimulator:
     def _check_state(self, report: StepReport, t: float, state: PlantState,
                      stance: str) -> None:
         """A fall ends the walk: non-finite, hip low, torso over, a joint at its stop."""
-        settings, q_e, v_e = self.settings, state.q, state.v
-        if not (np.all(np.isfinite(q_e)) and np.all(np.isfinite(v_e))):
+        # Python floats: a few numbers are cheaper to check one by one than as arrays.
+        settings, q, v = self.settings, state.q.tolist(), state.v.tolist()
+        if not math.isfinite(sum(q) + sum(v)):  # a NaN or an inf anywhere makes the sum one
             raise FallError("non-finite state", "non-finite state")
-        if q_e[1] < settings.fall_hip_height:
-            raise FallError(f"hip height {q_e[1]:.3f} m below {settings.fall_hip_height} m",
+        if q[1] < settings.fall_hip_height:
+            raise FallError(f"hip height {q[1]:.3f} m below {settings.fall_hip_height} m",
                             "hip low")
-        if abs(q_e[2]) > settings.fall_torso_pitch:
-            raise FallError(f"torso pitch {q_e[2]:.3f} rad beyond"
+        if abs(q[2]) > settings.fall_torso_pitch:
+            raise FallError(f"torso pitch {q[2]:.3f} rad beyond"
                             f" {settings.fall_torso_pitch} rad", "torso over")
-        rate_limit = self.robot.params.limits.joint_velocity_limit
-        for name in ACTUATED_JOINT_NAMES:
-            index = self.robot.index(name)
-            physical = name.replace(name.split("_")[0],
-                                    self._physical_foot(name.split("_")[0], stance))
-            low, high = self._joint_ranges[name]
-            if not low <= q_e[index] <= high:
-                bound = low if q_e[index] < low else high
-                report.joint_limit_events.append(JointEvent(t, physical, float(q_e[index]),
-                                                            bound))
-                raise FallError(f"{physical} joint at {q_e[index]:+.3f} rad reached its"
-                                f" mechanical stop at {bound:+.3f} rad", "joint stop")
-            rate = abs(float(v_e[index]))
-            report.max_joint_rate = max(report.max_joint_rate, rate)
-            if rate > rate_limit and not any(e.joint == physical
-                                             for e in report.joint_rate_events):
-                report.joint_rate_events.append(JointEvent(t, physical, float(v_e[index]),
-                                                           rate_limit))
+        joints, rate_limit = self._joints, self.robot.params.limits.joint_velocity_limit
+        for index, name, low, high in zip(joints.indices, joints.physical_names[stance],
+                                          joints.low, joints.high, strict=True):
+            angle, rate = q[index], v[index]
+            if not low <= angle <= high:
+                bound = low if angle < low else high
+                report.joint_limit_events.append(JointEvent(t, name, angle, bound))
+                raise FallError(f"{name} joint at {angle:+.3f} rad reached its mechanical stop"
+                                f" at {bound:+.3f} rad", "joint stop")
+            report.max_joint_rate = max(report.max_joint_rate, abs(rate))
+            if abs(rate) > rate_limit and not any(e.joint == name
+                                                  for e in report.joint_rate_events):
+                report.joint_rate_events.append(JointEvent(t, name, rate, rate_limit))
 
     def _record_contacts(self, report: StepReport, t: float, period: PeriodResult,
                          stance: str, contact_x: dict[str, float], state: PlantState) -> None:

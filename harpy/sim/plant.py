@@ -140,6 +140,11 @@ class ContactPlant:
         self.friction = robot.friction
         self.damping = robot.params.double_support.damping
         self._pinned = {foot: robot.single_support(foot) for foot in FEET}
+        self._pinned_steps = {
+            foot: robot.kernel(("pinned_steps", foot, substeps),
+                               partial(pinned.steps_kernel, substeps))
+            for foot, pinned in self._pinned.items()}
+        self._no_push = np.zeros(2)
         self._integrate = partial(pin.integrate, robot.model)
 
     # ----------------------------------------------------------------- forces
@@ -295,49 +300,34 @@ class ContactPlant:
 
     def _single_support_span(self, state, stance, u, push, span, t0, result,
                              stop_foot) -> float:
-        """The pinned SS model over ``span`` in ``substeps`` steps, while the stance force
-        stays in the cone at each step's start; returns the time advanced (up to the swing
-        foot's landing, located on the re-integration from the start)."""
+        """The pinned SS model over ``span`` in ``substeps`` RK4 steps, while the stance
+        force stays in the cone at each step's start; returns the time advanced (up to the
+        swing foot's landing, located on the re-integration from the start)."""
         swing = FEET[1 - FEET.index(stance)]
-        pinned = self._pinned[stance]
-        anchor = tuple(state.ground[stance].anchor)
-        forward = pinned.held_dynamics(u, push, anchor)
-
-        def acceleration(q_s, v_s):
-            return forward(q_s, v_s)[0]
-
-        def advance(q_s, v_s, duration, steps, check=None):
-            h = duration / steps
-            for k in range(steps):
-                a0, force = forward(q_s, v_s)
-                if check is not None and not check(k, force):
-                    return q_s, v_s, k
-                q_s, v_s = rk4_step(q_s, v_s, h, acceleration, a0=a0)
-            return q_s, v_s, steps
-
-        def in_cone(k, force):
-            inside = self._in_cone(force)
-            if k == 0 and inside:
-                self._record_forces(result, (stance,), force, [STICK])
-            return inside
-
+        steps = self._pinned_steps[stance]
+        anchor = state.ground[stance].anchor
+        push = self._no_push if push is None else push
         q_s0, v_s0 = state.q[2:], state.v[2:]
-        q_s, v_s, done = advance(q_s0, v_s0, span, self.substeps, in_cone)
-        advanced = span * done / self.substeps
+        q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, span / self.substeps)
+        done = next((k for k in range(self.substeps) if not self._in_cone(forces[:, k])),
+                    self.substeps)
         if done == 0:
             return 0.0
-
-        def swing_height(q_s):
-            return float(pinned.swing_foot_position(q_s)[1])
-
-        level = min(0.0, swing_height(q_s0) - GROUND_SLACK)
-        landed = swing_height(q_s) <= level
+        self._record_forces(result, (stance,), forces[:, 0], [STICK])
+        advanced = span * done / self.substeps
+        level = min(0.0, heights[0] - GROUND_SLACK)
+        landed = heights[done] <= level
         if landed:
-            advanced = brentq(
-                lambda tau: swing_height(advance(q_s0, v_s0, tau, done)[0]) - level,
-                1e-9, advanced, xtol=1e-12)
-            q_s, v_s, _ = advance(q_s0, v_s0, advanced, done)
-        state.q, state.v = pinned.embed(q_s, v_s, anchor)
+            # Each try integrates ``done`` steps of tau / done, as the span did.
+            advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, tau / done)[3][done]
+                              - level, 1e-9, advanced, xtol=1e-12)
+            q_s, v_s = steps(q_s0, v_s0, u, push, advanced / done)[:2]
+        if done == self.substeps and not landed:
+            state.q, state.v = q_e, v_e
+            state.q[:2] += anchor
+        else:
+            state.q, state.v = self._pinned[stance].embed(q_s[:, done - 1], v_s[:, done - 1],
+                                                          tuple(anchor))
         if landed:
             self._touchdown(state, swing, t0 + advanced, result, stop_foot)
         return advanced

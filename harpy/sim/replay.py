@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import threading
 from pathlib import Path
 
 import meshcat
@@ -71,75 +72,111 @@ def visual_model(robot, urdf: str | Path | None = None) -> pin.GeometryModel:
     return pin.buildGeomFromUrdf(robot.model, str(urdf or robot.source), pin.GeometryType.VISUAL)
 
 
+class ReplayViewer:
+    """The meshcat server a replay is built with, started in the background (it takes
+    about half a second) while the caller does something else; ``get()`` waits for it.
+    Leaving the ``with`` block closes the server."""
+
+    def __enter__(self) -> ReplayViewer:
+        self._viewer: meshcat.Visualizer | None = None
+        self._failure: BaseException | None = None
+        self._thread = threading.Thread(target=self._start, daemon=True)
+        self._thread.start()
+        return self
+
+    def _start(self) -> None:
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
+                self._viewer = meshcat.Visualizer()
+        except BaseException as failure:  # re-raised by get(), in the caller's thread
+            self._failure = failure
+
+    def get(self) -> meshcat.Visualizer:
+        self._thread.join()
+        if self._failure is not None:
+            raise self._failure
+        return self._viewer
+
+    def __exit__(self, *exc) -> None:
+        self._thread.join()
+        if self._viewer is not None:
+            self._viewer.window.server_proc.kill()
+            self._viewer.window.server_proc.wait()
+
+
 def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
-                 urdf: str | Path | None = None, html_title: str = "harpy walk replay") -> Path:
-    """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays)."""
-    path = Path(path)
+                 urdf: str | Path | None = None, html_title: str = "harpy walk replay",
+                 viewer: ReplayViewer | None = None) -> Path:
+    """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays), with the
+    server of ``viewer`` (a fresh one if None; either way, used once)."""
+    with contextlib.ExitStack() as stack:
+        if viewer is None:
+            viewer = stack.enter_context(ReplayViewer())
+        return _write_replay(robot, trajectory, Path(path), fps, urdf, html_title,
+                             viewer.get())
+
+
+def _write_replay(robot, trajectory, path: Path, fps: float, urdf, html_title: str,
+                  viewer: meshcat.Visualizer) -> Path:
     model = robot.model
     visual = visual_model(robot, urdf)
     visual_data = visual.createData()
     data = model.createData()
-    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server URL
-        viewer = meshcat.Visualizer()
-    try:
-        # A side view (the walk is in the x-z plane) that follows the hip.
-        viewer["/Grid"].set_property("visible", False)
-        viewer["/Axes"].set_property("visible", False)
-        viewer["/Cameras/default/rotated/<object>"].set_property(
-            "position", list(CAMERA_OFFSET))
-        shapes = []
-        for index, item in enumerate(visual.geometryObjects):
-            shape = item.geometry
-            material = geometry.MeshLambertMaterial(color=_colour(item.meshColor))
-            if type(shape).__name__ == "Cylinder":
-                mesh, extra = geometry.Cylinder(2 * shape.halfLength, shape.radius), _Y_TO_Z
-            elif type(shape).__name__ == "Sphere":
-                mesh, extra = geometry.Sphere(shape.radius), np.eye(4)
-            else:
-                raise ModelError(f"replay draws cylinders and spheres; {item.name} is a"
-                                 f" {type(shape).__name__}")
-            viewer["robot"][item.name].set_object(mesh, material)
-            shapes.append((index, item.name, extra))
-        q = trajectory["q"]
-        span = float(q[:, 0].min()) - 0.5, float(q[:, 0].max()) + 0.5
-        ground = geometry.Box([span[1] - span[0], 0.4, 0.01])
-        viewer["ground"].set_object(ground, geometry.MeshLambertMaterial(color=0x9a9a8a))
-        viewer["ground"].set_transform(tf.translation_matrix([sum(span) / 2, 0.0, -0.005]))
-        arrows = {"thrust": 0x1f77b4, "left_force": 0x2ca02c, "right_force": 0xd62728}
-        for name, colour in arrows.items():
-            viewer["arrows"][name].set_object(geometry.Cylinder(1.0, ARROW_RADIUS),
-                                              geometry.MeshLambertMaterial(color=colour))
+    # A side view (the walk is in the x-z plane) that follows the hip.
+    viewer["/Grid"].set_property("visible", False)
+    viewer["/Axes"].set_property("visible", False)
+    viewer["/Cameras/default/rotated/<object>"].set_property(
+        "position", list(CAMERA_OFFSET))
+    shapes = []
+    for index, item in enumerate(visual.geometryObjects):
+        shape = item.geometry
+        material = geometry.MeshLambertMaterial(color=_colour(item.meshColor))
+        if type(shape).__name__ == "Cylinder":
+            mesh, extra = geometry.Cylinder(2 * shape.halfLength, shape.radius), _Y_TO_Z
+        elif type(shape).__name__ == "Sphere":
+            mesh, extra = geometry.Sphere(shape.radius), np.eye(4)
+        else:
+            raise ModelError(f"replay draws cylinders and spheres; {item.name} is a"
+                             f" {type(shape).__name__}")
+        viewer["robot"][item.name].set_object(mesh, material)
+        shapes.append((index, item.name, extra))
+    q = trajectory["q"]
+    span = float(q[:, 0].min()) - 0.5, float(q[:, 0].max()) + 0.5
+    ground = geometry.Box([span[1] - span[0], 0.4, 0.01])
+    viewer["ground"].set_object(ground, geometry.MeshLambertMaterial(color=0x9a9a8a))
+    viewer["ground"].set_transform(tf.translation_matrix([sum(span) / 2, 0.0, -0.005]))
+    arrows = {"thrust": 0x1f77b4, "left_force": 0x2ca02c, "right_force": 0xd62728}
+    for name, colour in arrows.items():
+        viewer["arrows"][name].set_object(geometry.Cylinder(1.0, ARROW_RADIUS),
+                                          geometry.MeshLambertMaterial(color=colour))
 
-        animation = meshcat.animation.Animation(default_framerate=fps)
-        times = trajectory["t"]
-        thruster = model.getFrameId("thruster")
-        feet = {foot: model.getFrameId(f"{foot}_foot") for foot in robot.feet}
-        samples = np.searchsorted(times, np.arange(times[0], times[-1], 1.0 / fps))
-        for frame, sample in enumerate(samples):
-            configuration = q[sample]
-            pin.framesForwardKinematics(model, data, configuration)
-            pin.updateGeometryPlacements(model, data, visual, visual_data, configuration)
-            with animation.at_frame(viewer, frame) as at:
-                at["/Cameras/default"].set_transform(
-                    tf.translation_matrix([configuration[0], 0.0, CAMERA_HEIGHT]))
-                for index, name, extra in shapes:
-                    at["robot"][name].set_transform(visual_data.oMg[index].homogeneous @ extra)
-                placement = data.oMf[thruster]
-                thrust = trajectory["thrust"][sample]
-                _set_arrow(at["arrows"]["thrust"], placement.translation + ARROW_OFFSET,
-                           placement.rotation[:, 2] * thrust * THRUST_SCALE)
-                forces = trajectory["forces"][sample]
-                for k, (foot, frame_id) in enumerate(feet.items()):
-                    force = np.array([forces[2 * k], 0.0, forces[2 * k + 1]])
-                    _set_arrow(at["arrows"][f"{foot}_force"],
-                               data.oMf[frame_id].translation + ARROW_OFFSET,
-                               force * FORCE_SCALE)
-        viewer.set_animation(animation, play=True, repetitions=1000)
-        html = viewer.static_html().replace("<title>MeshCat</title>",
-                                            f"<title>{html_title}</title>", 1)
-    finally:
-        viewer.window.server_proc.kill()
-        viewer.window.server_proc.wait()
+    animation = meshcat.animation.Animation(default_framerate=fps)
+    times = trajectory["t"]
+    thruster = model.getFrameId("thruster")
+    feet = {foot: model.getFrameId(f"{foot}_foot") for foot in robot.feet}
+    samples = np.searchsorted(times, np.arange(times[0], times[-1], 1.0 / fps))
+    for frame, sample in enumerate(samples):
+        configuration = q[sample]
+        pin.framesForwardKinematics(model, data, configuration)
+        pin.updateGeometryPlacements(model, data, visual, visual_data, configuration)
+        with animation.at_frame(viewer, frame) as at:
+            at["/Cameras/default"].set_transform(
+                tf.translation_matrix([configuration[0], 0.0, CAMERA_HEIGHT]))
+            for index, name, extra in shapes:
+                at["robot"][name].set_transform(visual_data.oMg[index].homogeneous @ extra)
+            placement = data.oMf[thruster]
+            thrust = trajectory["thrust"][sample]
+            _set_arrow(at["arrows"]["thrust"], placement.translation + ARROW_OFFSET,
+                       placement.rotation[:, 2] * thrust * THRUST_SCALE)
+            forces = trajectory["forces"][sample]
+            for k, (foot, frame_id) in enumerate(feet.items()):
+                force = np.array([forces[2 * k], 0.0, forces[2 * k + 1]])
+                _set_arrow(at["arrows"][f"{foot}_force"],
+                           data.oMf[frame_id].translation + ARROW_OFFSET,
+                           force * FORCE_SCALE)
+    viewer.set_animation(animation, play=True, repetitions=1000)
+    html = viewer.static_html().replace("<title>MeshCat</title>",
+                                        f"<title>{html_title}</title>", 1)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(html)
     return path

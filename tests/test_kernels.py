@@ -1,0 +1,149 @@
+"""The CasADi kernels of the SS plant and controllers (harpy.dynamics.kernel) against the
+slow obvious references they replace: Pinocchio's pinned dynamics stepped by ``rk4_step``,
+the SS terms of ``SingleSupportModel.terms`` with numpy's Bezier, the VLIP terms of
+``vlip_terms``; and the compiled kernels against CasADi's virtual machine, bit for bit."""
+
+import numpy as np
+import pytest
+
+import harpy
+from harpy.control.gait import load_gait
+from harpy.control.hzd import HzdController
+from harpy.control.vlip_erg import VlipErgController
+from harpy.dynamics import kernel
+from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.robot import CANONICAL_STANCE, FEET
+from harpy.dynamics.vlip import vlip_terms
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return load_gait()
+
+
+def near_gait(gait, rng, count=6):
+    """SS states near the gait's (canonical labels), seeded."""
+    for index in rng.choice(len(gait.ss_q), count, replace=False):
+        yield (gait.ss_q[index][2:] + rng.normal(0, 0.03, 5),
+               gait.ss_v[index][2:] + rng.normal(0, 0.3, 5))
+
+
+@pytest.mark.parametrize("stance", FEET)
+def test_pinned_steps_are_pinocchios_pinned_dynamics_stepped_by_rk4(robot, gait, rng, stance):
+    """q_s, v_s after each step, the stance force at each step's start, the swing heights
+    and the final 7-DOF state, against held_dynamics (one constraintDynamics per stage)."""
+    pinned = robot.single_support(stance)
+    steps, h = 3, 4e-4
+    run = pinned.steps_kernel(steps)
+    for q_s0, v_s0 in near_gait(gait, rng):
+        u, push = rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2)
+        q_s, v_s, forces, heights, q_e, v_e = run(q_s0, v_s0, u, push, h)
+        held = pinned.held_dynamics(u, push)
+        q, v = q_s0, v_s0
+        assert heights[0] == pytest.approx(pinned.swing_foot_position(q)[1], abs=1e-14)
+        for k in range(steps):
+            a, force = held(q, v)
+            np.testing.assert_allclose(forces[:, k], force, rtol=1e-10, atol=1e-10)
+            q, v = rk4_step(q, v, h, lambda q, v, held=held: held(q, v)[0], a0=a)
+            np.testing.assert_allclose(q_s[:, k], q, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(v_s[:, k], v, rtol=0, atol=1e-10)
+            assert heights[k + 1] == pytest.approx(pinned.swing_foot_position(q)[1],
+                                                   abs=1e-13)
+        embedded = pinned.embed(q_s[:, -1], v_s[:, -1])
+        np.testing.assert_allclose(q_e, embedded[0], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(v_e, embedded[1], rtol=0, atol=1e-12)
+
+
+def reference_output_terms(controller, q_s, v_s):
+    """The HZD outputs from Pinocchio's SS terms and numpy's Bezier (the transcription the
+    kernel replaced)."""
+    ss, gait = controller.ss.terms(q_s, v_s), controller.gait
+    width = gait.theta_range
+    s, ds = gait.phase(ss.q_e[0]), ss.v_e[0] / width
+    h, dh, ddh = gait.bezier.value(s), gait.bezier.first(s), gait.bezier.second(s)
+    jh = np.eye(5)[1:] - np.outer(dh, ss.Phi[0]) / width
+    inverse_d = np.linalg.solve(ss.D_s, np.column_stack([ss.B_s, ss.H_s]))
+    return {"y": q_s[1:] - h, "dy": v_s[1:] - dh * ds, "s": s, "theta": ss.q_e[0],
+            "dtheta": ss.v_e[0], "LgLfh": jh @ inverse_d[:, :4],
+            "Lf2h": -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2,
+            "inverse_d": inverse_d, "theta_row": ss.Phi[0], "theta_drift": ss.drift[0]}
+
+
+def test_output_terms_are_the_pinocchio_terms(robot, gait, rng):
+    controller = HzdController(robot, gait)
+    for q_s, v_s in near_gait(gait, rng):
+        terms = controller.output_terms(q_s, v_s)
+        for name, value in reference_output_terms(controller, q_s, v_s).items():
+            scale = max(1.0, float(np.abs(value).max()))
+            np.testing.assert_allclose(getattr(terms, name), value, rtol=0,
+                                       atol=1e-12 * scale, err_msg=name)
+
+
+def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
+    """The VLIP quantities, the replaced row's r(s), and the torques linear in the offset
+    e against the I/O linearisation solved with numpy."""
+    controller = VlipErgController(robot, gait)
+    i, kp, kd = controller.length_row, controller.gains.kp, controller.gains.kd
+    states = list(near_gait(gait, rng))
+    # Outside [0, 1] r(s) continues along its tangent: states before and after the SS.
+    states += [controller.lift(theta, 0.4) for theta in
+               (gait.theta_start - 0.02, gait.theta_end + 0.02)]
+    phases = []
+    for q_s, v_s in states:
+        terms = controller.vlip_terms(q_s, v_s)
+        q_e, v_e = controller.ss.embed(q_s, v_s)
+        vlip = vlip_terms(robot, q_e, v_e, CANONICAL_STANCE)
+        s = terms.outputs.s
+        phases.append(s)
+        r, r_s, _ = controller.nominal(s)
+        assert terms.length == pytest.approx(vlip.length, abs=1e-14)
+        assert terms.length_rate == pytest.approx(vlip.length_rate, abs=1e-13)
+        np.testing.assert_allclose(terms.dl_dq_b, vlip.dl_dq_b, rtol=0, atol=1e-14)
+        assert terms.nominal_length == pytest.approx(r, abs=1e-12)
+        assert terms.r_s == pytest.approx(r_s, abs=1e-10)
+        outputs = terms.outputs
+        assert outputs.y[i] == pytest.approx(vlip.length - r, abs=1e-12)
+        for offset in (0.0, 0.004):
+            y = outputs.y.copy()
+            y[i] -= offset
+            u = np.linalg.solve(outputs.LgLfh, -kp * y - kd * outputs.dy - outputs.Lf2h)
+            np.testing.assert_allclose(terms.u_standard + offset * terms.u_per_offset, u,
+                                       rtol=1e-9, atol=1e-9)
+    assert min(phases) < 0.0 and max(phases) > 1.0
+
+
+def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, monkeypatch,
+                                                            tmp_path):
+    """Bit for bit: the C compiler must round every operation as CasADi's VM does."""
+    assert kernel.compiler() is not None, "CI has a C compiler: the compiled path is tested"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+
+    def kernels():
+        """The plant's and the VLIP controller's kernels, of a robot of their own (a robot
+        keeps the kernels it made)."""
+        fresh = harpy.load()
+        return (fresh.single_support(CANONICAL_STANCE).steps_kernel(2),
+                VlipErgController(fresh, gait)._vlip_kernel)
+
+    compiled = kernels()
+    monkeypatch.setenv("HARPY_KERNELS", "vm")
+    interpreted = kernels()
+    assert all(k.compiled for k in compiled) and not any(k.compiled for k in interpreted)
+    libraries = (tmp_path / "harpy" / "kernels").glob("*.so")
+    assert {path.name.rsplit("_", 1)[0] for path in libraries} == {
+        "pinned_steps", "ss_controller", "vlip_controller"}
+    for q_s, v_s in near_gait(gait, rng):
+        inputs = [(q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2), 5e-4), (q_s, v_s)]
+        for fast, slow, values in zip(compiled, interpreted, inputs, strict=True):
+            for a, b in zip(fast(*values), slow(*values), strict=True):
+                np.testing.assert_array_equal(a, b)
+
+
+def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(robot, monkeypatch,
+                                                                      tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    with pytest.warns(RuntimeWarning, match="could not compile the pinned_steps kernel"):
+        fallback = robot.single_support(CANONICAL_STANCE).steps_kernel(1)
+    assert not fallback.compiled
+    assert not list((tmp_path / "harpy" / "kernels").glob("*.so"))
