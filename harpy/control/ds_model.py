@@ -33,7 +33,9 @@ def leg_angles(l1: float, l2: float, foot_from_hip, torso):
 
 class DoubleSupportModel:
     """``dynamics(p, dp, u, thrust, rear_x) -> (ddp, forces, q, v)``, forces ordered
-    [stance t, stance n, rear t, rear n] (N); ``rk4`` one step with the inputs held."""
+    [stance t, stance n, rear t, rear n] (N); ``implicit(p, dp, ddp, u, thrust, rear_x) ->
+    (residual, forces)``, the residual zero at the dynamics' ddp; ``configuration(p,
+    rear_x) -> q``; ``rk4`` one step with the inputs held."""
 
     def __init__(self, robot, symbolic: HarpySymbolic | None = None):
         sym = symbolic or HarpySymbolic(robot)
@@ -62,6 +64,17 @@ class DoubleSupportModel:
         self.dynamics = ca.Function("ds", [p, dp, u, thrust, rear_x], [ddp, forces, q, v],
                                     ["p", "dp", "u", "thrust", "rear_x"],
                                     ["ddp", "forces", "q", "v"])
+        self.configuration = ca.Function("ds_configuration", [p, rear_x], [q],
+                                         ["p", "rear_x"], ["q"])
+        # The same DAE as a residual in given accelerations (zero at the ddp above), cheaper
+        # to differentiate than the solve: J^T lambda = rnea(q, v, Phi ddp + Phi' p') - B u - ...
+        given = ca.SX.sym("ddp", 3)
+        generalized = (sym.model.rnea(q, v, phi @ given + drift) - B @ u
+                       - sym.thrust_map(q) * thrust)
+        self.implicit = ca.Function(
+            "ds_implicit", [p, dp, given, u, thrust, rear_x],
+            [phi.T @ generalized, ca.solve(jacobian @ jacobian.T, jacobian @ generalized)],
+            ["p", "dp", "ddp", "u", "thrust", "rear_x"], ["residual", "forces"])
 
     def rk4(self, p, dp, u, thrust, rear_x, h):
         """One RK4 step of the minimal dynamics with the inputs held over ``h`` seconds."""

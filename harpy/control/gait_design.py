@@ -10,7 +10,9 @@ One step, in canonical labels (stance = right, at the origin; swing = left):
 3. Relabelling R_s^d and the nominal DS phase: the DAE of eq. (6) on its manifold, the
    3-DOF double-support model (hip x, hip z, torso pitch, legs by inverse kinematics),
    integrated by RK4 over ``ds_intervals`` intervals with the inputs u and thrust held
-   over each (zero-order hold, as the simulator applies them).
+   over each (zero-order hold, as the simulator applies them). The RK4 stage accelerations
+   are decision variables meeting the DAE in residual form, which is cheaper to
+   differentiate twice than the explicit solve.
 4. Periodicity: the state at the end of DS is the SS start x_s0, which therefore has both
    feet down and the rear foot at rest.
 
@@ -20,6 +22,9 @@ lambda_min at the stance foot in SS and at both feet in DS, both impact impulses
 cone with a least normal impulse (so that eq. (3) is admissible), thrust bounds in DS (no
 thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of directions.
 Cost: integrated squared torque (plus a small thrust term in DS).
+
+Each node's and interval's terms are one ``ca.Function`` mapped over them, so the NLP is
+built (and differentiated by CasADi) once per kind of node, not once per node.
 """
 
 from __future__ import annotations
@@ -34,11 +39,13 @@ from harpy.control.bezier import Bezier, bezier_value, derivative_coefficients
 from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
+from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
 STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
+IMPULSE_SCALE = 1e-3  # N s, impact impulses and momenta: the NLP sees them in mN s
 
 
 @dataclass(frozen=True)
@@ -90,11 +97,11 @@ class GaitTargets:
 
 
 class _Model:
-    """The symbolic SS, impact and DS terms the NLP is made of."""
+    """The symbolic SS node, impact and DS interval terms the NLP is made of, each a
+    ``ca.Function`` of one node or interval (mapped over them)."""
 
-    def __init__(self, robot, step_length: float, degree: int):
+    def __init__(self, robot, step_length: float, degree: int, ds_step: float):
         sym = HarpySymbolic(robot)
-        self.sym = sym
         B = ca.DM(robot.actuation_matrix())
 
         # --- SS: q_s -> q_e with the stance foot at the origin.
@@ -146,15 +153,35 @@ class _Model:
         self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
                                   [impact_residual])
 
-        # --- DS: the minimal model, rear foot one step behind the stance foot.
-        self.ds_model = DoubleSupportModel(robot, sym)
-        self.step_length = step_length
+        # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
+        # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
+        # are decision variables, each meeting the DAE at its stage.
+        ds_model = DoubleSupportModel(robot, sym)
+        p, dp, thrust = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("thrust")
+        stages = ca.SX.sym("stages", 3, 4)
+        visited = []
 
-    def ds(self, p, dp, u, thrust):
-        return self.ds_model.dynamics(p, dp, u, thrust, -self.step_length)
+        def stage(p_stage, dp_stage):
+            visited.append(ds_model.implicit(p_stage, dp_stage, stages[:, len(visited)], u,
+                                             thrust, -step_length))
+            return stages[:, len(visited) - 1]
 
-    def ds_rk4(self, p, dp, u, thrust, h):
-        return self.ds_model.rk4(p, dp, u, thrust, -self.step_length, h)
+        p_next, dp_next = rk4_step(p, dp, ds_step, stage)
+        explicit = []
+
+        def explicit_stage(p_stage, dp_stage):
+            explicit.append(ds_model.dynamics(p_stage, dp_stage, u, thrust, -step_length)[0])
+            return explicit[-1]
+
+        rk4_step(p, dp, ds_step, explicit_stage)
+        # The stage accelerations of the explicit RK4 step, for the initial guess.
+        self.ds_stages = ca.Function("ds_stages", [p, dp, u, thrust], [ca.horzcat(*explicit)])
+        self.ds_interval = ca.Function(
+            "ds_interval", [p, dp, stages, u, thrust],
+            [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
+             visited[0][1]])
+        self.ds_configuration = ca.Function("ds_configuration", [p], [
+            ds_model.configuration(p, -step_length)])
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):
@@ -179,6 +206,47 @@ def _initial_guess(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
     return q
 
 
+class _Problem:
+    """The NLP under construction: blocks of decision variables (the NLP sees them divided by
+    a scale, their typical size), constraints (likewise), bounds and the initial guess."""
+
+    def __init__(self):
+        self.variables, self.lower, self.upper, self.guess = [], [], [], []
+        self.constraints, self.c_lower, self.c_upper = [], [], []
+
+    def variable(self, name, shape, low, high, start, scale=1.0):
+        """A (rows, columns) block of variables in physical units."""
+        symbol = ca.MX.sym(name, *shape)
+        scale = _rows(scale, shape)
+        self.variables.append(ca.vec(symbol))
+        for store, value in ((self.lower, low), (self.upper, high), (self.guess, start)):
+            store.append(_column(_rows(value, shape) / scale))
+        return symbol * ca.DM(scale)
+
+    def constrain(self, expression, low=0.0, high=0.0, scale=1.0):
+        """low <= expression <= high."""
+        shape = expression.shape
+        scale = _rows(scale, shape)
+        self.constraints.append(ca.vec(expression / ca.DM(scale)))
+        for store, value in ((self.c_lower, low), (self.c_upper, high)):
+            store.append(_column(_rows(value, shape) / scale))
+
+    def friction(self, tangential, normal, mu, least_normal, scale=1.0):
+        """lambda_N >= least_normal and |lambda_T| <= mu lambda_N, at each column."""
+        self.constrain(ca.vertcat(*friction_cone(tangential, normal, mu)),
+                       [least_normal, -np.inf, -np.inf], CONE_UPPER, scale)
+
+
+def _rows(value, shape) -> np.ndarray:
+    """``value`` broadcast to ``shape``; a 1-D sequence holds one value per row."""
+    value = np.asarray(value, dtype=float)
+    return np.broadcast_to(value.reshape(-1, 1) if value.ndim == 1 else value, shape)
+
+
+def _column(array: np.ndarray) -> np.ndarray:
+    return array.ravel(order="F")  # the order of ca.vec
+
+
 def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False,
                 max_iterations: int = 3000) -> Gait:
     """Solve the gait NLP; raise SolverError if IPOPT does not converge."""
@@ -187,170 +255,132 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     limits, ds_duration = params.limits, params.double_support.duration
     targets.validate(ds_duration)
     started = time.perf_counter()
-    model = _Model(robot, targets.step_length, targets.bezier_degree)
     step = targets.step_length
     ss_duration = step / targets.speed - ds_duration
     n, degree = targets.ss_intervals, targets.bezier_degree
     m = targets.ds_intervals or round(ds_duration * params.control.rate)
     h_ss, h_ds = ss_duration / n, ds_duration / m
+    model = _Model(robot, step, degree, h_ds)
     mu = limits.mu_s * targets.friction_margin
     f_min, u_max = limits.min_normal_force, limits.torque_limit
-
-    variables, lower, upper, guess = [], [], [], []
-    constraints, c_lower, c_upper = [], [], []
-
-    def variable(name, size, low, high, start):
-        symbol = ca.MX.sym(name, size)
-        variables.append(symbol)
-        lower.append(np.broadcast_to(low, size).astype(float))
-        upper.append(np.broadcast_to(high, size).astype(float))
-        guess.append(np.broadcast_to(start, size).astype(float))
-        return symbol
-
-    def constrain(expression, low=0.0, high=0.0):
-        size = expression.shape[0]
-        constraints.append(expression)
-        c_lower.append(np.broadcast_to(low, size).astype(float))
-        c_upper.append(np.broadcast_to(high, size).astype(float))
-
-    def friction(tangential, normal, least_normal=f_min):
-        """lambda_N >= least_normal and |lambda_T| <= mu lambda_N."""
-        constrain(ca.vertcat(*friction_cone(tangential, normal, mu)),
-                  [least_normal, -np.inf, -np.inf], CONE_UPPER)
+    nlp = _Problem()
 
     # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
     knee_min = limits.knee_min + targets.knee_margin
     hip_min, hip_max = limits.hip_min + targets.hip_margin, limits.hip_max - targets.hip_margin
-    q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min,
-                      knee_min])
-    q_high = np.array([targets.torso_pitch_bound, hip_max, limits.knee_max,
-                       hip_max, limits.knee_max])
+    q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min, knee_min])
+    q_high = np.array([targets.torso_pitch_bound, hip_max, limits.knee_max, hip_max,
+                       limits.knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
 
     q_guess = _initial_guess(robot, targets, n + 1)
     s_guess = np.linspace(0.0, 1.0, n + 1)
     alpha_guess = Bezier.fit(s_guess, q_guess[:, 3:].T, degree).coefficients
-    alpha = variable("alpha", 4 * (degree + 1), -np.inf, np.inf, alpha_guess.ravel(order="F"))
-    alpha_matrix = ca.reshape(alpha, 4, degree + 1)
-    theta_start = variable("theta_start", 1, -step, 0.0, q_guess[0, 0])
-    theta_end = variable("theta_end", 1, 0.0, step, q_guess[-1, 0])
+    alpha = nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, alpha_guess)
+    theta_start = nlp.variable("theta_start", (1, 1), -step, 0.0, q_guess[0, 0])
+    theta_end = nlp.variable("theta_end", (1, 1), 0.0, step, q_guess[-1, 0])
 
-    ss_nodes = []
-    for k in range(n + 1):
-        fixed = {0: 0.0, n: 1.0}.get(k)
-        s_k = variable(f"s{k}", 1, 0.0 if fixed is None else fixed,
-                       1.0 if fixed is None else fixed, k / n)
-        ds_k = variable(f"ds{k}", 1, 0.05, np.inf, 1.0 / ss_duration)
-        dds_k = variable(f"dds{k}", 1, -np.inf, np.inf, 0.0)
-        torso_k = variable(f"torso{k}", 1, q_low[0], q_high[0], 0.0)
-        u_k = variable(f"u{k}", 4, -u_max, u_max, 0.0)
-        ss_nodes.append((s_k, ds_k, dds_k, torso_k, u_k))
-    cost = 0
-    ss_outputs = []
-    for k, (s_k, ds_k, dds_k, torso_k, u_k) in enumerate(ss_nodes):
-        residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss(
-            s_k, ds_k, dds_k, torso_k, u_k, alpha_matrix, theta_start, theta_end)
-        ss_outputs.append((q_e, v_e))
-        constrain(residual)
-        constrain(phase_residual)
-        friction(stance_force[0], stance_force[1])
-        constrain(q_e[3:], q_low[1:], q_high[1:])
-        constrain(v_e[2:], -v_bound, v_bound)
-        weight = 0.5 if k in (0, n) else 1.0
-        cost += weight * h_ss * ca.sumsqr(u_k)
-        if k == 0:
-            constrain(swing - ca.DM([-step, 0.0]))
-            constrain(swing_velocity)
-        elif k == n:
-            constrain(swing - ca.DM([step, 0.0]))
-            constrain(swing_velocity[1], -np.inf, -targets.touchdown_speed)
-            # Inside the wedge between the two directions: v x d_low <= 0 <= v x d_high.
-            for angle, low, high in zip(np.radians(targets.touchdown_directions),
-                                        (-np.inf, 0.0), (0.0, np.inf), strict=True):
-                constrain(np.sin(angle) * swing_velocity[0] - np.cos(angle) * swing_velocity[1],
-                          low, high)
-        else:
-            profile = 16 * (k / n) ** 2 * (1 - k / n) ** 2
-            constrain(swing[1], targets.clearance * profile, np.inf)
-        if k < n:
-            constrain(_integrate(s_k, ds_k, dds_k, *ss_nodes[k + 1][:3], h_ss))
-    q_minus, v_minus = ss_outputs[n]
-    q_start, v_start = ss_outputs[0]
+    # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques.
+    s_low, s_high = np.zeros((1, n + 1)), np.ones((1, n + 1))
+    s_high[0, 0], s_low[0, n] = 0.0, 1.0
+    s = nlp.variable("s", (1, n + 1), s_low, s_high, s_guess[None, :])
+    ds = nlp.variable("ds", (1, n + 1), 0.05, np.inf, 1.0 / ss_duration)
+    dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
+    torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
+    u = nlp.variable("u", (4, n + 1), -u_max, u_max, 0.0)
+    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss.map(
+        n + 1)(s, ds, dds, torso, u, alpha, theta_start, theta_end)
+    nlp.constrain(residual)
+    nlp.constrain(phase_residual)
+    nlp.friction(stance_force[0, :], stance_force[1, :], mu, f_min)
+    nlp.constrain(q_e[3:, :], q_low[1:], q_high[1:])
+    nlp.constrain(v_e[2:, :], -v_bound, v_bound)
+    inner = np.arange(1, n) / n
+    nlp.constrain(swing[1, 1:n], targets.clearance * 16 * (inner**2 * (1 - inner) ** 2)[None, :],
+                  np.inf)
+    nlp.constrain(_integrate(s[:, :-1], ds[:, :-1], dds[:, :-1], s[:, 1:], ds[:, 1:],
+                             dds[:, 1:], h_ss))
+    cost = h_ss * (ca.sumsqr(u) - 0.5 * ca.sumsqr(u[:, 0]) - 0.5 * ca.sumsqr(u[:, n]))
+    nlp.constrain(swing[:, 0] - ca.DM([-step, 0.0]))
+    nlp.constrain(swing_velocity[:, 0])
+    nlp.constrain(swing[:, n] - ca.DM([step, 0.0]))
+    touchdown = swing_velocity[:, n]
+    nlp.constrain(touchdown[1], -np.inf, -targets.touchdown_speed)
+    # Inside the wedge between the two directions: v x d_low <= 0 <= v x d_high.
+    for angle, low, high in zip(np.radians(targets.touchdown_directions),
+                                (-np.inf, 0.0), (0.0, np.inf), strict=True):
+        nlp.constrain(np.sin(angle) * touchdown[0] - np.cos(angle) * touchdown[1], low, high)
+    q_minus, v_minus = q_e[:, n], v_e[:, n]
+    q_start, v_start = q_e[:, 0], v_e[:, 0]
     hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
-    v_guess = np.zeros((n + 1, 7))
-    v_guess[:, 0] = hip_speed_guess
+    v_guess = np.zeros(7)
+    v_guess[0] = hip_speed_guess
 
     # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
     # Eq. (3) holds both feet down; that is physical only if the ground pushes both
     # (normal impulse >= the margin) within the friction cone, else the rear foot leaves
     # or a foot slides and there is no double support.
-    v_plus = variable("v_plus", 7, -np.inf, np.inf, v_guess[-1] * 0.6)
-    impulse = variable("impulse", 4, -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05])
-    constrain(model.impact(q_minus, v_minus, v_plus, impulse))
-    friction(impulse[0], impulse[1], least_normal=targets.impulse_margin)
-    friction(impulse[2], impulse[3], least_normal=targets.impulse_margin)
+    v_plus = nlp.variable("v_plus", (7, 1), -np.inf, np.inf, v_guess * 0.6)
+    impulse = nlp.variable("impulse", (4, 1), -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05],
+                           IMPULSE_SCALE)
+    nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse), 0.0, 0.0,
+                  [IMPULSE_SCALE] * 7 + [1.0] * 4)
+    # The impulse rows stay in N s: IPOPT relaxes inequalities by 1e-8 in the units the NLP
+    # sees them, and the optimum moves by 1e-4 in the Bezier coefficients when the relaxation
+    # of the rear foot's least impulse (1e-4 N s) changes by 1e-8 N s.
+    nlp.friction(impulse[0], impulse[1], mu, targets.impulse_margin)
+    nlp.friction(impulse[2], impulse[3], mu, targets.impulse_margin)
 
-    # DS, relabelled: hip relative to the new stance (old swing) foot at the origin.
-    p_guess = np.array([q_guess[0, 0], q_guess[0, 1], q_guess[0, 2]])
-    # DS with inputs held over each interval (zero-order hold at the control rate, as the
+    # DS, relabelled: hip relative to the new stance (old swing) foot at the origin, with
+    # inputs held over each interval (zero-order hold at the control rate, as the
     # simulator applies them), integrated by RK4 in the minimal coordinates.
-    ds_states, ds_inputs = [], []
-    for j in range(m + 1):
-        p = variable(f"p{j}", 3, [-step, 0.2, q_low[0]], [step, 0.49, q_high[0]], p_guess)
-        dp = variable(f"dp{j}", 3, -v_bound, v_bound, v_guess[0, :3])
-        ds_states.append((p, dp))
-    for j in range(m):
-        u = variable(f"u_ds{j}", 4, -u_max, u_max, 0.0)
-        thrust = variable(f"thrust{j}", 1, limits.thrust_min, limits.thrust_max, 0.0)
-        ds_inputs.append((u, thrust))
-    for j, (p, dp) in enumerate(ds_states):
-        _, _, q_ds, _ = model.ds(p, dp, *ds_inputs[min(j, m - 1)])
-        # Knees stay off the straight-leg singularity of the inverse kinematics.
-        knees = ca.vertcat(q_ds[robot.index("left_knee")], q_ds[robot.index("right_knee")])
-        constrain(knees, knee_min, limits.knee_max)
-        hips = ca.vertcat(q_ds[robot.index("left_hip")], q_ds[robot.index("right_hip")])
-        constrain(hips, hip_min, hip_max)
-        if j == m:
-            break
-        u, thrust = ds_inputs[j]
-        _, forces, _, _ = model.ds(p, dp, u, thrust)
-        friction(forces[0], forces[1])
-        friction(forces[2], forces[3])
-        cost += h_ds * (ca.sumsqr(u) + targets.thrust_weight * thrust**2)
-        p_next, dp_next = model.ds_rk4(p, dp, u, thrust, h_ds)
-        constrain(ds_states[j + 1][0] - p_next)
-        constrain(ds_states[j + 1][1] - dp_next)
-    p0, dp0 = ds_states[0]
-    constrain(p0 - ca.vertcat(q_minus[0] - step, q_minus[1], q_minus[2]))
-    constrain(dp0 - v_plus[:3])
-    p_end, dp_end = ds_states[m]
-    constrain(p_end - q_start[:3])
-    constrain(dp_end - v_start[:3])
+    p_guess = q_guess[0, :3]
+    p = nlp.variable("p", (3, m + 1), [-step, 0.2, q_low[0]], [step, 0.49, q_high[0]],
+                     p_guess)
+    dp = nlp.variable("dp", (3, m + 1), -v_bound, v_bound, v_guess[:3])
+    u_ds = nlp.variable("u_ds", (4, m), -u_max, u_max, 0.0)
+    thrust = nlp.variable("thrust", (1, m), limits.thrust_min, limits.thrust_max, 0.0)
+    stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
+    stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
+    residual, p_next, dp_next, forces = model.ds_interval.map(m)(p[:, :m], dp[:, :m], stages,
+                                                                 u_ds, thrust)
+    nlp.constrain(residual)
+    nlp.constrain(p[:, 1:] - p_next)
+    nlp.constrain(dp[:, 1:] - dp_next)
+    nlp.friction(forces[0, :], forces[1, :], mu, f_min)
+    nlp.friction(forces[2, :], forces[3, :], mu, f_min)
+    # Knees stay off the straight-leg singularity of the inverse kinematics.
+    q_ds = model.ds_configuration.map(m + 1)(p)
+    knees = [robot.index("left_knee"), robot.index("right_knee")]
+    hips = [robot.index("left_hip"), robot.index("right_hip")]
+    nlp.constrain(q_ds[knees, :], knee_min, limits.knee_max)
+    nlp.constrain(q_ds[hips, :], hip_min, hip_max)
+    cost += h_ds * (ca.sumsqr(u_ds) + targets.thrust_weight * ca.sumsqr(thrust))
+    nlp.constrain(p[:, 0] - ca.vertcat(q_minus[0] - step, q_minus[1], q_minus[2]))
+    nlp.constrain(dp[:, 0] - v_plus[:3])
+    nlp.constrain(p[:, m] - q_start[:3])
+    nlp.constrain(dp[:, m] - v_start[:3])
 
-    nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*constraints)}
+    x = ca.vertcat(*nlp.variables)
+    problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
     options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
-               "ipopt.print_level": 5 if verbose else 0, "print_time": False,
-               "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes", "expand": True}
-    solver = ca.nlpsol("gait", "ipopt", nlp, options)
-    solution = solver(x0=np.concatenate(guess), lbx=np.concatenate(lower),
-                      ubx=np.concatenate(upper), lbg=np.concatenate(c_lower),
-                      ubg=np.concatenate(c_upper))
+               "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
+               "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
+    solver = ca.nlpsol("gait", "ipopt", problem, options)
+    solution = solver(x0=np.concatenate(nlp.guess), lbx=np.concatenate(nlp.lower),
+                      ubx=np.concatenate(nlp.upper), lbg=np.concatenate(nlp.c_lower),
+                      ubg=np.concatenate(nlp.c_upper))
     stats = solver.stats()
     wall = time.perf_counter() - started
     if not stats["success"]:
         raise SolverError(f"gait design did not converge: IPOPT says {stats['return_status']}"
                           f" after {stats['iter_count']} iterations ({wall:.1f} s); try another"
                           " step length or speed")
-    values = ca.Function("values", [nlp["x"]], [
-        alpha_matrix, ca.horzcat(*[ca.vertcat(q_e, v_e) for q_e, v_e in ss_outputs]),
-        ca.horzcat(*[node[4] for node in ss_nodes]),
-        ca.horzcat(*[u for u, _ in ds_inputs]),
-        ca.horzcat(*[thrust for _, thrust in ds_inputs]),
-        ca.vertcat(theta_start, theta_end)])(solution["x"])
-    alpha_value, ss_states, ss_u, ds_u, ds_thrust, theta_range = (np.array(x) for x in values)
-    ss_q, ss_v = ss_states[:7].T, ss_states[7:].T
+    values = ca.Function("values", [x], [alpha, q_e, v_e, u, u_ds, thrust,
+                                         ca.vertcat(theta_start, theta_end)])(solution["x"])
+    alpha_value, ss_q, ss_v, ss_u, ds_u, ds_thrust, theta_range = map(np.array, values)
+    ss_q, ss_v, ss_u = ss_q.T, ss_v.T, ss_u.T
     ss_times = np.linspace(0.0, ss_duration, n + 1)
-    ss_u = ss_u.T
     work = np.sum(np.abs(ss_u * ss_v[:, 3:]).sum(axis=1)[:-1] * h_ss)
     cost_of_transport = work / (robot.total_mass() * params.body.gravity * step)
     return Gait(
