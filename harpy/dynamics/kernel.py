@@ -44,9 +44,13 @@ def cache_folder() -> Path:
     return Path(root) / "harpy" / "kernels"
 
 
-def _compiled(function: ca.Function, cc: str) -> ca.Function | None:
+def compiled(function: ca.Function) -> ca.Function | None:
     """``function`` compiled to a shared library (made once, then loaded from the cache);
-    None, with a warning, where compiling fails."""
+    None where there is no compiler (``compiler()``), and with a warning where compiling
+    fails."""
+    cc = compiler()
+    if cc is None:
+        return None
     name = function.name()
     key = hashlib.sha256(f"{function.serialize()}{COMPILE_FLAGS}".encode()).hexdigest()[:20]
     library = cache_folder() / f"{name}_{key}.so"
@@ -82,19 +86,16 @@ class Kernel:
         dense = [ca.densify(output) for output in outputs]
         # One flat result, copied once a call; the outputs are views of that copy.
         flat = ca.vertcat(*(ca.vec(output) for output in dense))
-        cc = compiler() if compile is None or compile else None
-        if compile and cc is None:
+        if compile and compiler() is None:
             raise RuntimeError("no C compiler found (set CC, or unset HARPY_KERNELS=vm)")
-        compiled = None
-        if cc is not None:
-            compiled = _compiled(ca.Function(name, list(inputs), [flat], list(input_names),
-                                             ["flat"]), cc)
-        if compiled is None:
+        library = None if compile is False else compiled(
+            ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]))
+        if library is None:
             # The kinematics each term recomputes, evaluated once (the C compiler does this
             # itself). Merging equal subexpressions leaves every result as it was.
             flat = ca.cse(flat)
-        self.compiled = compiled is not None
-        self.function = function = compiled or ca.Function(
+        self.compiled = library is not None
+        self.function = function = library or ca.Function(
             name, list(inputs), [flat], list(input_names), ["flat"])
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
