@@ -156,9 +156,9 @@ class HzdController:
 
     def _output(self, requested: np.ndarray, terms: OutputTerms) -> ControlOutput:
         """The ``requested`` torques, saturated and reported."""
-        saturated = bool(np.abs(requested).max() > self.torque_limit)
-        applied = (np.clip(requested, -self.torque_limit, self.torque_limit)
-                   if self.saturate else requested)
+        limit = self.torque_limit
+        saturated = max(map(abs, requested.tolist())) > limit
+        applied = np.clip(requested, -limit, limit) if saturated and self.saturate else requested
         return ControlOutput(u=applied, u_requested=requested, saturated=saturated, terms=terms)
 
     # ----------------------------------------------------------------- zero dynamics

@@ -290,7 +290,7 @@ class VlipErgController(HzdController):
 
     def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
         """The u_v range this sample: the VLIP force range and |Upsilon(u_v)| <= limit."""
-        mapped = self.torque_limit / max(float(np.abs(dl_dq_b).max()), 1e-9)
+        mapped = self.torque_limit / max(max(map(abs, dl_dq_b.tolist())), 1e-9)
         return (max(self.settings.vlip_force_min, -mapped),
                 min(self.settings.vlip_force_max, mapped))
 

@@ -64,6 +64,9 @@ class SimulationSettings:
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
 
 
+_NO_FORCE = np.zeros(2)  # N, the force on a foot in the air
+
+
 @dataclass(frozen=True)
 class _JointTable:
     """The actuated joints' coordinates, mechanical ranges (rad) and physical names with
@@ -221,12 +224,10 @@ class HybridSimulator:
         log.v.append(self._physical(state.v, stance))
         log.u.append(u.copy() if stance == CANONICAL_STANCE else self.robot.swap_inputs(u))
         log.thrust.append(thrust)
-        physical = {self._physical_foot(f, stance): period.forces.get(f, np.zeros(2))
-                    for f in FEET}
-        log.forces.append(np.concatenate([physical["left"], physical["right"]]))
-        modes = {self._physical_foot(f, stance): MODE_CODES[period.modes.get(f, AIR)]
-                 for f in FEET}
-        log.modes.append((modes["left"], modes["right"]))
+        # The canonical feet in the order of the physical ones, left and right.
+        feet = FEET if stance == CANONICAL_STANCE else FEET[::-1]
+        log.forces.append(np.concatenate([period.forces.get(f, _NO_FORCE) for f in feet]))
+        log.modes.append(tuple(MODE_CODES[period.modes.get(f, AIR)] for f in feet))
         log.s.append(s)
 
     def _check_state(self, report: StepReport, t: float, state: PlantState,
@@ -308,9 +309,9 @@ class HybridSimulator:
                 log.vlip.append(VlipRecord(t, self.ss_controller.last, u.copy()))
             if push is not None or impulse is not None:
                 report.pushed = True
-            report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
+            report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))
             report.peak_requested_torque = max(report.peak_requested_torque,
-                                               float(np.abs(output.u_requested).max()))
+                                               *map(abs, output.u_requested.tolist()))
             report.saturated_samples += int(output.saturated)
             stance_force = result.forces[CANONICAL_STANCE]
             if CANONICAL_STANCE in state.ground:

@@ -278,9 +278,9 @@ class ContactPlant:
         """The contact forces and modes at the start of the period (the sample's), once."""
         if result.forces:
             return
-        result.forces = {foot: np.zeros(2) for foot in FEET}
-        for k, foot in enumerate(feet):
-            result.forces[foot] = np.array(forces[2 * k:2 * k + 2], dtype=float)
+        forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
+        result.forces = {foot: (forces[2 * feet.index(foot):2 * feet.index(foot) + 2]
+                                if foot in feet else np.zeros(2)) for foot in FEET}
         result.modes = dict(zip(feet, modes, strict=True))
 
     def _double_support_period(self, state, u, thrust, dt, result) -> bool:
