@@ -69,6 +69,7 @@ class ExplicitReferenceGovernor:
                   else np.asarray(steady_state, dtype=float))
         if self.G.shape != (P.shape[0],):
             raise InputError(f"steady_state must be a vector of {P.shape[0]} (x_w = G w)")
+        self._GPG = float(self.G @ self.P @ self.G)
         self.w: float | None = None
         # Per read-only c_x (a controller passes the same at every sample): the rows'
         # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
@@ -136,19 +137,19 @@ class ExplicitReferenceGovernor:
 
     def _sample_functions(self, x: np.ndarray, constraints: LinearConstraints):
         """min_i Gamma_i(w) and V(x, w) of this sample as functions of w alone, on Python
-        floats (a handful of numbers: cheaper than arrays), the formulas of ``gamma`` and
-        ``lyapunov``."""
+        floats (a handful of numbers: cheaper than arrays): ``gamma``'s formula, and
+        ``lyapunov``'s expanded, V = x'Px - 2 w G'Px + w^2 G'PG (its terms once a sample;
+        V >= 0 clamps the round-off of the expansion where x is at x_w)."""
         denominator, slope = self._row_terms(constraints)
         rows = tuple(zip(slope.tolist(), constraints.c_lim.tolist(), denominator.tolist(),
                          strict=True))
-        state, direction, P = x.tolist(), self.G.tolist(), self.P.tolist()
+        Px = self.P @ x
+        xPx, GPx, GPG = float(x @ Px), float(self.G @ Px), self._GPG
 
         def gamma_at(w: float) -> float:
             return min(max(a * w + c, 0.0) ** 2 / d for a, c, d in rows)
 
         def lyapunov_at(w: float) -> float:
-            error = [x_i - g_i * w for x_i, g_i in zip(state, direction, strict=True)]
-            return sum(e_i * p_ij * e_j for e_i, row in zip(error, P, strict=True)
-                       for p_ij, e_j in zip(row, error, strict=True))
+            return max(xPx - 2.0 * w * GPx + w * w * GPG, 0.0)
 
         return gamma_at, lyapunov_at
