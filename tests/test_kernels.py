@@ -139,11 +139,33 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, mo
                 np.testing.assert_array_equal(a, b)
 
 
-def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(robot, monkeypatch,
-                                                                      tmp_path):
+def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     with pytest.warns(RuntimeWarning, match="could not compile the pinned_steps kernel"):
-        fallback = robot.single_support(CANONICAL_STANCE).steps_kernel(1)
+        fallback = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
     assert not fallback.compiled
     assert not list((tmp_path / "harpy" / "kernels").glob("*.so"))
+
+
+def test_a_cached_kernel_is_loaded_without_building_and_another_model_is_built(
+        gait, rng, monkeypatch, tmp_path):
+    from harpy.dynamics.single_support import SingleSupportModel
+    from harpy.params import Parameters
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], rng.normal(0, 0.5, 4), np.zeros(2), 5e-4)
+    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    built = []
+    symbols = SingleSupportModel._steps_symbols
+    monkeypatch.setattr(SingleSupportModel, "_steps_symbols",
+                        lambda self, steps: built.append(steps) or symbols(self, steps))
+    loaded = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    assert built == [] and loaded.compiled
+    for a, b in zip(made(*inputs), loaded(*inputs), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # A heavier torso is another model: its kernel is built, and moves differently.
+    params = Parameters.from_dict({"body": {"m_T": 0.33}})
+    other = harpy.load(params=params).single_support(CANONICAL_STANCE).steps_kernel(2)
+    assert built == [2]
+    assert not np.array_equal(other(*inputs)[1], made(*inputs)[1])

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from harpy.control.gait import Gait
-from harpy.dynamics.kernel import Kernel
+from harpy.dynamics.kernel import Kernel, KernelSymbols
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
 
@@ -91,18 +91,20 @@ class HzdController:
         self._kernel = self._controller_kernel("ss_controller", self._symbolic_outputs,
                                                OUTPUT_FIELDS)
 
-    def _controller_kernel(self, name: str, outputs, keep: tuple[str, ...]) -> Kernel:
+    def _controller_kernel(self, name: str, outputs, keep: tuple[str, ...],
+                           *depends_on) -> Kernel:
         """The kernel of the ``keep`` entries of ``outputs(q_s, v_s)`` (a dict of CasADi
-        symbols by name), shared by the controllers of this robot, gait and gains."""
-        def build() -> Kernel:
+        symbols by name), shared by the controllers of this robot, gait, gains and
+        ``depends_on`` (what else ``outputs`` reads)."""
+        def symbols() -> KernelSymbols:
             q_s, v_s = ca.SX.sym("q_s", self.ss.nq), ca.SX.sym("v_s", self.ss.nq)
-            symbols = outputs(q_s, v_s)
-            return Kernel(name, [q_s, v_s], [symbols[key] for key in keep], ["q_s", "v_s"],
-                          keep)
+            expressions = outputs(q_s, v_s)
+            return KernelSymbols([q_s, v_s], [expressions[key] for key in keep],
+                                 ["q_s", "v_s"], keep)
 
         gait = self.gait
         return self.robot.kernel((name, gait.bezier.coefficients.tobytes(), gait.theta_start,
-                                  gait.theta_end, self.gains), build)
+                                  gait.theta_end, self.gains, *depends_on), symbols)
 
     # The VLIP quantities of the last sample: None here, set by controllers that have them.
     last = None

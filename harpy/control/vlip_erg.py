@@ -177,9 +177,9 @@ class VlipErgController(HzdController):
         self.gravity = robot.params.body.gravity
         self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
         self.nominal_length = self._fit_nominal_length()
-        # The fitted r(s) follows from the robot and the gait, which key the kernel.
         self._vlip_kernel = self._controller_kernel(
-            "vlip_controller", self._symbolic_vlip_terms, OUTPUT_FIELDS + _VLIP_FIELDS)
+            "vlip_controller", self._symbolic_vlip_terms, OUTPUT_FIELDS + _VLIP_FIELDS,
+            self.nominal_length.coefficients.tobytes(), self.length_row)
         self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,

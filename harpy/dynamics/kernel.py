@@ -16,20 +16,31 @@ ways that give the same numbers to the last bit:
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+class KernelSymbols(NamedTuple):
+    """What a kernel evaluates: CasADi symbols of its inputs and expressions of its outputs."""
+
+    inputs: Sequence[ca.SX]
+    outputs: Sequence[ca.SX]
+    input_names: Sequence[str]
+    output_names: Sequence[str]
 
 
 def compiler() -> str | None:
@@ -44,16 +55,28 @@ def cache_folder() -> Path:
     return Path(root) / "harpy" / "kernels"
 
 
-def compiled(function: ca.Function) -> ca.Function | None:
-    """``function`` compiled to a shared library (made once, then loaded from the cache);
-    None where there is no compiler (``compiler()``), and with a warning where compiling
-    fails."""
+@functools.cache
+def _builders() -> str:
+    """A hash of the code that builds kernels (harpy.dynamics and harpy.control): changing
+    any of it makes every cached kernel anew."""
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256(f"casadi {ca.__version__} {COMPILE_FLAGS}".encode())
+    for path in sorted([*package.glob("dynamics/*.py"), *package.glob("control/*.py")]):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def compiled(function: ca.Function, library: Path | None = None) -> ca.Function | None:
+    """``function`` compiled to the shared library ``library`` (default: named by a hash of
+    the function, in ``cache_folder()``), made once and then loaded; None where there is no
+    compiler (``compiler()``), and with a warning where compiling fails."""
     cc = compiler()
     if cc is None:
         return None
     name = function.name()
-    key = hashlib.sha256(f"{function.serialize()}{COMPILE_FLAGS}".encode()).hexdigest()[:20]
-    library = cache_folder() / f"{name}_{key}.so"
+    if library is None:
+        key = hashlib.sha256(f"{function.serialize()}{COMPILE_FLAGS}".encode()).hexdigest()
+        library = cache_folder() / f"{name}_{key[:20]}.so"
     try:
         if not library.exists():
             library.parent.mkdir(parents=True, exist_ok=True)
@@ -75,28 +98,55 @@ def compiled(function: ca.Function) -> ca.Function | None:
         return None
 
 
-class Kernel:
-    """``kernel(*inputs)`` returns the outputs of ``ca.Function(name, inputs, outputs)``,
-    fresh on every call: a ``float`` for a 1 x 1 output, a vector for a column, a 2-D array
-    otherwise. ``compile``: None compiles where a compiler exists (``compiler()``)."""
+def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | None = None,
+                compile: bool | None = None) -> Kernel:
+    """The kernel of ``symbols()``. ``content`` describes everything the symbols depend on
+    but the code (the model, the gait, ...): a compiled kernel of the same content and code
+    is loaded from the cache without building the symbols. ``compile``: None compiles where
+    a compiler exists, True requires one, False keeps CasADi's virtual machine."""
+    if compile and compiler() is None:
+        raise RuntimeError("no C compiler found (set CC, or unset HARPY_KERNELS=vm)")
+    library = layout = None
+    if content is not None and compile is not False and compiler() is not None:
+        key = hashlib.sha256(f"{name} {content} {_builders()}".encode()).hexdigest()[:20]
+        library = cache_folder() / f"{name}_{key}.so"
+        layout = library.with_suffix(".json")
+        if library.exists() and layout.exists():
+            saved = json.loads(layout.read_text())
+            return Kernel(ca.external(name, str(library)), True,
+                          [tuple(shape) for shape in saved["shapes"]],
+                          saved["input_names"], saved["output_names"])
+    inputs, outputs, input_names, output_names = symbols()
+    dense = [ca.densify(output) for output in outputs]
+    shapes = [output.shape for output in dense]
+    # One flat result, copied once a call; the outputs are views of that copy.
+    flat = ca.vertcat(*(ca.vec(output) for output in dense))
+    function = None if compile is False else compiled(
+        ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]), library)
+    if function is not None and layout is not None:
+        # Written whole and renamed, as the library: a parallel walk may be reading it.
+        partial = layout.with_suffix(f".{os.getpid()}.partial")
+        partial.write_text(json.dumps({"shapes": shapes, "input_names": list(input_names),
+                                       "output_names": list(output_names)}))
+        os.replace(partial, layout)
+    if function is None:
+        # The kinematics each term recomputes, evaluated once (the C compiler does this
+        # itself). Merging equal subexpressions leaves every result as it was.
+        return Kernel(ca.Function(name, list(inputs), [ca.cse(flat)], list(input_names),
+                                  ["flat"]), False, shapes, input_names, output_names)
+    return Kernel(function, True, shapes, input_names, output_names)
 
-    def __init__(self, name: str, inputs: Sequence[ca.SX], outputs: Sequence[ca.SX],
-                 input_names: Sequence[str], output_names: Sequence[str],
-                 compile: bool | None = None):
-        dense = [ca.densify(output) for output in outputs]
-        # One flat result, copied once a call; the outputs are views of that copy.
-        flat = ca.vertcat(*(ca.vec(output) for output in dense))
-        if compile and compiler() is None:
-            raise RuntimeError("no C compiler found (set CC, or unset HARPY_KERNELS=vm)")
-        library = None if compile is False else compiled(
-            ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]))
-        if library is None:
-            # The kinematics each term recomputes, evaluated once (the C compiler does this
-            # itself). Merging equal subexpressions leaves every result as it was.
-            flat = ca.cse(flat)
-        self.compiled = library is not None
-        self.function = function = library or ca.Function(
-            name, list(inputs), [flat], list(input_names), ["flat"])
+
+class Kernel:
+    """``kernel(*inputs)`` returns the outputs of a function of one flat output holding
+    outputs of ``shapes`` (``make_kernel`` makes them), fresh on every call: a ``float`` for
+    a 1 x 1 output, a vector for a column, a 2-D array otherwise. Not thread-safe: an
+    evaluation writes the kernel's buffers."""
+
+    def __init__(self, function: ca.Function, compiled: bool,
+                 shapes: Sequence[tuple[int, int]], input_names: Sequence[str],
+                 output_names: Sequence[str]):
+        self.function, self.compiled = function, compiled
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._result = np.zeros(function.nnz_out(0))
@@ -108,8 +158,7 @@ class Kernel:
         # the shape of a matrix (stored column by column, as CasADi does).
         self._layout: list[tuple[int | slice, tuple[int, int] | None]] = []
         start = 0
-        for output in dense:
-            rows, columns = output.shape
+        for rows, columns in shapes:
             size = rows * columns
             self._layout.append((start, None) if size == 1 else
                                 (slice(start, start + size), None if columns == 1

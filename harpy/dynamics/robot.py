@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -40,6 +40,9 @@ from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_t
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
+
+if TYPE_CHECKING:
+    from harpy.dynamics.kernel import Kernel, KernelSymbols
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 LOCAL = pin.ReferenceFrame.LOCAL
@@ -176,7 +179,8 @@ class Robot:
         self.friction = Friction(mu_s=params.limits.mu_s, mu_k=params.limits.mu_k)
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
         self._symbolic = None
-        self._kernels: dict[tuple, Any] = {}
+        self._kernels: dict[tuple, Kernel] = {}
+        self._model_text: str | None = None  # the model, serialised: part of kernel keys
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
     # ----------------------------------------------------------------- names and helpers
@@ -523,12 +527,18 @@ class Robot:
             self._symbolic = HarpySymbolic(self)
         return self._symbolic
 
-    def kernel(self, key: tuple, build: Callable[[], Any]):
-        """The ``Kernel`` (harpy.dynamics.kernel) that ``build()`` makes of this model, made
-        once per ``key``: every simulator and controller of this robot shares it (one
-        evaluation at a time: kernels are not thread-safe)."""
+    def kernel(self, key: tuple, symbols: Callable[[], KernelSymbols]) -> Kernel:
+        """The kernel of ``symbols()`` (``harpy.dynamics.kernel``), made once per ``key``:
+        its first entry is the kernel's name; with this model, the whole key is what the
+        symbols depend on, which names a compiled kernel in the cache. Every simulator and
+        controller of this robot shares it."""
         if key not in self._kernels:
-            self._kernels[key] = build()
+            from harpy.dynamics.kernel import make_kernel  # CasADi: only where kernels are
+
+            if self._model_text is None:
+                self._model_text = self.model.saveToString()
+            self._kernels[key] = make_kernel(key[0], symbols,
+                                             content=f"{key!r} {self._model_text}")
         return self._kernels[key]
 
     def single_support(self, stance: str):

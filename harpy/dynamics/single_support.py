@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.kernel import Kernel
+from harpy.dynamics.kernel import Kernel, KernelSymbols
 from harpy.dynamics.validation import vector
 
 
@@ -195,7 +195,11 @@ class SingleSupportModel:
         force at each step's start (2, steps; N, tangential and normal), the swing-foot
         height above the stance foot at the start and after each step (steps + 1,; m),
         q_e and v_e after the last step with the stance foot at the origin)``; ``push`` is
-        a world force (x, z) in N at the torso COM."""
+        a world force (x, z) in N at the torso COM. Made once per robot."""
+        return self.robot.kernel(("pinned_steps", self.stance, steps),
+                                 lambda: self._steps_symbols(steps))
+
+    def _steps_symbols(self, steps: int) -> KernelSymbols:
         sym = self.robot.symbolic()
         q_s, v_s = ca.SX.sym("q_s", self.nq), ca.SX.sym("v_s", self.nq)
         u, push, h = ca.SX.sym("u", 4), ca.SX.sym("push", 2), ca.SX.sym("h")
@@ -223,8 +227,8 @@ class SingleSupportModel:
             velocities.append(v)
         q_e = self._symbolic_configuration(q)
         v_e = ca.vertcat(-sym.foot_jacobian[self.stance](q_e)[:, 2:], ca.SX.eye(self.nq)) @ v
-        return Kernel("pinned_steps", [q_s, v_s, u, push, h],
-                      [ca.horzcat(*positions), ca.horzcat(*velocities), ca.horzcat(*forces),
-                       ca.vertcat(*heights), q_e, v_e],
-                      ["q_s", "v_s", "u", "push", "h"],
-                      ["q_s", "v_s", "force", "swing_height", "q_e", "v_e"])
+        return KernelSymbols([q_s, v_s, u, push, h],
+                             [ca.horzcat(*positions), ca.horzcat(*velocities),
+                              ca.horzcat(*forces), ca.vertcat(*heights), q_e, v_e],
+                             ["q_s", "v_s", "u", "push", "h"],
+                             ["q_s", "v_s", "force", "swing_height", "q_e", "v_e"])

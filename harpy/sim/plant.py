@@ -140,10 +140,8 @@ class ContactPlant:
         self.friction = robot.friction
         self.damping = robot.params.double_support.damping
         self._pinned = {foot: robot.single_support(foot) for foot in FEET}
-        self._pinned_steps = {
-            foot: robot.kernel(("pinned_steps", foot, substeps),
-                               partial(pinned.steps_kernel, substeps))
-            for foot, pinned in self._pinned.items()}
+        self._pinned_steps = {foot: pinned.steps_kernel(substeps)
+                              for foot, pinned in self._pinned.items()}
         self._no_push = np.zeros(2)
         self._integrate = partial(pin.integrate, robot.model)
 
