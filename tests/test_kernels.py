@@ -169,3 +169,21 @@ def test_a_cached_kernel_is_loaded_without_building_and_another_model_is_built(
     other = harpy.load(params=params).single_support(CANONICAL_STANCE).steps_kernel(2)
     assert built == [2]
     assert not np.array_equal(other(*inputs)[1], made(*inputs)[1])
+
+
+def test_the_mpcs_linearisation_is_pinocchios_double_support_derivatives(robot, gait, rng):
+    """[a; forces] of eq. (6) and their Jacobian in (q, v, u, thrust): the kernel's KKT
+    solve against Pinocchio's constraint dynamics and its analytical derivatives (whose
+    proximal solver is accurate to 1e-12 relative)."""
+    from harpy.control.ds_mpc import DsLinearisation
+
+    linearisation = DsLinearisation(robot)
+    for _ in range(6):
+        q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
+        eta = np.concatenate([rng.normal(0, 0.5, 4), [rng.uniform(0, 3)]])
+        result, derivatives = robot.double_support_derivatives(q, v, eta[:4], eta[4])
+        z, jacobian = linearisation(q, v, eta)
+        reference = np.concatenate((result.a, result.forces["left"], result.forces["right"]))
+        np.testing.assert_allclose(z, reference, rtol=0, atol=1e-11 * np.abs(reference).max())
+        np.testing.assert_allclose(jacobian, derivatives.jacobian, rtol=0,
+                                   atol=1e-10 * np.abs(derivatives.jacobian).max())

@@ -29,12 +29,19 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 import proxsuite
 
 from harpy.control.gait import Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
-from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, BASE_COORDINATES, COORDINATE_NAMES
+from harpy.dynamics.kernel import KernelSymbols
+from harpy.dynamics.robot import (
+    ACTUATED_JOINT_NAMES,
+    BASE_COORDINATES,
+    COORDINATE_NAMES,
+    FEET,
+)
 from harpy.errors import unknown_name
 from harpy.params import MpcSettings
 
@@ -150,6 +157,42 @@ class _Osqp:
         if result.info.status_val not in (1, 2):  # solved, solved inaccurate
             return None
         return np.asarray(result.x)
+
+
+class DsLinearisation:
+    """``linearisation(q, v, eta) -> (z, jacobian)``: z = [a (7); forces (4)] of eq. (6) with
+    its damping and d z / d(q, v, u, thrust), (11, 19), as ``Robot.double_support_derivatives``
+    gives them, in one kernel evaluation (``harpy.dynamics.kernel``) on the transcription of
+    the same model: the KKT system solved symbolically and differentiated by the implicit
+    function theorem, dz/dx = -K^-1 dr/dx for the residual r(x, z) = 0 of eq. (6)."""
+
+    def __init__(self, robot):
+        damping = robot.params.double_support.damping
+        self.kernel = robot.kernel(("ds_linearisation", damping),
+                                   lambda: self._symbols(robot, damping))
+
+    @staticmethod
+    def _symbols(robot, damping: float) -> KernelSymbols:
+        sym = robot.symbolic()
+        q, v = ca.SX.sym("q", 7), ca.SX.sym("v", 7)
+        u, thrust = ca.SX.sym("u", 4), ca.SX.sym("thrust")
+        a, forces = ca.SX.sym("a", 7), ca.SX.sym("forces", 4)
+        tau = ca.DM(robot.actuation_matrix()) @ u + sym.thrust_map(q) * thrust
+        J = ca.vertcat(*(sym.foot_jacobian[foot](q) for foot in FEET))
+        drift = ca.vertcat(*(sym.foot_drift[foot](q, v) for foot in FEET))
+        # M a + h = tau + J^T lambda;  J a + dJ v + d J v = 0 (eq. 5's damping).
+        residual = ca.vertcat(sym.model.rnea(q, v, a) - tau - J.T @ forces,
+                              J @ a + drift + damping * (J @ v))
+        unknowns, x = ca.vertcat(a, forces), ca.vertcat(q, v, u, thrust)
+        K = ca.jacobian(residual, unknowns)  # residual is affine in the unknowns
+        solution = ca.solve(K, -ca.substitute(residual, unknowns, ca.SX.zeros(11)))
+        jacobian = ca.substitute(-ca.solve(K, ca.jacobian(residual, x)), unknowns, solution)
+        return KernelSymbols([q, v, u, thrust], [solution, jacobian],
+                             ["q", "v", "u", "thrust"], ["z", "jacobian"])
+
+    def __call__(self, q: np.ndarray, v: np.ndarray, eta: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        return self.kernel(q, v, eta[:4], eta[4])
 
 
 class DsProblem:
@@ -285,6 +328,7 @@ class LinearizedMpc(DsPredictiveController):
         super().__init__(robot, gait, settings, use_thrust)
         problem = self.problem
         self.dt, self.horizon = problem.dt, problem.horizon
+        self.linearisation = DsLinearisation(robot)
         # The friction_cone rows of both feet on lambda = [left t, left n, right t, right n].
         unit = np.eye(4)
         self.force_rows = np.array([*friction_cone(unit[0], unit[1], problem.mu),
@@ -344,13 +388,10 @@ class LinearizedMpc(DsPredictiveController):
         horizon = self._horizons[self.problem.stage_count(k)]
         N, n_variables = horizon.N, horizon.n_variables
         eta_bar = self.previous_input
-        result, derivatives = self.robot.double_support_derivatives(q, v, eta_bar[:4],
-                                                                    eta_bar[4])
-        # The linearisation about z_bar = (q, v, eta_bar): [a; lambda] = J z + affine.
-        J = derivatives.jacobian                                   # (11, 19)
+        # The linearisation about (q, v, eta_bar): [a; lambda] = J [x; eta] + affine.
+        z, J = self.linearisation(q, v, eta_bar)                   # (11,), (11, 19)
         x_bar = np.concatenate((q, v))
-        affine = (np.concatenate((result.a, result.forces["left"], result.forces["right"]))
-                  - J @ np.concatenate((x_bar, eta_bar)))
+        affine = z - J @ np.concatenate((x_bar, eta_bar))
         # One sample with the acceleration held: x+ = A x + B eta + c.
         AB = self._A_gain @ J[:7]                                  # (14, 19)
         transition = self._transition                              # [[A, c, B], [0, I]]
