@@ -88,7 +88,8 @@ def command(eta: np.ndarray, low: np.ndarray, high: np.ndarray, resolution: floa
     runs repeatable: ProxSuite's AVX-512 kernels return the same QP's solution with
     last-bit differences from run to run (Eigen's vector loops depend on where each array
     sits in memory), far below the resolution."""
-    return np.clip(np.round(eta / resolution) * resolution, low, high)
+    # np.minimum and np.maximum: np.clip's Python wrapper costs more than the arithmetic.
+    return np.minimum(np.maximum(np.round(eta / resolution) * resolution, low), high)
 
 
 class _ProxQp:
