@@ -5,9 +5,9 @@ from the references of tests/data (made before the speed work, issue 16).
 
     python benchmarks/roundoff.py [--noise 1e-15] [--seeds 3]
 
-The first column is the walk's round-off floor: no faster arithmetic can match the
-references more closely than that, which is why tests/test_same_numbers.py compares at
-its tolerance and not at 1e-9.
+The first column is how far round-off alone moves the walk (its sensitivity); the second,
+how far another order of the same arithmetic has moved it: why tests/test_same_numbers.py
+compares at its tolerance and not at 1e-9.
 """
 
 from __future__ import annotations

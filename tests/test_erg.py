@@ -103,3 +103,27 @@ def test_erg_rejects_bad_settings():
         ExplicitReferenceGovernor(-P, kappa=1.0, eta=0.1, dt=DT)
     with pytest.raises(InputError):
         governor().update(np.zeros(2), 0.4, CONSTRAINTS)
+
+
+def test_each_step_reports_gamma_and_v_of_the_public_formulas():
+    """The update's fast per-sample functions against gamma() and lyapunov(), with a
+    steady state other than the default [w, 0]."""
+    rng = np.random.default_rng(3)
+    for G in (None, np.array([1.0, 0.2])):
+        erg = ExplicitReferenceGovernor(P, kappa=2000.0, eta=0.002, dt=DT, steady_state=G)
+        erg.reset(0.40)
+        for _ in range(50):
+            x = np.array([rng.uniform(0.35, 0.45), rng.normal(0, 0.05)])
+            step = erg.update(x, rng.uniform(0.3, 0.5), CONSTRAINTS)
+            assert step.lyapunov == pytest.approx(erg.lyapunov(x, step.w), rel=1e-12,
+                                                  abs=1e-18)
+            assert step.gamma == pytest.approx(float(erg.gamma(CONSTRAINTS, step.w).min()),
+                                               rel=1e-12, abs=1e-18)
+
+
+def test_a_steady_state_that_is_not_a_vector_is_refused():
+    from harpy.errors import InputError
+
+    for bad in (lambda w: np.array([w, 0.0]), np.ones(3)):
+        with pytest.raises(InputError, match="steady_state must be a vector G of 2"):
+            ExplicitReferenceGovernor(P, kappa=1.0, eta=0.1, dt=DT, steady_state=bad)

@@ -43,13 +43,13 @@ def test_pinned_steps_are_pinocchios_pinned_dynamics_stepped_by_rk4(robot, gait,
         assert heights[0] == pytest.approx(pinned.swing_foot_position(q)[1], abs=1e-14)
         for k in range(steps):
             a, force = held(q, v)
-            np.testing.assert_allclose(forces[:, k], force, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(forces[k], force, rtol=1e-10, atol=1e-10)
             q, v = rk4_step(q, v, h, lambda q, v, held=held: held(q, v)[0], a0=a)
-            np.testing.assert_allclose(q_s[:, k], q, rtol=0, atol=1e-13)
-            np.testing.assert_allclose(v_s[:, k], v, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(q_s[k], q, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(v_s[k], v, rtol=0, atol=1e-10)
             assert heights[k + 1] == pytest.approx(pinned.swing_foot_position(q)[1],
                                                    abs=1e-13)
-        embedded = pinned.embed(q_s[:, -1], v_s[:, -1])
+        embedded = pinned.embed(q_s[-1], v_s[-1])
         np.testing.assert_allclose(q_e, embedded[0], rtol=0, atol=1e-14)
         np.testing.assert_allclose(v_e, embedded[1], rtol=0, atol=1e-12)
 
@@ -112,31 +112,39 @@ def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
     assert min(phases) < 0.0 and max(phases) > 1.0
 
 
-def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, monkeypatch,
-                                                            tmp_path):
-    """Bit for bit: the C compiler must round every operation as CasADi's VM does."""
+def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypatch, tmp_path):
+    """Bit for bit, every kernel of the walk: the C compiler must round every operation as
+    CasADi's VM does."""
+    from harpy.control.ds_mpc import DsLinearisation
+
     assert kernel.compiler() is not None, "CI has a C compiler: the compiled path is tested"
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
 
     def kernels():
-        """The plant's and the VLIP controller's kernels, of a robot of their own (a robot
-        keeps the kernels it made)."""
+        """The walk's kernels, of a robot of their own (a robot keeps those it made)."""
         fresh = harpy.load()
-        return (fresh.single_support(CANONICAL_STANCE).steps_kernel(2),
-                VlipErgController(fresh, gait)._vlip_kernel)
+        controller = VlipErgController(fresh, gait)
+        return {"pinned_steps": [fresh.single_support(foot).steps_kernel(2) for foot in FEET],
+                "ss_controller": [controller._kernel],
+                "vlip_controller": [controller._vlip_kernel],
+                "ds_linearisation": [DsLinearisation(fresh).kernel]}
 
     compiled = kernels()
     monkeypatch.setenv("HARPY_KERNELS", "vm")
     interpreted = kernels()
-    assert all(k.compiled for k in compiled) and not any(k.compiled for k in interpreted)
     libraries = (tmp_path / "harpy" / "kernels").glob("*.so")
-    assert {path.name.rsplit("_", 1)[0] for path in libraries} == {
-        "pinned_steps", "ss_controller", "vlip_controller"}
+    assert {path.name.rsplit("_", 1)[0] for path in libraries} == set(compiled)
     for q_s, v_s in near_gait(gait, rng):
-        inputs = [(q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2), 5e-4), (q_s, v_s)]
-        for fast, slow, values in zip(compiled, interpreted, inputs, strict=True):
-            for a, b in zip(fast(*values), slow(*values), strict=True):
-                np.testing.assert_array_equal(a, b)
+        q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
+        inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
+                                   5e-4),
+                  "ss_controller": (q_s, v_s), "vlip_controller": (q_s, v_s),
+                  "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5)}
+        for name, values in inputs.items():
+            for fast, slow in zip(compiled[name], interpreted[name], strict=True):
+                assert fast.compiled and not slow.compiled
+                for a, b in zip(fast(*values), slow(*values), strict=True):
+                    np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):
@@ -187,3 +195,93 @@ def test_the_mpcs_linearisation_is_pinocchios_double_support_derivatives(robot, 
         np.testing.assert_allclose(z, reference, rtol=0, atol=1e-11 * np.abs(reference).max())
         np.testing.assert_allclose(jacobian, derivatives.jacobian, rtol=0,
                                    atol=1e-10 * np.abs(derivatives.jacobian).max())
+
+
+def test_a_damaged_cache_entry_is_compiled_again(gait, monkeypatch, tmp_path):
+    """An entry another process wrote and something damaged (it is never rewritten in
+    place: a loaded library is mapped memory)."""
+    import os
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    subprocess.run([sys.executable, "-c", "import harpy; harpy.load().single_support("
+                    f"{CANONICAL_STANCE!r}).steps_kernel(2)"], check=True, env=os.environ)
+    (library,) = (tmp_path / "harpy" / "kernels").glob("pinned_steps_*.so")
+    damaged = library.with_suffix(".damaged")
+    damaged.write_bytes(b"not a shared library")
+    os.replace(damaged, library)
+    again = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    assert again.compiled and library.stat().st_size > 100
+    monkeypatch.setenv("HARPY_KERNELS", "vm")
+    interpreted = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 5e-4)
+    for a, b in zip(again(*inputs), interpreted(*inputs), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_controllers_of_other_gains_or_classes_get_kernels_of_their_own(robot, gait):
+    from harpy.control.hzd import Gains
+
+    default, stiffer = (HzdController(robot, gait, gains) for gains in
+                        (None, Gains.critically_damped(60.0)))
+
+    class Mine(HzdController):
+        """A user's controller: its symbols may differ, so nothing is shared or cached."""
+
+    mine = Mine(robot, gait)
+    assert len({id(c._kernel) for c in (default, stiffer, mine)}) == 3
+    assert HzdController(robot, gait)._kernel is default._kernel
+
+
+def test_the_walk_runs_with_one_plant_step_a_period(robot, gait):
+    """A single RK4 step per control period: the plant's kernel then returns its one step's
+    rows as matrices too."""
+    from harpy.control.ds_mpc import LinearizedMpc
+    from harpy.sim.hybrid import HybridSimulator, SimulationSettings
+
+    simulator = HybridSimulator(robot, gait, VlipErgController(robot, gait),
+                                LinearizedMpc(robot, gait), SimulationSettings(substeps=1))
+    log = simulator.run(1)
+    assert not log.fell and len(log.steps) == 1
+
+
+def test_unknown_harpy_kernels_values_are_refused(monkeypatch):
+    from harpy.errors import InputError
+
+    monkeypatch.setenv("HARPY_KERNELS", "fast")
+    with pytest.raises(InputError, match="HARPY_KERNELS='fast'"):
+        kernel.compiler()
+
+
+def test_the_vlip_rows_are_the_pinocchio_quantities(robot, gait, rng):
+    """The kernel's VLIP state x, gravity force and the effect of torques (u_v and s'')
+    against Pinocchio's VLIP terms and pinned dynamics."""
+    controller = VlipErgController(robot, gait)
+    m, g, width = controller.mass, controller.gravity, gait.theta_range
+    for q_s, v_s in near_gait(gait, rng):
+        terms = controller.vlip_terms(q_s, v_s)
+        ss = controller.ss.terms(q_s, v_s)
+        vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
+        s, ds = gait.phase(ss.q_e[0]), ss.v_e[0] / width
+        r, r_s, r_ss = controller.nominal(s)
+        # r(s) is a degree-12 fit, evaluated in another basis than nominal(): 1e-12 apart.
+        np.testing.assert_allclose(terms.x, [vlip.length - r, vlip.length_rate - r_s * ds],
+                                   rtol=0, atol=1e-10)
+        gravity = m * (g * np.cos(vlip.angle) - vlip.length * vlip.angle_rate**2)
+        assert terms.gravity_force == pytest.approx(gravity, abs=1e-11)
+        assert terms.known_force == pytest.approx(gravity + m * r_ss * ds**2, abs=1e-9)
+        u = rng.normal(0, 0.5, 4)
+        a_s, _ = controller.ss.forward_dynamics(q_s, v_s, u)
+        phase_acceleration = (ss.Phi[0] @ a_s - ss.drift[0]) / width
+        assert controller._effect(terms, u)[1] == pytest.approx(phase_acceleration,
+                                                                rel=1e-9, abs=1e-9)
+
+
+def test_rise_and_fall_interpolates_as_numpy(robot, gait):
+    ahead = VlipErgController(robot, gait).ahead
+    for s in np.r_[np.linspace(-0.3, 1.3, 401), ahead.phases]:
+        now = np.interp(s, ahead.phases, ahead.force)
+        expected = (np.interp(s, ahead.phases, ahead.force_max) - now,
+                    now - np.interp(s, ahead.phases, ahead.force_min))
+        np.testing.assert_allclose(ahead.rise_and_fall(s), expected, rtol=0, atol=1e-12)

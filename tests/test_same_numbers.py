@@ -1,17 +1,18 @@
 """The walk computes the same numbers as main before the speed work (issue 16): the
 summaries and the sampled trajectories of the reference walks in tests/data (written by
 tests/make_reference.py) agree exactly in every discrete outcome (steps, contact modes,
-events, flags) and to TOLERANCE in every number.
+events, flags), and every number x within ATOL + RTOL |x_reference|.
 
-Why TOLERANCE is 1e-6 and not 1e-9: since the speed work, the SS plant and controllers
-evaluate the same equations through CasADi instead of Pinocchio, in another order. D_s has a
-condition number of 360 to 920 along the gait, so the torques differ from the reference's
-in their 14th digit; the walk amplifies that (an unstable torso between impacts) to 1.1e-7
-m/s in v and 1.1e-7 N in the forces at the end of each SS (``python
-benchmarks/roundoff.py`` prints the table: a relative 1e-15 on the torques alone moves the
-walk by 5e-10 to 3e-9 m/s). Matching 1e-9 would take the reference's order of arithmetic;
-1e-6 is ten times what the new order does, and the plant's own contact tolerance
-(``GROUND_TOLERANCE``, 1e-6 m)."""
+Why not 1e-9: since the speed work, the SS plant and controllers evaluate the same
+equations through CasADi instead of Pinocchio, in another order. D_s has a condition number
+of 360 to 920 along the gait, so the torques differ from the reference's in their 14th
+digit; the walk amplifies that (an unstable torso between impacts) to 1.1e-7 m/s in v and
+1.1e-7 N in the forces at the end of an SS, 3e-8 relative (``python
+benchmarks/roundoff.py`` prints the table, and how far a relative 1e-15 on the torques
+alone moves the walk: 5e-10 to 3e-9 m/s). Matching 1e-9 would take the reference's order of
+arithmetic. The tolerance is ten times what the new order does, in the units of each
+number (m, rad, N, N s, s, ...): 1e-7 absolute, a tenth of the plant's contact tolerance
+(``GROUND_TOLERANCE``, 1e-6 m), and 1e-6 of the reference value."""
 
 import json
 import math
@@ -25,11 +26,12 @@ from harpy.control.gait import load_gait
 from harpy.sim.walk import run_walk, without_timing
 
 DATA = Path(__file__).parent / "data"
-TOLERANCE = 1e-6  # absolute, in the units of each number (m, rad, N, J, s, ...)
+ATOL, RTOL = 1e-7, 1e-6  # in the units of each number (m, rad, N, J, s, ...)
 
 
 def assert_same(value, reference, where: str = "summary") -> None:
-    """Equal structure, strings and flags; numbers within TOLERANCE (None and inf alike).
+    """Equal structure, strings and flags; numbers within ATOL + RTOL |reference| (None and
+    inf alike).
     A field added to the summary since the reference (``fall_cause``) is not compared."""
     if isinstance(reference, dict):
         assert isinstance(value, dict) and value.keys() >= reference.keys(), where
@@ -42,7 +44,8 @@ def assert_same(value, reference, where: str = "summary") -> None:
     elif isinstance(reference, float) and not isinstance(value, bool):
         assert isinstance(value, int | float), where
         assert (value == reference if math.isinf(reference)
-                else abs(value - reference) <= TOLERANCE), (where, value, reference)
+                else abs(value - reference) <= ATOL + RTOL * abs(reference)), (
+                    where, value, reference)
     else:
         assert value == reference, (where, value, reference)
 
@@ -58,5 +61,5 @@ def test_the_walk_computes_the_reference_numbers(robot, name):
         assert trajectory.keys() == set(reference.files)
         for key in reference.files:
             assert trajectory[key].shape == reference[key].shape, key
-            np.testing.assert_allclose(trajectory[key], reference[key], rtol=0,
-                                       atol=TOLERANCE, err_msg=key)
+            np.testing.assert_allclose(trajectory[key], reference[key], rtol=RTOL,
+                                       atol=ATOL, err_msg=key)

@@ -157,7 +157,8 @@ class SampleSetup:
                          m_k=body.m_k * (1 + x["leg_mass_error"])),
             limits=replace(params.limits, mu_s=x["mu_s"], mu_k=x["mu_k"]))
         text = urdf_text(plant, torso_com_offset=(x["torso_com_x"], x["torso_com_z"]))
-        return robot_from_urdf_text(text, plant, f"the plant of campaign sample {self.index}")
+        return robot_from_urdf_text(text, plant, f"the plant of campaign sample {self.index}",
+                                    compile_kernels=False)
 
     def walk(self, variant: Variant) -> WalkResult:
         """The walk of ``variant`` on this sample (what ``harpy walk --campaign`` replays)."""

@@ -65,11 +65,14 @@ class ExplicitReferenceGovernor:
             raise InputError("kappa, eta and dt must be positive")
         self.P, self.P_inv = P, np.linalg.inv(P)
         self.kappa, self.eta, self.dt = float(kappa), float(eta), float(dt)
-        self.G = (np.eye(P.shape[0])[0] if steady_state is None
-                  else np.asarray(steady_state, dtype=float))
-        if self.G.shape != (P.shape[0],):
-            raise InputError(f"steady_state must be a vector of {P.shape[0]} (x_w = G w)")
-        self._GPG = float(self.G @ self.P @ self.G)
+        try:
+            self.G = (np.eye(P.shape[0])[0] if steady_state is None
+                      else np.asarray(steady_state, dtype=float))
+        except (TypeError, ValueError):
+            self.G = None
+        if self.G is None or self.G.shape != (P.shape[0],):
+            raise InputError(f"steady_state must be a vector G of {P.shape[0]} numbers, the"
+                             f" steady state x_w = G w; got {steady_state!r}")
         self.w: float | None = None
         # Per read-only c_x (a controller passes the same at every sample): the rows'
         # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
@@ -111,7 +114,7 @@ class ExplicitReferenceGovernor:
         if self.w is None:
             raise InputError("call reset(w) before the first update")
         w = self.w
-        gamma_at, lyapunov_at = self._sample_functions(x, constraints)
+        gamma_at, lyapunov_at = self._sample_functions(x, constraints, w)
         gamma, lyapunov = gamma_at(w), lyapunov_at(w)
         distance = r - w
         field = distance / max(abs(distance), self.eta)
@@ -135,21 +138,23 @@ class ExplicitReferenceGovernor:
         return ErgStep(w=self.w, gamma=gamma, lyapunov=lyapunov, active=active,
                        halvings=halvings)
 
-    def _sample_functions(self, x: np.ndarray, constraints: LinearConstraints):
+    def _sample_functions(self, x: np.ndarray, constraints: LinearConstraints, w_0: float):
         """min_i Gamma_i(w) and V(x, w) of this sample as functions of w alone, on Python
         floats (a handful of numbers: cheaper than arrays): ``gamma``'s formula, and
-        ``lyapunov``'s expanded, V = x'Px - 2 w G'Px + w^2 G'PG (its terms once a sample;
-        V >= 0 clamps the round-off of the expansion where x is at x_w)."""
+        ``lyapunov``'s expanded about w_0 (exact there), V = e'Pe - 2 d G'Pe + d^2 G'PG with
+        e = x - G w_0 and d = w - w_0, its terms once a sample."""
         denominator, slope = self._row_terms(constraints)
         rows = tuple(zip(slope.tolist(), constraints.c_lim.tolist(), denominator.tolist(),
                          strict=True))
-        Px = self.P @ x
-        xPx, GPx, GPG = float(x @ Px), float(self.G @ Px), self._GPG
+        error = x - self.G * w_0
+        Pe, PG = self.P @ error, self.P @ self.G
+        ePe, GPe, GPG = float(error @ Pe), float(self.G @ Pe), float(self.G @ PG)
 
         def gamma_at(w: float) -> float:
             return min(max(a * w + c, 0.0) ** 2 / d for a, c, d in rows)
 
         def lyapunov_at(w: float) -> float:
-            return max(xPx - 2.0 * w * GPx + w * w * GPG, 0.0)
+            d = w - w_0
+            return max(ePe - 2.0 * d * GPe + d * d * GPG, 0.0)
 
         return gamma_at, lyapunov_at

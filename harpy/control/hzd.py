@@ -26,9 +26,16 @@ from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
 
 
+def astuple(terms) -> tuple:
+    """A dataclass's fields in order, not copied (``dataclasses.astuple`` deep-copies, which
+    CasADi symbols do not survive)."""
+    return tuple(getattr(terms, field.name) for field in fields(terms))
+
+
 @dataclass(frozen=True)
 class OutputTerms:
-    """The virtual constraints and their Lie derivatives at one SS state."""
+    """The virtual constraints and their Lie derivatives at one SS state (numpy arrays and
+    floats; CasADi symbols while a kernel of them is built)."""
 
     y: np.ndarray          # (4,) rad
     dy: np.ndarray         # (4,) rad/s
@@ -88,23 +95,26 @@ class HzdController:
         self.ss = robot.single_support(CANONICAL_STANCE)
         self.torque_limit = robot.params.limits.torque_limit
         # Everything a sample needs in one CasADi evaluation (harpy.dynamics.kernel).
-        self._kernel = self._controller_kernel("ss_controller", self._symbolic_outputs,
-                                               OUTPUT_FIELDS)
+        self._kernel = self._controller_kernel(
+            "ss_controller", OUTPUT_FIELDS,
+            lambda q_s, v_s: astuple(self._symbolic_outputs(q_s, v_s)[0]))
 
-    def _controller_kernel(self, name: str, outputs, keep: tuple[str, ...],
+    def _controller_kernel(self, name: str, names: tuple[str, ...], outputs,
                            *depends_on) -> Kernel:
-        """The kernel of the ``keep`` entries of ``outputs(q_s, v_s)`` (a dict of CasADi
-        symbols by name), shared by the controllers of this robot, gait, gains and
-        ``depends_on`` (what else ``outputs`` reads)."""
+        """The kernel of ``outputs(q_s, v_s)``, CasADi symbols of the quantities ``names``,
+        shared by the controllers of this robot, gait, gains and ``depends_on`` (what else
+        ``outputs`` reads)."""
         def symbols() -> KernelSymbols:
             q_s, v_s = ca.SX.sym("q_s", self.ss.nq), ca.SX.sym("v_s", self.ss.nq)
-            expressions = outputs(q_s, v_s)
-            return KernelSymbols([q_s, v_s], [expressions[key] for key in keep],
-                                 ["q_s", "v_s"], keep)
+            return KernelSymbols([q_s, v_s], outputs(q_s, v_s), ["q_s", "v_s"], names)
 
-        gait = self.gait
-        return self.robot.kernel((name, gait.bezier.coefficients.tobytes(), gait.theta_start,
-                                  gait.theta_end, self.gains, *depends_on), symbols)
+        gait, kind = self.gait, type(self)
+        # A class of harpy's own builds its symbols with harpy's code, which the disk cache
+        # keys on; a user's subclass may build others: its kernels are compiled afresh.
+        return self.robot.kernel((name, f"{kind.__module__}.{kind.__qualname__}",
+                                  gait.bezier.coefficients.tobytes(), gait.theta_start,
+                                  gait.theta_end, self.gains, *depends_on), symbols,
+                                 cached=kind.__module__.startswith("harpy."))
 
     # The VLIP quantities of the last sample: None here, set by controllers that have them.
     last = None
@@ -116,9 +126,9 @@ class HzdController:
         """theta(q_s) (m): hip x relative to the stance foot."""
         return float(self.ss.embed(q_s)[0][0])
 
-    def _symbolic_outputs(self, q_s: ca.SX, v_s: ca.SX) -> dict[str, ca.SX]:
-        """The fields of ``OutputTerms`` in CasADi symbols, by name, with the SS terms they
-        are made of (``SingleSupportTerms``' fields: q_e, v_e, Phi, drift, ...)."""
+    def _symbolic_outputs(self, q_s: ca.SX, v_s: ca.SX
+                          ) -> tuple[OutputTerms, SingleSupportTerms]:
+        """``OutputTerms`` in CasADi symbols, and the SS terms they are made of."""
         ss = self.ss.symbolic_terms(q_s, v_s)
         gait = self.gait
         width = gait.theta_range
@@ -129,19 +139,15 @@ class HzdController:
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
         jh = ca.DM.eye(5)[1:, :] - dh @ ss.Phi[0, :] / width
         inverse_d = ca.solve(ss.D_s, ca.horzcat(ss.B_s, ss.H_s))
-        outputs = {
-            "y": q_s[1:] - h, "dy": v_s[1:] - dh * ds, "s": s, "theta": theta,
-            "dtheta": dtheta, "LgLfh": jh @ inverse_d[:, :4],
-            "Lf2h": -jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2,
-            "inverse_d": inverse_d, "theta_row": ss.Phi[0, :].T, "theta_drift": ss.drift[0]}
-        return outputs | {f.name: getattr(ss, f.name) for f in fields(SingleSupportTerms)}
-
-    @staticmethod
-    def _output_terms(values: dict[str, np.ndarray]) -> OutputTerms:
-        return OutputTerms(**{name: values[name] for name in OUTPUT_FIELDS})
+        outputs = OutputTerms(
+            y=q_s[1:] - h, dy=v_s[1:] - dh * ds, s=s, theta=theta, dtheta=dtheta,
+            LgLfh=jh @ inverse_d[:, :4],
+            Lf2h=-jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2,
+            inverse_d=inverse_d, theta_row=ss.Phi[0, :].T, theta_drift=ss.drift[0])
+        return outputs, ss
 
     def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms:
-        return self._output_terms(self._kernel.named(q_s, v_s))
+        return OutputTerms(*self._kernel(q_s, v_s))
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray,
                 extra_v: np.ndarray | None = None) -> ControlOutput:
@@ -160,7 +166,8 @@ class HzdController:
         """The ``requested`` torques, saturated and reported."""
         limit = self.torque_limit
         saturated = max(map(abs, requested.tolist())) > limit
-        applied = np.clip(requested, -limit, limit) if saturated and self.saturate else requested
+        applied = (np.clip(requested, -limit, limit) if saturated and self.saturate
+                   else requested.copy())
         return ControlOutput(u=applied, u_requested=requested, saturated=saturated, terms=terms)
 
     # ----------------------------------------------------------------- zero dynamics

@@ -46,8 +46,9 @@ they produce.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import functools
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -55,7 +56,14 @@ import numpy as np
 from harpy.control.bezier import Bezier
 from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
 from harpy.control.gait import Gait
-from harpy.control.hzd import OUTPUT_FIELDS, ControlOutput, Gains, HzdController, OutputTerms
+from harpy.control.hzd import (
+    OUTPUT_FIELDS,
+    ControlOutput,
+    Gains,
+    HzdController,
+    OutputTerms,
+    astuple,
+)
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
@@ -96,10 +104,12 @@ class _Ahead:
     force: np.ndarray       # f_0 of the gait, N
     force_max: np.ndarray   # max of f_0 over [s, 1], N
     force_min: np.ndarray
+    # The three curves on one grid, as Python floats: one interpolation weight serves them
+    # all, and a sample reads six numbers.
+    _grid: list[float] = field(init=False, repr=False)
+    _table: list[tuple[float, float, float]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        # The three curves on one grid, as Python floats: one interpolation weight serves
-        # them all, and a sample reads six numbers.
         object.__setattr__(self, "_grid", self.phases.tolist())
         object.__setattr__(self, "_table", list(zip(self.force.tolist(),
                                                     self.force_max.tolist(),
@@ -110,7 +120,8 @@ class _Ahead:
         interpolated linearly (held beyond the first and last phases, as ``np.interp``)."""
         grid = self._grid
         k = min(max(bisect.bisect_left(grid, s), 1), len(grid) - 1)
-        weight = min(max((s - grid[k - 1]) / (grid[k] - grid[k - 1]), 0.0), 1.0)
+        width = grid[k] - grid[k - 1]
+        weight = min(max((s - grid[k - 1]) / width, 0.0), 1.0) if width > 0.0 else 1.0
         now, high, low = (a + (b - a) * weight
                           for a, b in zip(self._table[k - 1], self._table[k], strict=True))
         return high - now, now - low
@@ -139,7 +150,8 @@ class VlipSample:
 
 @dataclass(frozen=True)
 class _VlipTerms:
-    """The VLIP quantities at one SS state, and the standard control's outputs."""
+    """The VLIP quantities at one SS state, and the standard control's outputs (numpy;
+    CasADi symbols while a kernel of them is built)."""
 
     outputs: OutputTerms    # the HZD outputs with the stance-knee row l - r(s)
     x: np.ndarray           # [l - r(s), l' - r'], m and m/s
@@ -151,6 +163,10 @@ class _VlipTerms:
     r_s: float              # dr/ds, m
     effect_rows: np.ndarray     # (2, 4): [u_v (N), s'' (1/s^2)] = rows u + offsets
     effect_offsets: np.ndarray  # (2,)
+
+    def flat(self) -> tuple:
+        """The outputs' fields, then the others, in order (a kernel's outputs)."""
+        return astuple(self.outputs) + astuple(self)[1:]
     dl_dq_b: np.ndarray     # (4,) m/rad
     u_standard: np.ndarray  # (4,) N m, the I/O linearisation's torques for e = 0
     u_per_offset: np.ndarray  # (4,) N m/m, their change per metre of e
@@ -177,9 +193,11 @@ class VlipErgController(HzdController):
         self.gravity = robot.params.body.gravity
         self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
         self.nominal_length = self._fit_nominal_length()
+        # Its outputs: OutputTerms' fields, then the others of _VlipTerms.
         self._vlip_kernel = self._controller_kernel(
-            "vlip_controller", self._symbolic_vlip_terms, OUTPUT_FIELDS + _VLIP_FIELDS,
-            self.nominal_length.coefficients.tobytes(), self.length_row)
+            "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS,
+            lambda q_s, v_s: self._symbolic_vlip_terms(q_s, v_s).flat(),
+            self.nominal_length.coefficients.tobytes(), self.length_row, self.gravity)
         self.ahead = self._free_force_ahead()
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
@@ -232,11 +250,11 @@ class VlipErgController(HzdController):
         value, slope, curvature = (x[0] for x in self.nominal_length.symbolic(end))
         return value + slope * (s - end), slope, ca.if_else(s == end, curvature, 0.0)
 
-    def _symbolic_vlip_terms(self, q_s: ca.SX, v_s: ca.SX) -> dict[str, ca.SX]:
-        """The fields of ``_VlipTerms`` in CasADi symbols, by name, with those of its
-        ``outputs`` (the stance-knee row replaced by l - r(s))."""
-        terms = self._symbolic_outputs(q_s, v_s)
-        q_e, v_e, Phi, drift = terms["q_e"], terms["v_e"], terms["Phi"], terms["drift"]
+    def _symbolic_vlip_terms(self, q_s: ca.SX, v_s: ca.SX) -> _VlipTerms:
+        """``_VlipTerms`` in CasADi symbols, its ``outputs`` with the stance-knee row replaced
+        by l - r(s)."""
+        terms, ss = self._symbolic_outputs(q_s, v_s)
+        q_e, v_e, Phi, drift = ss.q_e, ss.v_e, ss.Phi, ss.drift
         vlip = symbolic_vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
         # a_e = Phi a_s + [-stance drift; 0]: l'' = row a_s + drift.
@@ -248,13 +266,14 @@ class VlipErgController(HzdController):
                         - vlip.length_rate**2) / vlip.length
         # y = l - r(s) - e: y'' = l'' - r_ss s'^2 - r_s s'', s'' = (Phi[0] a_s - (dJ v)_x) / width.
         width = self.gait.theta_range
-        ds = terms["dtheta"] / width
-        r, r_s, r_ss = self._symbolic_nominal(terms["s"])
+        ds = terms.dtheta / width
+        r, r_s, r_ss = self._symbolic_nominal(terms.s)
         row = length_row.T - r_s * Phi[0, :] / width
-        inverse_d = terms["inverse_d"]
+        inverse_d = terms.inverse_d
         i = self.length_row
         x = ca.vertcat(vlip.length - r, vlip.length_rate - r_s * ds)
-        y, dy, LgLfh, Lf2h = (ca.SX(terms[name]) for name in ("y", "dy", "LgLfh", "Lf2h"))
+        y, dy, LgLfh, Lf2h = (ca.SX(value) for value in (terms.y, terms.dy, terms.LgLfh,
+                                                          terms.Lf2h))
         y[i], dy[i] = x[0], x[1]
         LgLfh[i, :] = row @ inverse_d[:, :4]
         Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * drift[0] / width
@@ -273,20 +292,20 @@ class VlipErgController(HzdController):
         effect_offsets = -rows @ inverse_d[:, 4] + ca.vertcat(length_drift, -drift[0] / width)
         effect_rows[0, :] *= self.mass
         effect_offsets[0] = gravity_force + self.mass * effect_offsets[0]
-        return terms | {
-            "y": y, "dy": dy, "LgLfh": LgLfh, "Lf2h": Lf2h, "x": x, "nominal_length": r,
-            "length": vlip.length, "length_rate": vlip.length_rate,
-            "gravity_force": gravity_force,
-            "known_force": gravity_force + self.mass * r_ss * ds**2, "r_s": r_s,
-            "effect_rows": effect_rows, "effect_offsets": effect_offsets, "dl_dq_b": vlip.dl_dq_b,
-            "u_standard": torques[:, 0], "u_per_offset": torques[:, 1]}
+        return _VlipTerms(
+            dataclasses.replace(terms, y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
+            nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
+            gravity_force=gravity_force,
+            known_force=gravity_force + self.mass * r_ss * ds**2, r_s=r_s,
+            dl_dq_b=vlip.dl_dq_b, u_standard=torques[:, 0], u_per_offset=torques[:, 1],
+            effect_rows=effect_rows, effect_offsets=effect_offsets)
 
     def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
         """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
         stance-knee row replaced by l - r(s)."""
-        values = self._vlip_kernel.named(q_s, v_s)
-        return _VlipTerms(outputs=self._output_terms(values),
-                          **{name: values[name] for name in _VLIP_FIELDS})
+        values = self._vlip_kernel(q_s, v_s)
+        return _VlipTerms(OutputTerms(*values[:len(OUTPUT_FIELDS)]),
+                          *values[len(OUTPUT_FIELDS):])
 
     def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
         """The u_v range this sample: the VLIP force range and |Upsilon(u_v)| <= limit."""

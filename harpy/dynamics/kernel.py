@@ -20,16 +20,19 @@ import functools
 import hashlib
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
+
+from harpy.errors import InputError
 
 COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 
@@ -43,11 +46,17 @@ class KernelSymbols(NamedTuple):
     output_names: Sequence[str]
 
 
-def compiler() -> str | None:
-    """The C compiler kernels are compiled with, or None (``HARPY_KERNELS=vm``, or none)."""
-    if os.environ.get("HARPY_KERNELS", "") == "vm":
+def compiler() -> list[str] | None:
+    """The command of the C compiler kernels are compiled with (``$CC``, e.g. ``ccache
+    gcc``, else ``cc``), or None: ``HARPY_KERNELS=vm``, or no compiler found."""
+    choice = os.environ.get("HARPY_KERNELS", "")
+    if choice not in ("", "vm"):
+        raise InputError(f"HARPY_KERNELS={choice!r}: set it to vm (CasADi's virtual machine,"
+                         " no compiler) or leave it unset (compiled where a compiler exists)")
+    command = shlex.split(os.environ.get("CC", "cc"))
+    if choice == "vm" or not command or shutil.which(command[0]) is None:
         return None
-    return shutil.which(os.environ.get("CC", "cc"))
+    return command
 
 
 def cache_folder() -> Path:
@@ -85,56 +94,78 @@ def compiled(function: ca.Function, library: Path | None = None) -> ca.Function 
                 generator.add(function)
                 generator.generate(f"{work}/")
                 built = Path(work) / library.name
-                subprocess.run([cc, *COMPILE_FLAGS, f"{work}/{name}.c", "-o", str(built)],
+                subprocess.run([*cc, *COMPILE_FLAGS, f"{work}/{name}.c", "-o", str(built)],
                                check=True, capture_output=True, text=True)
                 # Atomic: parallel walks (a campaign's workers) may compile the same kernel.
                 os.replace(built, library)
         return ca.external(name, str(library))
     except (OSError, subprocess.CalledProcessError, RuntimeError) as failure:
         detail = getattr(failure, "stderr", "") or failure
-        warnings.warn(f"harpy: could not compile the {name} kernel with {cc} ({detail});"
+        warnings.warn(f"harpy: could not compile the {name} kernel with {' '.join(cc)}"
+                      f" ({detail});"
                       " using CasADi's virtual machine (same numbers, slower). Set"
                       " HARPY_KERNELS=vm to skip compiling.", RuntimeWarning, stacklevel=3)
         return None
 
 
 def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | None = None,
-                compile: bool | None = None) -> Kernel:
-    """The kernel of ``symbols()``. ``content`` describes everything the symbols depend on
-    but the code (the model, the gait, ...): a compiled kernel of the same content and code
-    is loaded from the cache without building the symbols. ``compile``: None compiles where
-    a compiler exists, True requires one, False keeps CasADi's virtual machine."""
-    if compile and compiler() is None:
-        raise RuntimeError("no C compiler found (set CC, or unset HARPY_KERNELS=vm)")
+                compile: bool = True) -> Kernel:
+    """The kernel of ``symbols()``, compiled where a compiler exists unless ``compile`` is
+    False. ``content`` describes everything the symbols depend on but harpy's code (the
+    model, the gait, ...): a compiled kernel of the same content and code is then loaded
+    from the cache without building the symbols. A cache entry that cannot be read is made
+    anew."""
     library = layout = None
-    if content is not None and compile is not False and compiler() is not None:
+    if compile and content is not None and compiler() is not None:
         key = hashlib.sha256(f"{name} {content} {_builders()}".encode()).hexdigest()[:20]
         library = cache_folder() / f"{name}_{key}.so"
         layout = library.with_suffix(".json")
-        if library.exists() and layout.exists():
-            saved = json.loads(layout.read_text())
-            return Kernel(ca.external(name, str(library)), True,
-                          [tuple(shape) for shape in saved["shapes"]],
-                          saved["input_names"], saved["output_names"])
+        loaded = _load(name, library, layout)
+        if loaded is not None:
+            return loaded
+        library.unlink(missing_ok=True)  # unreadable: compiled again below
     inputs, outputs, input_names, output_names = symbols()
     dense = [ca.densify(output) for output in outputs]
     shapes = [output.shape for output in dense]
     # One flat result, copied once a call; the outputs are views of that copy.
     flat = ca.vertcat(*(ca.vec(output) for output in dense))
-    function = None if compile is False else compiled(
-        ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]), library)
-    if function is not None and layout is not None:
-        # Written whole and renamed, as the library: a parallel walk may be reading it.
-        partial = layout.with_suffix(f".{os.getpid()}.partial")
-        partial.write_text(json.dumps({"shapes": shapes, "input_names": list(input_names),
-                                       "output_names": list(output_names)}))
-        os.replace(partial, layout)
+    function = compiled(ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]),
+                        library) if compile else None
     if function is None:
         # The kinematics each term recomputes, evaluated once (the C compiler does this
         # itself). Merging equal subexpressions leaves every result as it was.
         return Kernel(ca.Function(name, list(inputs), [ca.cse(flat)], list(input_names),
                                   ["flat"]), False, shapes, input_names, output_names)
+    if layout is not None:
+        _save_layout(layout, {"shapes": shapes, "input_names": list(input_names),
+                              "output_names": list(output_names)})
     return Kernel(function, True, shapes, input_names, output_names)
+
+
+def _load(name: str, library: Path, layout: Path) -> Kernel | None:
+    """The cached kernel, or None where it is missing or cannot be read (written on another
+    machine, damaged, or half-written by a process that was killed)."""
+    if not (library.exists() and layout.exists()):
+        return None
+    try:
+        saved = json.loads(layout.read_text())
+        return Kernel(ca.external(name, str(library)), True,
+                      [tuple(shape) for shape in saved["shapes"]], saved["input_names"],
+                      saved["output_names"])
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _save_layout(layout: Path, values: dict) -> None:
+    """Written whole and renamed, as the library: a parallel walk may be reading it. A cache
+    that cannot be written costs the next walk a compile, nothing else."""
+    try:
+        with tempfile.NamedTemporaryFile("w", dir=layout.parent, suffix=".partial",
+                                         delete=False) as partial:
+            json.dump(values, partial)
+        os.replace(partial.name, layout)
+    except OSError:
+        pass
 
 
 class Kernel:
@@ -143,10 +174,10 @@ class Kernel:
     a 1 x 1 output, a vector for a column, a 2-D array otherwise. Not thread-safe: an
     evaluation writes the kernel's buffers."""
 
-    def __init__(self, function: ca.Function, compiled: bool,
+    def __init__(self, function: ca.Function, is_compiled: bool,
                  shapes: Sequence[tuple[int, int]], input_names: Sequence[str],
                  output_names: Sequence[str]):
-        self.function, self.compiled = function, compiled
+        self.function, self.compiled = function, is_compiled
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._result = np.zeros(function.nnz_out(0))
@@ -164,10 +195,6 @@ class Kernel:
                                 (slice(start, start + size), None if columns == 1
                                  else (rows, columns)))
             start += size
-
-    def named(self, *inputs) -> dict[str, Any]:
-        """The outputs by name."""
-        return dict(zip(self.output_names, self(*inputs), strict=True))
 
     def __call__(self, *inputs) -> tuple:
         for buffer, value in zip(self._inputs, inputs, strict=True):

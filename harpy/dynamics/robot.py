@@ -21,7 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -36,13 +35,11 @@ from harpy.dynamics.contact import (
 )
 from harpy.dynamics.coulomb import Friction
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.kernel import Kernel, KernelSymbols, make_kernel
 from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
-
-if TYPE_CHECKING:
-    from harpy.dynamics.kernel import Kernel, KernelSymbols
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 LOCAL = pin.ReferenceFrame.LOCAL
@@ -142,7 +139,8 @@ class DoubleSupportDerivatives:
 class Robot:
     """Harpy's dynamics: mass matrix, bias, feet, COM, energy, impact and double support."""
 
-    def __init__(self, model: pin.Model, params: Parameters, source: str):
+    def __init__(self, model: pin.Model, params: Parameters, source: str,
+                 compile_kernels: bool = True):
         self.model = model
         self.data = model.createData()
         self.params = params
@@ -181,6 +179,9 @@ class Robot:
         self._symbolic = None
         self._kernels: dict[tuple, Kernel] = {}
         self._model_text: str | None = None  # the model, serialised: part of kernel keys
+        # A model made for one walk (a campaign sample's body) is not worth compiling its
+        # kernels for: seconds of compiling, and a cache entry never used again.
+        self.compile_kernels = compile_kernels
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
     # ----------------------------------------------------------------- names and helpers
@@ -527,18 +528,21 @@ class Robot:
             self._symbolic = HarpySymbolic(self)
         return self._symbolic
 
-    def kernel(self, key: tuple, symbols: Callable[[], KernelSymbols]) -> Kernel:
-        """The kernel of ``symbols()`` (``harpy.dynamics.kernel``), made once per ``key``:
-        its first entry is the kernel's name; with this model, the whole key is what the
-        symbols depend on, which names a compiled kernel in the cache. Every simulator and
-        controller of this robot shares it."""
+    def kernel(self, key: tuple, symbols: Callable[[], KernelSymbols],
+               cached: bool = True) -> Kernel:
+        """The kernel of ``symbols()`` (``harpy.dynamics.kernel``), made once per ``key`` and
+        shared by every simulator and controller of this robot. The key's first entry is
+        the kernel's name; with this model, the whole key is what the symbols depend on
+        besides harpy's code, which names a compiled kernel in the disk cache (``cached``:
+        False where that does not hold, e.g. a user's subclass builds the symbols)."""
         if key not in self._kernels:
-            from harpy.dynamics.kernel import make_kernel  # CasADi: only where kernels are
-
-            if self._model_text is None:
-                self._model_text = self.model.saveToString()
-            self._kernels[key] = make_kernel(key[0], symbols,
-                                             content=f"{key!r} {self._model_text}")
+            if not self.compile_kernels:
+                self._kernels[key] = make_kernel(key[0], symbols, compile=False)
+            else:
+                if self._model_text is None:
+                    self._model_text = self.model.saveToString()
+                content = f"{key!r} {self._model_text}" if cached else None
+                self._kernels[key] = make_kernel(key[0], symbols, content=content)
         return self._kernels[key]
 
     def single_support(self, stance: str):
@@ -572,14 +576,16 @@ class Robot:
         return "\n".join(lines)
 
 
-def robot_from_urdf_text(text: str, params: Parameters, source: str) -> Robot:
-    """The Robot of a URDF ``text`` of urdf_text's form, whose body is ``params.body``."""
+def robot_from_urdf_text(text: str, params: Parameters, source: str,
+                         compile_kernels: bool = True) -> Robot:
+    """The Robot of a URDF ``text`` of urdf_text's form, whose body is ``params.body``;
+    ``compile_kernels``: False for a model made for one walk (``Robot.compile_kernels``)."""
     try:
         model = pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as error:
         raise ModelError(f"could not build the model from the {source}: {error}") from None
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
-    return Robot(model, params, source)
+    return Robot(model, params, source, compile_kernels)
 
 
 def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:

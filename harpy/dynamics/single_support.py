@@ -175,7 +175,7 @@ class SingleSupportModel:
         of the same ``pin.Model`` (``robot.symbolic()``)."""
         sym = self.robot.symbolic()
         q_e = self._symbolic_configuration(q_s)
-        Phi = ca.vertcat(-sym.foot_jacobian[self.stance](q_e)[:, 2:], ca.SX.eye(self.nq))
+        Phi = self._symbolic_basis(q_e)
         v_e = Phi @ v_s
         D_e, H_e = sym.mass_matrix(q_e), sym.bias(q_e, v_e)
         drift = sym.foot_drift[self.stance](q_e, v_e)
@@ -189,10 +189,15 @@ class SingleSupportModel:
         foot = self.robot.symbolic().foot_position[self.stance]
         return ca.vertcat(-foot(ca.vertcat(0.0, 0.0, q_s)), q_s)
 
+    def _symbolic_basis(self, q_e: ca.SX) -> ca.SX:
+        """Phi = d q_e / d q_s = [-J_r; I_5]."""
+        jacobian = self.robot.symbolic().foot_jacobian[self.stance](q_e)
+        return ca.vertcat(-jacobian[:, 2:], ca.SX.eye(self.nq))
+
     def steps_kernel(self, steps: int) -> Kernel:
         """``steps`` RK4 steps of eq. (1) with the inputs held, as one CasADi evaluation:
-        ``(q_s, v_s, u, push, h) -> (q_s, v_s after each step of h s (5, steps), the stance
-        force at each step's start (2, steps; N, tangential and normal), the swing-foot
+        ``(q_s, v_s, u, push, h) -> (q_s, v_s after each step of h s (steps, 5), the stance
+        force at each step's start (steps, 2; N, tangential and normal), the swing-foot
         height above the stance foot at the start and after each step (steps + 1,; m),
         q_e and v_e after the last step with the stance foot at the origin)``; ``push`` is
         a world force (x, z) in N at the torso COM. Made once per robot."""
@@ -226,9 +231,10 @@ class SingleSupportModel:
             positions.append(q)
             velocities.append(v)
         q_e = self._symbolic_configuration(q)
-        v_e = ca.vertcat(-sym.foot_jacobian[self.stance](q_e)[:, 2:], ca.SX.eye(self.nq)) @ v
+        # Steps along the rows: a matrix even for one step.
         return KernelSymbols([q_s, v_s, u, push, h],
-                             [ca.horzcat(*positions), ca.horzcat(*velocities),
-                              ca.horzcat(*forces), ca.vertcat(*heights), q_e, v_e],
+                             [ca.horzcat(*positions).T, ca.horzcat(*velocities).T,
+                              ca.horzcat(*forces).T, ca.vertcat(*heights), q_e,
+                              self._symbolic_basis(q_e) @ v],
                              ["q_s", "v_s", "u", "push", "h"],
                              ["q_s", "v_s", "force", "swing_height", "q_e", "v_e"])

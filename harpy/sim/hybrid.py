@@ -67,6 +67,11 @@ class SimulationSettings:
 _NO_FORCE = np.zeros(2)  # N, the force on a foot in the air
 
 
+def physical_foot(foot: str, stance: str) -> str:
+    """The physical leg of canonical ``foot`` while the physical ``stance`` leg is in stance."""
+    return foot if stance == CANONICAL_STANCE else other_leg(foot)
+
+
 @dataclass(frozen=True)
 class _JointTable:
     """The actuated joints' coordinates, mechanical ranges (rad) and physical names with
@@ -82,11 +87,9 @@ class _JointTable:
         limits = robot.params.limits
         ranges = [(limits.hip_min, limits.hip_max) if name.endswith("hip")
                   else (limits.knee_min, limits.knee_max) for name in ACTUATED_JOINT_NAMES]
-        names = {}
-        for stance in FEET:
-            names[stance] = tuple(
-                name.replace(leg, leg if stance == CANONICAL_STANCE else other_leg(leg))
-                for name in ACTUATED_JOINT_NAMES for leg in [name.split("_")[0]])
+        names = {stance: tuple(name.replace(leg, physical_foot(leg, stance))
+                               for name in ACTUATED_JOINT_NAMES
+                               for leg in [name.split("_")[0]]) for stance in FEET}
         return cls(indices=tuple(robot.index(name) for name in ACTUATED_JOINT_NAMES),
                    low=tuple(r[0] for r in ranges), high=tuple(r[1] for r in ranges),
                    physical_names=names)
@@ -208,10 +211,6 @@ class HybridSimulator:
         out[0] += offset
         return out
 
-    @staticmethod
-    def _physical_foot(foot: str, stance: str) -> str:
-        return foot if stance == CANONICAL_STANCE else other_leg(foot)
-
     def _log(self, log: WalkLog, t, phase, report: StepReport, foot_x, state: PlantState,
              u, thrust, period: PeriodResult, s: float) -> None:
         stance = report.stance if phase == PHASE_SS else other_leg(report.stance)
@@ -235,7 +234,7 @@ class HybridSimulator:
         """A fall ends the walk: non-finite, hip low, torso over, a joint at its stop."""
         # Python floats: a few numbers are cheaper to check one by one than as arrays.
         settings, q, v = self.settings, state.q.tolist(), state.v.tolist()
-        if not math.isfinite(sum(q) + sum(v)):  # a NaN or an inf anywhere makes the sum one
+        if not all(map(math.isfinite, q + v)):
             raise FallError("non-finite state", "non-finite state")
         if q[1] < settings.fall_hip_height:
             raise FallError(f"hip height {q[1]:.3f} m below {settings.fall_hip_height} m",
@@ -262,10 +261,10 @@ class HybridSimulator:
         """Contact events, slip distances and sliding of one period, physical feet."""
         for event in period.events:
             report.contact_events.append(ContactEventRecord(
-                t + event.t, self._physical_foot(event.foot, stance), event.before,
+                t + event.t, physical_foot(event.foot, stance), event.before,
                 event.after))
         for foot in FEET:
-            physical = self._physical_foot(foot, stance)
+            physical = physical_foot(foot, stance)
             if foot not in state.ground:
                 contact_x.pop(foot, None)
                 continue
@@ -357,7 +356,7 @@ class HybridSimulator:
                               - robot.energy(q_minus, impact.v_plus).kinetic)
 
         def physical(values: dict) -> dict:
-            return {self._physical_foot(f, stance): value for f, value in values.items()}
+            return {physical_foot(f, stance): value for f, value in values.items()}
 
         report.impact = ImpactReport(
             model=impact.model, admissible=bool(all_stick is not None and all_stick.admissible),
@@ -376,7 +375,7 @@ class HybridSimulator:
             after = ground[other_leg(foot)].mode if other_leg(foot) in ground else AIR
             if before != after:
                 report.contact_events.append(ContactEventRecord(
-                    when, self._physical_foot(foot, stance), before, after))
+                    when, physical_foot(foot, stance), before, after))
         return PlantState(q_plus, v_plus, ground)
 
     def _double_support(self, log, report, state: PlantState, t, foot_x):

@@ -307,11 +307,11 @@ class ContactPlant:
         push = self._no_push if push is None else push
         q_s0, v_s0 = state.q[2:], state.v[2:]
         q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, span / self.substeps)
-        done = next((k for k in range(self.substeps) if not self._in_cone(forces[:, k])),
+        done = next((k for k in range(self.substeps) if not self._in_cone(forces[k])),
                     self.substeps)
         if done == 0:
             return 0.0
-        self._record_forces(result, (stance,), forces[:, 0], [STICK])
+        self._record_forces(result, (stance,), forces[0], [STICK])
         advanced = span * done / self.substeps
         level = min(0.0, heights[0] - GROUND_SLACK)
         landed = heights[done] <= level
@@ -324,7 +324,7 @@ class ContactPlant:
             state.q, state.v = q_e, v_e
             state.q[:2] += anchor
         else:
-            state.q, state.v = self._pinned[stance].embed(q_s[:, done - 1], v_s[:, done - 1],
+            state.q, state.v = self._pinned[stance].embed(q_s[done - 1], v_s[done - 1],
                                                           tuple(anchor))
         if landed:
             self._touchdown(state, swing, t0 + advanced, result, stop_foot)

@@ -22,9 +22,10 @@ import meshcat.geometry as geometry
 import meshcat.transformations as tf
 import numpy as np
 import pinocchio as pin
+from meshcat.servers.zmqserver import start_zmq_server_as_subprocess
 
 from harpy.dynamics.urdf import urdf_text
-from harpy.errors import ModelError
+from harpy.errors import HarpyError, ModelError
 
 ARROW_RADIUS = 0.007        # m
 # Arrows are drawn this far in front of the robot (toward the camera, -y): a ground force
@@ -74,11 +75,14 @@ def visual_model(robot, urdf: str | Path | None = None) -> pin.GeometryModel:
 
 class ReplayViewer:
     """The meshcat server a replay is built with, started in the background (it takes
-    about half a second) while the caller does something else; ``get()`` waits for it.
-    Leaving the ``with`` block closes the server."""
+    about half a second) while the caller does something else; ``get()`` waits for it (at
+    most ``timeout`` s) and connects. Leaving the ``with`` block closes the server."""
+
+    def __init__(self, timeout: float = 60.0):
+        self.timeout = timeout
 
     def __enter__(self) -> ReplayViewer:
-        self._viewer: meshcat.Visualizer | None = None
+        self._server: tuple | None = None  # (process, zmq url, web url)
         self._failure: BaseException | None = None
         self._thread = threading.Thread(target=self._start, daemon=True)
         self._thread.start()
@@ -86,22 +90,27 @@ class ReplayViewer:
 
     def _start(self) -> None:
         try:
-            with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
-                self._viewer = meshcat.Visualizer()
+            self._server = start_zmq_server_as_subprocess()
         except BaseException as failure:  # re-raised by get(), in the caller's thread
             self._failure = failure
 
     def get(self) -> meshcat.Visualizer:
-        self._thread.join()
+        self._thread.join(self.timeout)
         if self._failure is not None:
             raise self._failure
-        return self._viewer
+        if self._server is None:
+            raise HarpyError(f"meshcat's server did not start within {self.timeout:g} s;"
+                              " the replay needs it (it runs on this machine's loopback)")
+        # Here, not in the thread: meshcat prints its URL, which must not take the
+        # process's stdout from under anyone else.
+        with contextlib.redirect_stdout(io.StringIO()):
+            return meshcat.Visualizer(zmq_url=self._server[1])
 
     def __exit__(self, *exc) -> None:
-        self._thread.join()
-        if self._viewer is not None:
-            self._viewer.window.server_proc.kill()
-            self._viewer.window.server_proc.wait()
+        self._thread.join(self.timeout)
+        if self._server is not None:
+            self._server[0].kill()
+            self._server[0].wait()
 
 
 def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
