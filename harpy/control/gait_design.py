@@ -363,9 +363,12 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 
     x = ca.vertcat(*nlp.variables)
     problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
+    # No gradient-based scaling: the NLP is scaled by hand (units, rows divided by h), and
+    # IPOPT's factors only slow it down.
     options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
                "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
-               "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
+               "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none",
+               "ipopt.sb": "yes"}
     solver = ca.nlpsol("gait", "ipopt", problem, options)
     solution = solver(x0=np.concatenate(nlp.guess), lbx=np.concatenate(nlp.lower),
                       ubx=np.concatenate(nlp.upper), lbg=np.concatenate(nlp.c_lower),
