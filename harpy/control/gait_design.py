@@ -45,6 +45,12 @@ from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
 STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
+# The NLP differentiates each node function in as many directions as its Jacobian or
+# Hessian has colours (about 30). Multiplying the seeds by the node's symbolic Jacobian
+# (of the function, and of its gradient for the Hessian), which CasADi simplifies with unit
+# seeds, costs half as much as forward mode; "cse" evaluates shared kinematics once.
+NODE_OPTIONS = {"cse": True, "enable_forward": False,
+                "reverse_options": {"enable_forward": False}}
 IMPULSE_SCALE = 1e-3  # N s, impact impulses and momenta: the NLP sees them in mN s
 
 
@@ -140,7 +146,8 @@ class _Model:
         swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
         self.ss = ca.Function(
             "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
-            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity])
+            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity],
+            NODE_OPTIONS)
 
         # --- impact at q_e^-.
         q_minus, v_minus, v_plus, impulse = (ca.SX.sym(n, k) for n, k in (
@@ -151,7 +158,7 @@ class _Model:
             sym.mass_matrix(q_minus) @ (v_plus - v_minus) - jacobian.T @ impulse,
             jacobian @ v_plus)
         self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
-                                  [impact_residual])
+                                  [impact_residual], NODE_OPTIONS)
 
         # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
         # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
@@ -179,7 +186,7 @@ class _Model:
         self.ds_interval = ca.Function(
             "ds_interval", [p, dp, stages, u, thrust],
             [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
-             visited[0][1]])
+             visited[0][1]], NODE_OPTIONS)
         self.ds_configuration = ca.Function("ds_configuration", [p], [
             ds_model.configuration(p, -step_length)])
 
@@ -310,7 +317,10 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     for angle, low, high in zip(np.radians(targets.touchdown_directions),
                                 (-np.inf, 0.0), (0.0, np.inf), strict=True):
         nlp.constrain(np.sin(angle) * touchdown[0] - np.cos(angle) * touchdown[1], low, high)
-    q_minus, v_minus = q_e[:, n], v_e[:, n]
+    # The impact's pre-impact state from a call of its own: through the mapped outputs the
+    # Hessian would differentiate all nodes' q_e, v_e in all directions.
+    _, _, _, q_minus, v_minus, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
+                                                u[:, n], alpha, theta_start, theta_end)
     q_start, v_start = q_e[:, 0], v_e[:, 0]
     hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
     v_guess = np.zeros(7)
