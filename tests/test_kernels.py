@@ -3,6 +3,7 @@ slow obvious references they replace: Pinocchio's pinned dynamics stepped by ``r
 the SS terms of ``SingleSupportModel.terms`` with numpy's Bezier, the VLIP terms of
 ``vlip_terms``; and the compiled kernels against CasADi's virtual machine, bit for bit."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -137,6 +138,35 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, mo
         for fast, slow, values in zip(compiled, interpreted, inputs, strict=True):
             for a, b in zip(fast(*values), slow(*values), strict=True):
                 np.testing.assert_array_equal(a, b)
+
+
+def test_a_function_compiled_with_its_derivatives_is_differentiated_in_compiled_code(
+        rng, monkeypatch, tmp_path):
+    """The Jacobian and Hessian of an NLP through the loaded function (mapped, as the gait
+    design's nodes) are its library's, with the numbers of CasADi's VM differentiating the
+    function without forward mode (the seeds multiplied by the same Jacobians)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    x, y = ca.SX.sym("x", 2), ca.SX.sym("y")
+    function = ca.Function(
+        "node", [x, y], [ca.vertcat(ca.sin(x[0]) * y, x[1] ** 2 * ca.cos(x[0] * y)), x[1] / y],
+        {"enable_forward": False, "reverse_options": {"enable_forward": False}})
+    loaded = kernel.compiled(function, derivatives=True)
+    assert [path.name.rsplit("_", 1)[0] for path in
+            (tmp_path / "harpy" / "kernels").glob("*.so")] == ["node"]
+    assert {f.class_name() for f in (loaded.jacobian(), loaded.reverse(1).jacobian())} == {
+        "External"}
+    nodes = ca.MX.sym("x", 2, 5), ca.MX.sym("y", 1, 5)
+    z = ca.vertcat(*(ca.vec(v) for v in nodes))
+    point, weights = rng.normal(1.0, 0.2, 15), rng.normal(0.0, 1.0, 15)
+    derivatives = []
+    for candidate in (function, loaded):
+        g = ca.vertcat(*(ca.vec(out) for out in candidate.map(5)(*nodes)))
+        multipliers = ca.MX.sym("lam", g.shape[0])
+        derivatives.append(ca.Function("d", [z, multipliers], [
+            ca.jacobian(g, z), ca.hessian(ca.dot(multipliers, g), z)[0]])(point, weights))
+    for fast, slow in zip(*derivatives, strict=True):
+        assert fast.sparsity() == slow.sparsity()
+        np.testing.assert_array_equal(fast.nonzeros(), slow.nonzeros())
 
 
 def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):

@@ -24,7 +24,9 @@ thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of d
 Cost: integrated squared torque (plus a small thrust term in DS).
 
 Each node's and interval's terms are one ``ca.Function`` mapped over them, so the NLP is
-built (and differentiated by CasADi) once per kind of node, not once per node.
+built (and differentiated by CasADi) once per kind of node, not once per node. Where a C
+compiler exists they are compiled with their first and second derivatives (the same
+numbers, five times faster), once per machine: the first design takes about 20 s more.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.kernel import compiled
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
@@ -144,10 +147,10 @@ class _Model:
         phase_residual = q_e_node[0] - (theta_start + s * width)
         swing = sym.foot_position[SWING](q_e_node)
         swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
-        self.ss = ca.Function(
+        self.ss = _node(ca.Function(
             "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
             [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity],
-            NODE_OPTIONS)
+            NODE_OPTIONS))
 
         # --- impact at q_e^-.
         q_minus, v_minus, v_plus, impulse = (ca.SX.sym(n, k) for n, k in (
@@ -157,8 +160,8 @@ class _Model:
         impact_residual = ca.vertcat(
             sym.mass_matrix(q_minus) @ (v_plus - v_minus) - jacobian.T @ impulse,
             jacobian @ v_plus)
-        self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
-                                  [impact_residual], NODE_OPTIONS)
+        self.impact = _node(ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
+                                        [impact_residual], NODE_OPTIONS))
 
         # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
         # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
@@ -183,12 +186,18 @@ class _Model:
         rk4_step(p, dp, ds_step, explicit_stage)
         # The stage accelerations of the explicit RK4 step, for the initial guess.
         self.ds_stages = ca.Function("ds_stages", [p, dp, u, thrust], [ca.horzcat(*explicit)])
-        self.ds_interval = ca.Function(
+        self.ds_interval = _node(ca.Function(
             "ds_interval", [p, dp, stages, u, thrust],
             [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
-             visited[0][1]], NODE_OPTIONS)
+             visited[0][1]], NODE_OPTIONS))
         self.ds_configuration = ca.Function("ds_configuration", [p], [
             ds_model.configuration(p, -step_length)])
+
+
+def _node(function: ca.Function) -> ca.Function:
+    """``function`` with its first and second derivatives compiled where a C compiler
+    exists (the same numbers, faster), else as it is."""
+    return compiled(function, derivatives=True) or function
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):

@@ -32,6 +32,9 @@ import casadi as ca
 import numpy as np
 
 COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+# Derivatives are long straight-line code: -O1 runs it as fast as -O2 and compiles it seven
+# times faster (a second derivative of 55k operations: 5 s instead of 37 s).
+DERIVATIVE_FLAGS = ("-O1", *COMPILE_FLAGS[1:])
 
 
 class KernelSymbols(NamedTuple):
@@ -66,26 +69,37 @@ def _builders() -> str:
     return digest.hexdigest()
 
 
-def compiled(function: ca.Function, library: Path | None = None) -> ca.Function | None:
+def compiled(function: ca.Function, library: Path | None = None,
+             derivatives: bool = False) -> ca.Function | None:
     """``function`` compiled to the shared library ``library`` (default: named by a hash of
     the function, in ``cache_folder()``), made once and then loaded; None where there is no
-    compiler (``compiler()``), and with a warning where compiling fails."""
+    compiler (``compiler()``), and with a warning where compiling fails.
+
+    ``derivatives``: the library also holds the function's Jacobian, its reverse-mode
+    derivative and that one's Jacobian, which CasADi finds by their names: the Jacobian and
+    Hessian of an NLP made of the loaded function evaluate compiled code too (multiplying
+    seeds by these Jacobians, the way CasADi does for a function without forward mode)."""
     cc = compiler()
     if cc is None:
         return None
     name = function.name()
+    flags = DERIVATIVE_FLAGS if derivatives else COMPILE_FLAGS
     if library is None:
-        key = hashlib.sha256(f"{function.serialize()}{COMPILE_FLAGS}".encode()).hexdigest()
-        library = cache_folder() / f"{name}_{key[:20]}.so"
+        key = hashlib.sha256(f"{function.serialize()}{flags}{derivatives}".encode())
+        library = cache_folder() / f"{name}_{key.hexdigest()[:20]}.so"
     try:
         if not library.exists():
             library.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=library.parent) as work:
                 generator = ca.CodeGenerator(f"{name}.c")
                 generator.add(function)
+                if derivatives:
+                    reverse = function.reverse(1)
+                    for member in (function.jacobian(), reverse, reverse.jacobian()):
+                        generator.add(member)
                 generator.generate(f"{work}/")
                 built = Path(work) / library.name
-                subprocess.run([cc, *COMPILE_FLAGS, f"{work}/{name}.c", "-o", str(built)],
+                subprocess.run([cc, *flags, f"{work}/{name}.c", "-o", str(built)],
                                check=True, capture_output=True, text=True)
                 # Atomic: parallel walks (a campaign's workers) may compile the same kernel.
                 os.replace(built, library)
