@@ -147,10 +147,9 @@ class _Model:
         phase_residual = q_e_node[0] - (theta_start + s * width)
         swing = sym.foot_position[SWING](q_e_node)
         swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
-        self.ss = _node(ca.Function(
+        self.ss = _Node(
             "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
-            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity],
-            NODE_OPTIONS))
+            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity])
 
         # --- impact at q_e^-.
         q_minus, v_minus, v_plus, impulse = (ca.SX.sym(n, k) for n, k in (
@@ -160,8 +159,7 @@ class _Model:
         impact_residual = ca.vertcat(
             sym.mass_matrix(q_minus) @ (v_plus - v_minus) - jacobian.T @ impulse,
             jacobian @ v_plus)
-        self.impact = _node(ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
-                                        [impact_residual], NODE_OPTIONS))
+        self.impact = _Node("impact", [q_minus, v_minus, v_plus, impulse], [impact_residual])
 
         # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
         # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
@@ -186,18 +184,43 @@ class _Model:
         rk4_step(p, dp, ds_step, explicit_stage)
         # The stage accelerations of the explicit RK4 step, for the initial guess.
         self.ds_stages = ca.Function("ds_stages", [p, dp, u, thrust], [ca.horzcat(*explicit)])
-        self.ds_interval = _node(ca.Function(
+        self.ds_interval = _Node(
             "ds_interval", [p, dp, stages, u, thrust],
             [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
-             visited[0][1]], NODE_OPTIONS))
+             visited[0][1]])
         self.ds_configuration = ca.Function("ds_configuration", [p], [
             ds_model.configuration(p, -step_length)])
 
 
-def _node(function: ca.Function) -> ca.Function:
-    """``function`` with its first and second derivatives compiled where a C compiler
-    exists (the same numbers, faster), else as it is."""
-    return compiled(function, derivatives=True) or function
+class _Node:
+    """A node function of the NLP, evaluated at one node or mapped over several: an SX
+    function of all its inputs stacked in one column, returning all its outputs stacked in
+    one, so that the NLP's derivatives multiply one Jacobian block a node rather than one
+    for each input and output (the MX overhead was 23 us of a compiled SS node's 26 us).
+    Compiled with its first and second derivatives where a C compiler exists."""
+
+    def __init__(self, name: str, inputs: list[ca.SX], outputs: list[ca.SX]):
+        self.inputs = [symbol.shape for symbol in inputs]
+        self.outputs = [expression.shape for expression in outputs]
+        stacked = ca.vertcat(*(ca.vec(symbol) for symbol in inputs))
+        function = ca.Function(name, [stacked], [ca.vertcat(*(ca.vec(expression)
+                                                               for expression in outputs))],
+                               NODE_OPTIONS)
+        self.function = compiled(function, derivatives=True) or function
+
+    def __call__(self, *arguments):
+        """The outputs at ``count`` nodes, node k's in the k-th block of columns; an argument
+        has the input's shape (shared by the nodes) or ``count`` blocks of its columns."""
+        count = max(argument.shape[1] // shape[1]
+                    for argument, shape in zip(arguments, self.inputs, strict=True))
+        stacked = ca.vertcat(*(
+            ca.repmat(ca.vec(argument), 1, count) if argument.shape == shape
+            else ca.reshape(argument, shape[0] * shape[1], count)
+            for argument, shape in zip(arguments, self.inputs, strict=True)))
+        result = (self.function.map(count) if count > 1 else self.function)(stacked)
+        rows = np.cumsum([0] + [rows * columns for rows, columns in self.outputs])
+        return [ca.reshape(result[start:end, :], shape[0], shape[1] * count)
+                for start, end, shape in zip(rows[:-1], rows[1:], self.outputs, strict=True)]
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):
@@ -304,8 +327,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
     torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
     u = nlp.variable("u", (4, n + 1), -u_max, u_max, 0.0)
-    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss.map(
-        n + 1)(s, ds, dds, torso, u, alpha, theta_start, theta_end)
+    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss(
+        s, ds, dds, torso, u, alpha, theta_start, theta_end)
     nlp.constrain(residual)
     nlp.constrain(phase_residual)
     nlp.friction(stance_force[0, :], stance_force[1, :], mu, f_min)
@@ -342,7 +365,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     v_plus = nlp.variable("v_plus", (7, 1), -np.inf, np.inf, v_guess * 0.6)
     impulse = nlp.variable("impulse", (4, 1), -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05],
                            IMPULSE_SCALE)
-    nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse), 0.0, 0.0,
+    nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse)[0], 0.0, 0.0,
                   [IMPULSE_SCALE] * 7 + [1.0] * 4)
     # The impulse rows stay in N s: IPOPT relaxes inequalities by 1e-8 in the units the NLP
     # sees them, and the optimum moves by 1e-4 in the Bezier coefficients when the relaxation
@@ -361,7 +384,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     thrust = nlp.variable("thrust", (1, m), limits.thrust_min, limits.thrust_max, 0.0)
     stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
     stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
-    residual, p_next, dp_next, forces = model.ds_interval.map(m)(p[:, :m], dp[:, :m], stages,
+    residual, p_next, dp_next, forces = model.ds_interval(p[:, :m], dp[:, :m], stages,
                                                                  u_ds, thrust)
     nlp.constrain(residual)
     nlp.constrain(p[:, 1:] - p_next)
