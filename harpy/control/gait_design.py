@@ -161,20 +161,16 @@ class _Model:
             jacobian @ v_plus)
         self.impact = _Node("impact", [q_minus, v_minus, v_plus, impulse], [impact_residual])
 
-        # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
-        # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
-        # are decision variables, each meeting the DAE at its stage.
+        # --- DS, the minimal model with the rear foot one step behind the stance foot: the
+        # DAE in residual form at an RK4 stage, its acceleration given (a decision variable);
+        # the contact forces at the first stage of an interval, where its inputs start.
         ds_model = DoubleSupportModel(robot, sym)
-        p, dp, thrust = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("thrust")
-        stages = ca.SX.sym("stages", 3, 4)
-        visited = []
-
-        def stage(p_stage, dp_stage):
-            visited.append(ds_model.implicit(p_stage, dp_stage, stages[:, len(visited)], u,
-                                             thrust, -step_length))
-            return stages[:, len(visited) - 1]
-
-        p_next, dp_next = rk4_step(p, dp, ds_step, stage)
+        p, dp, ddp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("ddp", 3)
+        thrust = ca.SX.sym("thrust")
+        ds_residual, forces = ds_model.implicit(p, dp, ddp, u, thrust, -step_length)
+        self.ds_first_stage = _Node("ds_first_stage", [p, dp, ddp, u, thrust],
+                                    [ds_residual, forces])
+        self.ds_stage = _Node("ds_stage", [p, dp, ddp, u, thrust], [ds_residual])
         explicit = []
 
         def explicit_stage(p_stage, dp_stage):
@@ -184,10 +180,6 @@ class _Model:
         rk4_step(p, dp, ds_step, explicit_stage)
         # The stage accelerations of the explicit RK4 step, for the initial guess.
         self.ds_stages = ca.Function("ds_stages", [p, dp, u, thrust], [ca.horzcat(*explicit)])
-        self.ds_interval = _Node(
-            "ds_interval", [p, dp, stages, u, thrust],
-            [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
-             visited[0][1]])
         self.ds_configuration = ca.Function("ds_configuration", [p], [
             ds_model.configuration(p, -step_length)])
 
@@ -384,9 +376,19 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     thrust = nlp.variable("thrust", (1, m), limits.thrust_min, limits.thrust_max, 0.0)
     stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
     stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
-    residual, p_next, dp_next, forces = model.ds_interval(p[:, :m], dp[:, :m], stages,
-                                                                 u_ds, thrust)
+    # One RK4 step an interval: stage j of every interval in the columns j, j + 4, ...
+    points = []
+
+    def stage(p_stage, dp_stage):
+        points.append((p_stage, dp_stage))
+        return stages[:, len(points) - 1::4]
+
+    p_next, dp_next = rk4_step(p[:, :m], dp[:, :m], h_ds, stage)
+    residual, forces = model.ds_first_stage(*points[0], stages[:, 0::4], u_ds, thrust)
     nlp.constrain(residual)
+    later = [ca.horzcat(*column) for column in zip(*points[1:], strict=True)]
+    nlp.constrain(model.ds_stage(*later, ca.horzcat(*(stages[:, j::4] for j in (1, 2, 3))),
+                                 ca.repmat(u_ds, 1, 3), ca.repmat(thrust, 1, 3))[0])
     nlp.constrain(p[:, 1:] - p_next)
     nlp.constrain(dp[:, 1:] - dp_next)
     nlp.friction(forces[0, :], forces[1, :], mu, f_min)
