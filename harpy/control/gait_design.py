@@ -161,16 +161,17 @@ class _Model:
             jacobian @ v_plus)
         self.impact = _Node("impact", [q_minus, v_minus, v_plus, impulse], [impact_residual])
 
-        # --- DS, the minimal model with the rear foot one step behind the stance foot: the
-        # DAE in residual form at an RK4 stage, its acceleration given (a decision variable);
-        # the contact forces at the first stage of an interval, where its inputs start.
+        # --- DS, the minimal model with the rear foot at rear_x (one step behind the stance
+        # foot; an input, so that the compiled nodes serve every step length): the DAE in
+        # residual form at an RK4 stage, its acceleration given (a decision variable); the
+        # contact forces at the first stage of an interval, where its inputs start.
         ds_model = DoubleSupportModel(robot, sym)
         p, dp, ddp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("ddp", 3)
-        thrust = ca.SX.sym("thrust")
-        ds_residual, forces = ds_model.implicit(p, dp, ddp, u, thrust, -step_length)
-        self.ds_first_stage = _Node("ds_first_stage", [p, dp, ddp, u, thrust],
+        thrust, rear_x = ca.SX.sym("thrust"), ca.SX.sym("rear_x")
+        ds_residual, forces = ds_model.implicit(p, dp, ddp, u, thrust, rear_x)
+        self.ds_first_stage = _Node("ds_first_stage", [p, dp, ddp, u, thrust, rear_x],
                                     [ds_residual, forces])
-        self.ds_stage = _Node("ds_stage", [p, dp, ddp, u, thrust], [ds_residual])
+        self.ds_stage = _Node("ds_stage", [p, dp, ddp, u, thrust, rear_x], [ds_residual])
         explicit = []
 
         def explicit_stage(p_stage, dp_stage):
@@ -384,11 +385,12 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         return stages[:, len(points) - 1::4]
 
     p_next, dp_next = rk4_step(p[:, :m], dp[:, :m], h_ds, stage)
-    residual, forces = model.ds_first_stage(*points[0], stages[:, 0::4], u_ds, thrust)
+    rear_x = ca.DM(-step)
+    residual, forces = model.ds_first_stage(*points[0], stages[:, 0::4], u_ds, thrust, rear_x)
     nlp.constrain(residual)
     later = [ca.horzcat(*column) for column in zip(*points[1:], strict=True)]
     nlp.constrain(model.ds_stage(*later, ca.horzcat(*(stages[:, j::4] for j in (1, 2, 3))),
-                                 ca.repmat(u_ds, 1, 3), ca.repmat(thrust, 1, 3))[0])
+                                 ca.repmat(u_ds, 1, 3), ca.repmat(thrust, 1, 3), rear_x)[0])
     nlp.constrain(p[:, 1:] - p_next)
     nlp.constrain(dp[:, 1:] - dp_next)
     nlp.friction(forces[0, :], forces[1, :], mu, f_min)
