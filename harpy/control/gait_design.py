@@ -23,7 +23,7 @@ cone with a least normal impulse (so that eq. (3) is admissible), thrust bounds 
 thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of directions.
 Cost: integrated squared torque (plus a small thrust term in DS).
 
-Each node's and interval's terms are one ``ca.Function`` mapped over them, so the NLP is
+Each node's and RK4 stage's terms are one ``ca.Function`` mapped over them, so the NLP is
 built (and differentiated by CasADi) once per kind of node, not once per node. Where a C
 compiler exists they are compiled with their first and second derivatives (the same
 numbers, five times faster), once per machine: the first design takes about 20 s more.
@@ -189,8 +189,9 @@ class _Node:
     """A node function of the NLP, evaluated at one node or mapped over several: an SX
     function of all its inputs stacked in one column, returning all its outputs stacked in
     one, so that the NLP's derivatives multiply one Jacobian block a node rather than one
-    for each input and output (the MX overhead was 23 us of a compiled SS node's 26 us).
-    Compiled with its first and second derivatives where a C compiler exists."""
+    for each pair of an input and an output (whose bookkeeping in MX cost more than the
+    compiled node). Compiled with its first and second derivatives where a C compiler
+    exists."""
 
     def __init__(self, name: str, inputs: list[ca.SX], outputs: list[ca.SX]):
         self.inputs = [symbol.shape for symbol in inputs]
@@ -211,9 +212,9 @@ class _Node:
             else ca.reshape(argument, shape[0] * shape[1], count)
             for argument, shape in zip(arguments, self.inputs, strict=True)))
         result = (self.function.map(count) if count > 1 else self.function)(stacked)
-        rows = np.cumsum([0] + [rows * columns for rows, columns in self.outputs])
+        ends = np.cumsum([0] + [rows * columns for rows, columns in self.outputs])
         return [ca.reshape(result[start:end, :], shape[0], shape[1] * count)
-                for start, end, shape in zip(rows[:-1], rows[1:], self.outputs, strict=True)]
+                for start, end, shape in zip(ends[:-1], ends[1:], self.outputs, strict=True)]
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):
@@ -388,6 +389,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     rear_x = ca.DM(-step)
     residual, forces = model.ds_first_stage(*points[0], stages[:, 0::4], u_ds, thrust, rear_x)
     nlp.constrain(residual)
+    # The three later stages of every interval in one map.
     later = [ca.horzcat(*column) for column in zip(*points[1:], strict=True)]
     nlp.constrain(model.ds_stage(*later, ca.horzcat(*(stages[:, j::4] for j in (1, 2, 3))),
                                  ca.repmat(u_ds, 1, 3), ca.repmat(thrust, 1, 3), rear_x)[0])
