@@ -23,8 +23,10 @@ cone with a least normal impulse (so that eq. (3) is admissible), thrust bounds 
 thrust in SS), swing-foot clearance, a touchdown moving down inside a wedge of directions.
 Cost: integrated squared torque (plus a small thrust term in DS).
 
-Each node's and interval's terms are one ``ca.Function`` mapped over them, so the NLP is
-built (and differentiated by CasADi) once per kind of node, not once per node.
+Each node's and RK4 stage's terms are one ``ca.Function`` mapped over them, so the NLP is
+built (and differentiated by CasADi) once per kind of node, not once per node. Where a C
+compiler exists they are compiled with their first and second derivatives (the same
+numbers, five times faster), once per machine: the first design takes about 20 s more.
 """
 
 from __future__ import annotations
@@ -40,11 +42,18 @@ from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.kernel import compiled
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
 STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
+# The NLP differentiates each node function in as many directions as its Jacobian or
+# Hessian has colours (about 30). Multiplying the seeds by the node's symbolic Jacobian
+# (of the function, and of its gradient for the Hessian), which CasADi simplifies with unit
+# seeds, costs half as much as forward mode; "cse" evaluates shared kinematics once.
+NODE_OPTIONS = {"cse": True, "enable_forward": False,
+                "reverse_options": {"enable_forward": False}}
 IMPULSE_SCALE = 1e-3  # N s, impact impulses and momenta: the NLP sees them in mN s
 
 
@@ -138,7 +147,7 @@ class _Model:
         phase_residual = q_e_node[0] - (theta_start + s * width)
         swing = sym.foot_position[SWING](q_e_node)
         swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
-        self.ss = ca.Function(
+        self.ss = _Node(
             "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
             [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity])
 
@@ -150,23 +159,19 @@ class _Model:
         impact_residual = ca.vertcat(
             sym.mass_matrix(q_minus) @ (v_plus - v_minus) - jacobian.T @ impulse,
             jacobian @ v_plus)
-        self.impact = ca.Function("impact", [q_minus, v_minus, v_plus, impulse],
-                                  [impact_residual])
+        self.impact = _Node("impact", [q_minus, v_minus, v_plus, impulse], [impact_residual])
 
-        # --- DS interval: the minimal model, rear foot one step behind the stance foot, one
-        # RK4 step of ``ds_step`` seconds with the inputs held; the four stage accelerations
-        # are decision variables, each meeting the DAE at its stage.
+        # --- DS, the minimal model with the rear foot at rear_x (one step behind the stance
+        # foot; an input, so that the compiled nodes serve every step length): the DAE in
+        # residual form at an RK4 stage, its acceleration given (a decision variable); the
+        # contact forces at the first stage of an interval, where its inputs start.
         ds_model = DoubleSupportModel(robot, sym)
-        p, dp, thrust = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("thrust")
-        stages = ca.SX.sym("stages", 3, 4)
-        visited = []
-
-        def stage(p_stage, dp_stage):
-            visited.append(ds_model.implicit(p_stage, dp_stage, stages[:, len(visited)], u,
-                                             thrust, -step_length))
-            return stages[:, len(visited) - 1]
-
-        p_next, dp_next = rk4_step(p, dp, ds_step, stage)
+        p, dp, ddp = ca.SX.sym("p", 3), ca.SX.sym("dp", 3), ca.SX.sym("ddp", 3)
+        thrust, rear_x = ca.SX.sym("thrust"), ca.SX.sym("rear_x")
+        ds_residual, forces = ds_model.implicit(p, dp, ddp, u, thrust, rear_x)
+        self.ds_first_stage = _Node("ds_first_stage", [p, dp, ddp, u, thrust, rear_x],
+                                    [ds_residual, forces])
+        self.ds_stage = _Node("ds_stage", [p, dp, ddp, u, thrust, rear_x], [ds_residual])
         explicit = []
 
         def explicit_stage(p_stage, dp_stage):
@@ -176,12 +181,40 @@ class _Model:
         rk4_step(p, dp, ds_step, explicit_stage)
         # The stage accelerations of the explicit RK4 step, for the initial guess.
         self.ds_stages = ca.Function("ds_stages", [p, dp, u, thrust], [ca.horzcat(*explicit)])
-        self.ds_interval = ca.Function(
-            "ds_interval", [p, dp, stages, u, thrust],
-            [ca.horzcat(*[residual for residual, _ in visited]), p_next, dp_next,
-             visited[0][1]])
         self.ds_configuration = ca.Function("ds_configuration", [p], [
             ds_model.configuration(p, -step_length)])
+
+
+class _Node:
+    """A node function of the NLP, evaluated at one node or mapped over several: an SX
+    function of all its inputs stacked in one column, returning all its outputs stacked in
+    one, so that the NLP's derivatives multiply one Jacobian block a node rather than one
+    for each pair of an input and an output (whose bookkeeping in MX cost more than the
+    compiled node). Compiled with its first and second derivatives where a C compiler
+    exists."""
+
+    def __init__(self, name: str, inputs: list[ca.SX], outputs: list[ca.SX]):
+        self.inputs = [symbol.shape for symbol in inputs]
+        self.outputs = [expression.shape for expression in outputs]
+        stacked = ca.vertcat(*(ca.vec(symbol) for symbol in inputs))
+        function = ca.Function(name, [stacked], [ca.vertcat(*(ca.vec(expression)
+                                                               for expression in outputs))],
+                               NODE_OPTIONS)
+        self.function = compiled(function, derivatives=True) or function
+
+    def __call__(self, *arguments):
+        """The outputs at ``count`` nodes, node k's in the k-th block of columns; an argument
+        has the input's shape (shared by the nodes) or ``count`` blocks of its columns."""
+        count = max(argument.shape[1] // shape[1]
+                    for argument, shape in zip(arguments, self.inputs, strict=True))
+        stacked = ca.vertcat(*(
+            ca.repmat(ca.vec(argument), 1, count) if argument.shape == shape
+            else ca.reshape(argument, shape[0] * shape[1], count)
+            for argument, shape in zip(arguments, self.inputs, strict=True)))
+        result = (self.function.map(count) if count > 1 else self.function)(stacked)
+        ends = np.cumsum([0] + [rows * columns for rows, columns in self.outputs])
+        return [ca.reshape(result[start:end, :], shape[0], shape[1] * count)
+                for start, end, shape in zip(ends[:-1], ends[1:], self.outputs, strict=True)]
 
 
 def _integrate(q, v, a, q_next, v_next, a_next, h):
@@ -288,8 +321,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
     torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
     u = nlp.variable("u", (4, n + 1), -u_max, u_max, 0.0)
-    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss.map(
-        n + 1)(s, ds, dds, torso, u, alpha, theta_start, theta_end)
+    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss(
+        s, ds, dds, torso, u, alpha, theta_start, theta_end)
     nlp.constrain(residual)
     nlp.constrain(phase_residual)
     nlp.friction(stance_force[0, :], stance_force[1, :], mu, f_min)
@@ -310,7 +343,10 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     for angle, low, high in zip(np.radians(targets.touchdown_directions),
                                 (-np.inf, 0.0), (0.0, np.inf), strict=True):
         nlp.constrain(np.sin(angle) * touchdown[0] - np.cos(angle) * touchdown[1], low, high)
-    q_minus, v_minus = q_e[:, n], v_e[:, n]
+    # The impact's pre-impact state from a call of its own: through the mapped outputs the
+    # Hessian would differentiate all nodes' q_e, v_e in all directions.
+    _, _, _, q_minus, v_minus, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
+                                                u[:, n], alpha, theta_start, theta_end)
     q_start, v_start = q_e[:, 0], v_e[:, 0]
     hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
     v_guess = np.zeros(7)
@@ -323,7 +359,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     v_plus = nlp.variable("v_plus", (7, 1), -np.inf, np.inf, v_guess * 0.6)
     impulse = nlp.variable("impulse", (4, 1), -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05],
                            IMPULSE_SCALE)
-    nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse), 0.0, 0.0,
+    nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse)[0], 0.0, 0.0,
                   [IMPULSE_SCALE] * 7 + [1.0] * 4)
     # The impulse rows stay in N s: IPOPT relaxes inequalities by 1e-8 in the units the NLP
     # sees them, and the optimum moves by 1e-4 in the Bezier coefficients when the relaxation
@@ -342,9 +378,21 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     thrust = nlp.variable("thrust", (1, m), limits.thrust_min, limits.thrust_max, 0.0)
     stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
     stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
-    residual, p_next, dp_next, forces = model.ds_interval.map(m)(p[:, :m], dp[:, :m], stages,
-                                                                 u_ds, thrust)
+    # One RK4 step an interval: stage j of every interval in the columns j, j + 4, ...
+    points = []
+
+    def stage(p_stage, dp_stage):
+        points.append((p_stage, dp_stage))
+        return stages[:, len(points) - 1::4]
+
+    p_next, dp_next = rk4_step(p[:, :m], dp[:, :m], h_ds, stage)
+    rear_x = ca.DM(-step)
+    residual, forces = model.ds_first_stage(*points[0], stages[:, 0::4], u_ds, thrust, rear_x)
     nlp.constrain(residual)
+    # The three later stages of every interval in one map.
+    later = [ca.horzcat(*column) for column in zip(*points[1:], strict=True)]
+    nlp.constrain(model.ds_stage(*later, ca.horzcat(*(stages[:, j::4] for j in (1, 2, 3))),
+                                 ca.repmat(u_ds, 1, 3), ca.repmat(thrust, 1, 3), rear_x)[0])
     nlp.constrain(p[:, 1:] - p_next)
     nlp.constrain(dp[:, 1:] - dp_next)
     nlp.friction(forces[0, :], forces[1, :], mu, f_min)
@@ -363,9 +411,12 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 
     x = ca.vertcat(*nlp.variables)
     problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
+    # No gradient-based scaling: the NLP is scaled by hand (units, rows divided by h), and
+    # IPOPT's factors only slow it down.
     options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
                "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
-               "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
+               "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none",
+               "ipopt.sb": "yes"}
     solver = ca.nlpsol("gait", "ipopt", problem, options)
     solution = solver(x0=np.concatenate(nlp.guess), lbx=np.concatenate(nlp.lower),
                       ubx=np.concatenate(nlp.upper), lbg=np.concatenate(nlp.c_lower),
