@@ -44,6 +44,8 @@ def project_on_contacts(model: pin.Model, contacts: PointContacts, q: np.ndarray
         residual = np.hstack(list(contacts.positions(q).values())) - target
         if np.max(np.abs(residual)) < 1e-14:
             break
-        step = np.linalg.lstsq(contacts.jacobian(q), -residual, rcond=None)[0]
+        # The least-norm step, J^T (J J^T)^-1 r: J has full row rank with both legs bent.
+        jacobian = contacts.jacobian(q)
+        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T, -residual)
         q = pin.integrate(model, q, step)
     return q, contacts.impact(q, v).v_plus
