@@ -58,7 +58,7 @@ class ExplicitReferenceGovernor:
 
     def __init__(self, P: np.ndarray, kappa: float, eta: float, dt: float,
                  steady_state: np.ndarray | None = None):
-        P = np.asarray(P, dtype=float)
+        P = np.array(P, dtype=float)  # a copy: it is made read-only below
         if P.ndim != 2 or P.shape[0] != P.shape[1] or np.linalg.eigvalsh(P).min() <= 0:
             raise InputError("P must be a symmetric positive definite matrix")
         if kappa <= 0 or eta <= 0 or dt <= 0:
@@ -67,12 +67,15 @@ class ExplicitReferenceGovernor:
         self.kappa, self.eta, self.dt = float(kappa), float(eta), float(dt)
         try:
             self.G = (np.eye(P.shape[0])[0] if steady_state is None
-                      else np.asarray(steady_state, dtype=float))
+                      else np.array(steady_state, dtype=float))
         except (TypeError, ValueError):
             self.G = None
         if self.G is None or self.G.shape != (P.shape[0],):
             raise InputError(f"steady_state must be a vector G of {P.shape[0]} numbers, the"
                              f" steady state x_w = G w; got {steady_state!r}")
+        # P and G are fixed here (read-only): what is derived from them is kept.
+        self.P.flags.writeable = self.G.flags.writeable = False
+        self._GPG = float(self.G @ P @ self.G)
         self.w: float | None = None
         # Per read-only c_x (a controller passes the same at every sample): the rows'
         # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
@@ -147,8 +150,8 @@ class ExplicitReferenceGovernor:
         rows = tuple(zip(slope.tolist(), constraints.c_lim.tolist(), denominator.tolist(),
                          strict=True))
         error = x - self.G * w_0
-        Pe, PG = self.P @ error, self.P @ self.G
-        ePe, GPe, GPG = float(error @ Pe), float(self.G @ Pe), float(self.G @ PG)
+        Pe = self.P @ error
+        ePe, GPe, GPG = float(error @ Pe), float(self.G @ Pe), self._GPG
 
         def gamma_at(w: float) -> float:
             return min(max(a * w + c, 0.0) ** 2 / d for a, c, d in rows)

@@ -199,15 +199,16 @@ class Kernel:
         for i, array in enumerate(self._inputs):
             self._buffer.set_arg(i, memoryview(array))
         self._buffer.set_res(0, memoryview(self._result))
-        # How each output is read off the flat result: an index, a slice, or a slice and
-        # the shape of a matrix (stored column by column, as CasADi does).
-        self._layout: list[tuple[int | slice, tuple[int, int] | None]] = []
+        # Where each output lies in the flat result (an index for a scalar, else a slice),
+        # and the matrices among them with their shapes (stored column by column).
+        self._places: list[int | slice] = []
+        self._matrices: list[tuple[int, tuple[int, int]]] = []
         start = 0
-        for rows, columns in shapes:
+        for k, (rows, columns) in enumerate(shapes):
             size = rows * columns
-            self._layout.append((start, None) if size == 1 else
-                                (slice(start, start + size), None if columns == 1
-                                 else (rows, columns)))
+            self._places.append(start if size == 1 else slice(start, start + size))
+            if columns > 1:
+                self._matrices.append((k, (rows, columns)))
             start += size
 
     def __call__(self, *inputs) -> tuple:
@@ -215,5 +216,7 @@ class Kernel:
             buffer[:] = value
         self._evaluate()
         result = self._result.copy()
-        return tuple(result[where] if shape is None else
-                     result[where].reshape(shape, order="F") for where, shape in self._layout)
+        outputs = [result[place] for place in self._places]
+        for k, shape in self._matrices:
+            outputs[k] = outputs[k].reshape(shape, order="F")
+        return tuple(outputs)

@@ -26,6 +26,7 @@ from harpy.control.ds_mpc import MpcStats, state_distance
 from harpy.control.gait import Gait, other_leg, warn_if_made_for_other_parameters
 from harpy.control.hzd import ControlOutput, OutputTerms
 from harpy.control.vlip_erg import VlipSample
+from harpy.dynamics.coulomb import STICK
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, CANONICAL_SWING, FEET
 from harpy.errors import ParameterError, SolverError
 from harpy.sim.plant import (
@@ -268,7 +269,10 @@ class HybridSimulator:
             if foot not in state.ground:
                 contact_x.pop(foot, None)
                 continue
-            x = float(self.robot.foot_position(state.q, foot)[0])
+            contact = state.ground[foot]
+            # A sticking foot is at its anchor (the plant holds it there).
+            x = float(contact.anchor[0] if contact.mode == STICK
+                      else self.robot.foot_position(state.q, foot)[0])
             start = contact_x.setdefault(foot, x)
             report.slip[physical] = max(report.slip[physical], abs(x - start))
             if period.modes.get(foot) == "slide":
