@@ -91,14 +91,16 @@ class ExplicitReferenceGovernor:
 
     def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
         """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
-        return self._gamma(constraints, w, *self._row_terms(constraints))
+        return self._gamma(constraints, w, *map(np.array, self._row_terms(constraints)))
 
-    def _row_terms(self, constraints: LinearConstraints) -> tuple[np.ndarray, np.ndarray]:
-        """c_i P^-1 c_i^T of eq. (10) and c_x,i G + c_w,i: the same for every w."""
+    def _row_terms(self, constraints: LinearConstraints) -> tuple[list[float], list[float]]:
+        """c_i P^-1 c_i^T of eq. (10) and c_x,i G + c_w,i, the same for every w (Python
+        floats)."""
         c_x, c_w = constraints.c_x, constraints.c_w
         if self._rows is not None and self._rows[0] is c_x and self._rows[1] is c_w:
             return self._rows[2:]
-        terms = np.einsum("ij,jk,ik->i", c_x, self.P_inv, c_x), c_x @ self.G + c_w
+        terms = (np.einsum("ij,jk,ik->i", c_x, self.P_inv, c_x).tolist(),
+                 (c_x @ self.G + c_w).tolist())
         if not (c_x.flags.writeable or c_w.flags.writeable):
             self._rows = (c_x, c_w, *terms)
         return terms
@@ -147,8 +149,7 @@ class ExplicitReferenceGovernor:
         ``lyapunov``'s expanded about w_0 (exact there), V = e'Pe - 2 d G'Pe + d^2 G'PG with
         e = x - G w_0 and d = w - w_0, its terms once a sample."""
         denominator, slope = self._row_terms(constraints)
-        rows = tuple(zip(slope.tolist(), constraints.c_lim.tolist(), denominator.tolist(),
-                         strict=True))
+        rows = tuple(zip(slope, constraints.c_lim.tolist(), denominator, strict=True))
         error = x - self.G * w_0
         Pe = self.P @ error
         ePe, GPe, GPG = float(error @ Pe), float(self.G @ Pe), self._GPG

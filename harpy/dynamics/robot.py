@@ -161,9 +161,11 @@ class Robot:
         self._zero_v = np.zeros(self.nq)
         swapped = [n.replace("left", "#").replace("right", "left").replace("#", "right")
                    for n in COORDINATE_NAMES]
-        self._swap_permutation = np.array([self.index(n) for n in swapped])
+        # R_s^d as an index array: q_physical = q[swap_permutation] (read-only).
+        self.swap_permutation = np.array([self.index(n) for n in swapped])
+        self.swap_permutation.flags.writeable = False
         self._swap_inputs = np.array([ACTUATED_JOINT_NAMES.index(COORDINATE_NAMES[i])
-                                      for i in self._swap_permutation[self.actuated_indices]])
+                                      for i in self.swap_permutation[self.actuated_indices]])
         # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
         thruster = model.frames[self._thruster_id]
         self._unit_thrust_forces = pin.StdVec_Force()
@@ -508,7 +510,7 @@ class Robot:
     def swap_legs(self, x: np.ndarray) -> np.ndarray:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""
         x = vector(x, self.nq, "q or v")
-        return x[self._swap_permutation]
+        return x[self.swap_permutation]
 
     def swap_inputs(self, u: np.ndarray) -> np.ndarray:
         """R_s^d on the joint torques u (B_e column order): left and right exchanged."""
@@ -517,7 +519,7 @@ class Robot:
 
     def relabeling_matrix(self) -> np.ndarray:
         """R_s^d as a (14, 14) permutation acting on the state [q; v]."""
-        permutation = np.eye(self.nq)[self._swap_permutation]
+        permutation = np.eye(self.nq)[self.swap_permutation]
         return np.kron(np.eye(2), permutation)
 
     def symbolic(self):

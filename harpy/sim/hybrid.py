@@ -206,9 +206,8 @@ class HybridSimulator:
 
     # ----------------------------------------------------------------- frames
     def _physical(self, x: np.ndarray, stance: str, offset: float = 0.0) -> np.ndarray:
-        """Canonical q or v (7) to physical coordinates; ``offset`` added to hip x."""
-        out = x if stance == CANONICAL_STANCE else self.robot.swap_legs(x)
-        out = out.copy()
+        """Canonical q or v (7) to physical coordinates, a copy; ``offset`` added to hip x."""
+        out = x.copy() if stance == CANONICAL_STANCE else x[self.robot.swap_permutation]
         out[0] += offset
         return out
 
@@ -309,7 +308,7 @@ class HybridSimulator:
             self._log(log, t, PHASE_SS, report, foot_x, state, u, 0.0, result,
                       output.terms.s)
             if self.ss_controller.last is not None:
-                log.vlip.append(VlipRecord(t, self.ss_controller.last, u.copy()))
+                log.vlip.append(VlipRecord(t, self.ss_controller.last, u))
             if push is not None or impulse is not None:
                 report.pushed = True
             report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))
