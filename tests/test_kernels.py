@@ -32,14 +32,18 @@ def near_gait(gait, rng, count=6):
 @pytest.mark.parametrize("stance", FEET)
 def test_pinned_steps_are_pinocchios_pinned_dynamics_stepped_by_rk4(robot, gait, rng, stance):
     """q_s, v_s after each step, the stance force at each step's start, the swing heights
-    and the final 7-DOF state, against held_dynamics (one constraintDynamics per stage)."""
+    and the final 7-DOF state, against forward_dynamics (one constraintDynamics per
+    stage)."""
     pinned = robot.single_support(stance)
     steps, h = 3, 4e-4
     run = pinned.steps_kernel(steps)
     for q_s0, v_s0 in near_gait(gait, rng):
         u, push = rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2)
         q_s, v_s, forces, heights, q_e, v_e = run(q_s0, v_s0, u, push, h)
-        held = pinned.held_dynamics(u, push)
+
+        def held(q, v, u=u, push=push):
+            return pinned.forward_dynamics(q, v, u, push)
+
         q, v = q_s0, v_s0
         assert heights[0] == pytest.approx(pinned.swing_foot_position(q)[1], abs=1e-14)
         for k in range(steps):

@@ -373,15 +373,9 @@ class PointContacts:
         q = vector(q, self.model.nq, "q")
         v = vector(v, self.model.nv, "v")
         tau = vector(tau, self.model.nv, "tau")
-        a, forces = self._dynamics(q, v, tau)
-        return ConstrainedDynamics(a=a, forces=self._split(forces))
-
-    def _dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        """``dynamics`` unchecked, its forces stacked (the plant's inner loop)."""
         a = pin.constraintDynamics(self.model, self.data, q, v, tau, self.constraint_models,
                                    self.constraint_datas, self.settings)
-        return a, self._kept_rows(self.data.lambda_c)
+        return ConstrainedDynamics(a=a, forces=self._split(self._kept_rows(self.data.lambda_c)))
 
     def dynamics_derivatives(self, q: np.ndarray, v: np.ndarray,
                              tau: np.ndarray) -> tuple[ConstrainedDynamics,

@@ -63,10 +63,9 @@ class SingleSupportModel:
             return q_e, np.zeros(7)
         return q_e, self._basis_at(q_e) @ vector(v_s, self.nq, "v_s")
 
-    def _configuration(self, q_s: np.ndarray, stance_position: np.ndarray,
-                       out: np.ndarray | None = None) -> np.ndarray:
-        """q_e of ``embed``, unchecked (into ``out`` if given)."""
-        q_e = np.empty(7) if out is None else out
+    def _configuration(self, q_s: np.ndarray, stance_position: np.ndarray) -> np.ndarray:
+        """q_e of ``embed``, unchecked."""
+        q_e = np.empty(7)
         q_e[:2], q_e[2:] = 0.0, q_s
         q_e[:2] = stance_position - self.robot._foot_position(q_e, self._stance_id)
         return q_e
@@ -75,8 +74,8 @@ class SingleSupportModel:
         """Phi = d q_e / d q_s, (7, 5), at a 7-DOF configuration with the stance foot down."""
         return self._basis_at(vector(q_e, 7, "q_e"))
 
-    def _basis_at(self, q_e: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        basis = self._basis.copy() if out is None else out
+    def _basis_at(self, q_e: np.ndarray) -> np.ndarray:
+        basis = self._basis.copy()
         basis[:2] = -self.robot._foot_jacobian(q_e, self._stance_id)[:, 2:]
         return basis
 
@@ -114,30 +113,13 @@ class SingleSupportModel:
         Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
         which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
         """
-        return self.held_dynamics(u, torso_force, stance_position)(
-            vector(q_s, self.nq, "q_s"), vector(v_s, self.nq, "v_s"))
-
-    def held_dynamics(self, u: np.ndarray, torso_force: np.ndarray | None = None,
-                      stance_position: tuple[float, float] = (0.0, 0.0)):
-        """``forward_dynamics`` as a function of (q_s, v_s) alone, with the inputs held and
-        checked once: the plant's inner loop, which passes float64 arrays of size 5."""
-        torso_force = None if torso_force is None else vector(torso_force, 2, "torso_force")
-        anchor = np.asarray(stance_position, dtype=float)
-        robot, dynamics = self.robot, self._contact._dynamics
-        tau_u = np.zeros(7)
-        tau_u[robot.actuated_indices] = vector(u, 4, "u")
-        # Work arrays of every call: Pinocchio copies what it keeps.
-        q_e, basis = np.empty(7), self._basis.copy()
-
-        def held(q_s: np.ndarray, v_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            self._configuration(q_s, anchor, out=q_e)
-            v_e = self._basis_at(q_e, out=basis) @ v_s
-            tau = (tau_u if torso_force is None
-                   else tau_u + robot.torso_force_map(q_e) @ torso_force)
-            a, force = dynamics(q_e, v_e, tau)
-            return a[2:], force
-
-        return held
+        q_e, v_e = self.embed(q_s, v_s, stance_position)
+        tau = np.zeros(7)
+        tau[self.robot.actuated_indices] = vector(u, 4, "u")
+        if torso_force is not None:
+            tau += self.robot.torso_force_map(q_e) @ vector(torso_force, 2, "torso_force")
+        result = self._contact.dynamics(q_e, v_e, tau)
+        return result.a[2:], result.forces[self.stance]
 
     def torso_impulse(self, q_s: np.ndarray, v_s: np.ndarray, impulse: np.ndarray
                       ) -> np.ndarray:
