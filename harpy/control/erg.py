@@ -79,7 +79,7 @@ class ExplicitReferenceGovernor:
         self.w: float | None = None
         # Per read-only c_x (a controller passes the same at every sample): the rows'
         # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
-        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._rows: tuple[np.ndarray, np.ndarray, list[float], list[float]] | None = None
 
     def steady_state(self, w: float) -> np.ndarray:
         """x_w = G w."""
@@ -91,7 +91,9 @@ class ExplicitReferenceGovernor:
 
     def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
         """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
-        return self._gamma(constraints, w, *map(np.array, self._row_terms(constraints)))
+        denominator, slope = map(np.array, self._row_terms(constraints))
+        # The margins at x_w: c_x G w + c_w w + c_lim.
+        return np.maximum(slope * w + constraints.c_lim, 0.0) ** 2 / denominator
 
     def _row_terms(self, constraints: LinearConstraints) -> tuple[list[float], list[float]]:
         """c_i P^-1 c_i^T of eq. (10) and c_x,i G + c_w,i, the same for every w (Python
@@ -104,12 +106,6 @@ class ExplicitReferenceGovernor:
         if not (c_x.flags.writeable or c_w.flags.writeable):
             self._rows = (c_x, c_w, *terms)
         return terms
-
-    @staticmethod
-    def _gamma(constraints: LinearConstraints, w: float, denominator: np.ndarray,
-               slope: np.ndarray) -> np.ndarray:
-        # The margins at x_w: c_x G w + c_w w + c_lim.
-        return np.maximum(slope * w + constraints.c_lim, 0.0) ** 2 / denominator
 
     def reset(self, w: float) -> None:
         self.w = float(w)

@@ -163,13 +163,13 @@ class _VlipTerms:
     r_s: float              # dr/ds, m
     effect_rows: np.ndarray     # (2, 4): [u_v (N), s'' (1/s^2)] = rows u + offsets
     effect_offsets: np.ndarray  # (2,)
+    dl_dq_b: np.ndarray     # (4,) m/rad
+    u_standard: np.ndarray  # (4,) N m, the I/O linearisation's torques for e = 0
+    u_per_offset: np.ndarray  # (4,) N m/m, their change per metre of e
 
     def flat(self) -> tuple:
         """The outputs' fields, then the others, in order (a kernel's outputs)."""
         return astuple(self.outputs) + astuple(self)[1:]
-    dl_dq_b: np.ndarray     # (4,) m/rad
-    u_standard: np.ndarray  # (4,) N m, the I/O linearisation's torques for e = 0
-    u_per_offset: np.ndarray  # (4,) N m/m, their change per metre of e
 
 
 _VLIP_FIELDS = tuple(f.name for f in fields(_VlipTerms) if f.name != "outputs")

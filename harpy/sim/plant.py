@@ -277,8 +277,9 @@ class ContactPlant:
         if result.forces:
             return
         forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
-        result.forces = {foot: (forces[2 * feet.index(foot):2 * feet.index(foot) + 2]
-                                if foot in feet else np.zeros(2)) for foot in FEET}
+        result.forces = {foot: np.zeros(2) for foot in FEET}
+        for k, foot in enumerate(feet):
+            result.forces[foot] = forces[2 * k:2 * k + 2]
         result.modes = dict(zip(feet, modes, strict=True))
 
     def _double_support_period(self, state, u, thrust, dt, result) -> bool:
