@@ -6,8 +6,10 @@ cover every sample, and an error at one sample shows in all later ones.
 
     python tests/make_reference.py [--out tests/data]
 
-Made from main at b5c69d3, before the speed work: run it on a tree only to re-make the
-reference after a change that is meant to change the numbers, and say so in the commit.
+Made from main at b5c69d3, before the speed work, with one physics fix applied to that
+tree: a foot that starts to stick is held on the ground plane (``plant.ground_anchor``), not
+up to GROUND_SLACK below it. Run it on a tree only to re-make the reference after a change
+that is meant to change the numbers, and say so in the commit.
 """
 
 from __future__ import annotations

@@ -57,8 +57,9 @@ def assert_physical(robot, result):
         assert np.all(np.abs(tangential[stick]) <= limits.mu_s * normal[stick] + 1e-12), foot
         np.testing.assert_allclose(np.abs(tangential[slide]), limits.mu_k * normal[slide],
                                    rtol=1e-9)
+        # On the ground to round-off: a foot found up to GROUND_SLACK below it is held on it.
         heights = np.array([robot.foot_position(q, foot)[1] for q in trajectory["q"]])
-        assert np.all(np.abs(heights[~air]) < 1e-9), foot
+        assert np.all(np.abs(heights[~air]) < 1e-12), foot
     q = trajectory["q"]
     for name in robot.actuated_joint_names:
         low, high = ((limits.hip_min, limits.hip_max) if name.endswith("hip")
@@ -136,6 +137,18 @@ def test_a_push_the_feet_answer_physically(robot, gait):
     sliding = sorted({int(step) for step in trajectory["step"][
         np.any(trajectory["modes"] == MODE_CODES["slide"], axis=1)]})
     assert sliding == summary["slip_steps"] and 2 in sliding
+    assert_physical(robot, pushed)
+
+
+def test_a_foot_that_lands_again_is_held_on_the_ground(robot, gait):
+    """A light push early in the first step lifts the stance foot for a sample (both feet in
+    the air); it lands again a little below the floor (a landing is located to GROUND_SLACK)
+    and must then carry its force on the floor, not below it."""
+    pushed = run_walk(robot, gait, WalkOptions(push=Push.parse(
+        "impulse=0.05,angle=-45,step=0,phase=0.1")))
+    modes = pushed.trajectory["modes"]
+    assert np.any(np.all(modes == MODE_CODES["air"], axis=1))
+    assert not pushed.summary["fell"]
     assert_physical(robot, pushed)
 
 

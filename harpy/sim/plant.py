@@ -195,7 +195,7 @@ class ContactPlant:
                 del state.ground[foot]
                 continue
             if new == STICK and contact.mode != STICK:
-                contact.anchor = self.robot.foot_position(state.q, foot).copy()
+                contact.anchor = ground_anchor(self.robot, state.q, foot)
             contact.mode, contact.direction = new, mode.direction
             kept.append(foot)
             modes.append(mode)
@@ -382,7 +382,7 @@ class ContactPlant:
         elif event == "rest":
             # At rest it sticks where it is; the next step's decision says if it stays.
             state.ground[foot_of_event] = FootContact(
-                STICK, self.robot.foot_position(state.q, foot_of_event).copy())
+                STICK, ground_anchor(self.robot, state.q, foot_of_event))
             result.events.append(ContactEvent(t0 + span, foot_of_event, SLIDE, STICK))
             held = tuple(f for f in FEET if f in state.ground)
             state.q, state.v = self._project(
@@ -462,6 +462,14 @@ class ContactPlant:
         return impact
 
 
+def ground_anchor(robot: Robot, q: np.ndarray, foot: str) -> np.ndarray:
+    """Where a foot that starts to stick is held: on the ground plane (x, 0) below where it
+    is. A foot is found on the ground only to within ``GROUND_SLACK`` (a landing is located
+    to that, projections leave round-off); held where it was found, it would carry force up
+    to that far below the floor for as long as it sticks."""
+    return np.array([robot.foot_position(q, foot)[0], 0.0])
+
+
 def ground_after_impact(robot: Robot, q: np.ndarray, v: np.ndarray, feet: tuple[str, ...]
                         ) -> dict[str, FootContact]:
     """The feet of ``feet`` still on the ground after an impact that left velocity v: a
@@ -474,7 +482,7 @@ def ground_after_impact(robot: Robot, q: np.ndarray, v: np.ndarray, feet: tuple[
             continue
         slip = robot.contacts((foot,)).slips(q, v)[0]
         ground[foot] = (FootContact(SLIDE, None, slip) if slip
-                        else FootContact(STICK, robot.foot_position(q, foot).copy()))
+                        else FootContact(STICK, ground_anchor(robot, q, foot)))
     return ground
 
 
@@ -489,5 +497,5 @@ def initial_ground(robot: Robot, q: np.ndarray, feet: tuple[str, ...]
             raise InputError(f"the {foot} foot starts {-position[1]:.6f} m below the ground;"
                              " start from a configuration with both feet at or above z = 0")
         if position[1] <= GROUND_TOLERANCE:
-            ground[foot] = FootContact(STICK, position)
+            ground[foot] = FootContact(STICK, ground_anchor(robot, q, foot))
     return ground
