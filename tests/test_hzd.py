@@ -172,6 +172,36 @@ def test_default_gait_passes_its_check(robot, gait):
     assert check.poincare.spectral_radius < 1.0
 
 
+def test_newton_finds_the_fixed_point_of_a_known_map(robot, gait):
+    """PoincareMap on a simulator whose step is a known affine map of the section
+    coordinates, z' = A z + c: the fixed point (I - A)^-1 c, the Jacobian A and its
+    spectrum, to round-off."""
+    from types import SimpleNamespace
+
+    from harpy.sim.poincare import PoincareMap, section_coordinates, section_state
+
+    rng = np.random.default_rng(3)
+    z_gait = section_coordinates(robot, gait.q0, gait.v0)
+    A = np.diag([0.6, -0.3, 0.2, 0.5, 0.1, -0.7, 0.4]) + rng.normal(0, 0.02, (7, 7))
+    z_star = z_gait + rng.normal(0, 1e-3, 7)
+    c = z_star - A @ z_star
+
+    class AffineStep:
+        def __init__(self):
+            self.robot, self.gait = robot, gait
+
+        def run(self, steps, q, v):
+            z_next = A @ section_coordinates(robot, q, v) + c
+            return SimpleNamespace(fell=False, section_states=[section_state(robot, z_next)])
+
+    result = PoincareMap(AffineStep()).analyse(tolerance=1e-12)
+    np.testing.assert_allclose(result.fixed_point, z_star, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(result.jacobian, A, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.abs(result.eigenvalues)),
+                               np.sort(np.abs(np.linalg.eigvals(A))), rtol=0, atol=1e-9)
+    assert result.residual < 1e-12 and result.stable
+
+
 def test_check_fails_a_gait_that_is_not_periodic(robot, gait):
     from harpy.sim.gait_check import check_gait
 

@@ -77,7 +77,13 @@ class PoincareMap:
             columns.append((self(z + dz) - self(z - dz)) / (2 * step))
         return np.column_stack(columns)
 
-    def analyse(self, z0: np.ndarray | None = None, tolerance: float = 1e-9,
+    # |P(z) - z| at which Newton stops. With the DS MPC, P is a staircase at the scale of
+    # its commands' resolution (mpc.input_resolution, 1e-8 N m and N): measured on the
+    # default gait, P moves by up to 2e-9 to 5e-9 off its smooth part, so a tighter
+    # tolerance is met only by chance.
+    TOLERANCE = 1e-7
+
+    def analyse(self, z0: np.ndarray | None = None, tolerance: float = TOLERANCE,
                 max_iterations: int = 8) -> PoincareResult:
         """Fixed point by Newton from ``z0`` (default: the gait's x_s0), and the spectrum."""
         gait = self.simulator.gait
