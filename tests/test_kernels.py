@@ -48,15 +48,15 @@ def test_pinned_steps_are_pinocchios_pinned_dynamics_stepped_by_rk4(robot, gait,
         assert heights[0] == pytest.approx(pinned.swing_foot_position(q)[1], abs=1e-14)
         for k in range(steps):
             a, force = held(q, v)
-            np.testing.assert_allclose(forces[k], force, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(forces[k], force, rtol=0, atol=1e-12)
             q, v = rk4_step(q, v, h, lambda q, v, held=held: held(q, v)[0], a0=a)
             np.testing.assert_allclose(q_s[k], q, rtol=0, atol=1e-13)
-            np.testing.assert_allclose(v_s[k], v, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(v_s[k], v, rtol=0, atol=1e-13)
             assert heights[k + 1] == pytest.approx(pinned.swing_foot_position(q)[1],
                                                    abs=1e-13)
         embedded = pinned.embed(q_s[-1], v_s[-1])
         np.testing.assert_allclose(q_e, embedded[0], rtol=0, atol=1e-14)
-        np.testing.assert_allclose(v_e, embedded[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v_e, embedded[1], rtol=0, atol=1e-14)
 
 
 def reference_output_terms(controller, q_s, v_s):
@@ -113,7 +113,7 @@ def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
             y[i] -= offset
             u = np.linalg.solve(outputs.LgLfh, -kp * y - kd * outputs.dy - outputs.Lf2h)
             np.testing.assert_allclose(terms.u_standard + offset * terms.u_per_offset, u,
-                                       rtol=1e-9, atol=1e-9)
+                                       rtol=1e-13, atol=1e-13)
     assert min(phases) < 0.0 and max(phases) > 1.0
 
 
@@ -132,7 +132,8 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
         return {"pinned_steps": [fresh.single_support(foot).steps_kernel(2) for foot in FEET],
                 "ss_controller": [controller._kernel],
                 "vlip_controller": [controller._vlip_kernel],
-                "ds_linearisation": [DsLinearisation(fresh).kernel]}
+                "ds_linearisation": [DsLinearisation(fresh).kernel],
+                "double_support_step": [fresh.double_support_step_kernel()]}
 
     compiled = kernels()
     monkeypatch.setenv("HARPY_KERNELS", "vm")
@@ -144,7 +145,9 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
         inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
                                    5e-4),
                   "ss_controller": (q_s, v_s), "vlip_controller": (q_s, v_s),
-                  "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5)}
+                  "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5),
+                  "double_support_step": (q, v, rng.normal(0, 0.5, 4), 1.5,
+                                          rng.normal(0, 0.1, 4), 1e-3)}
         for name, values in inputs.items():
             for fast, slow in zip(compiled[name], interpreted[name], strict=True):
                 assert fast.compiled and not slow.compiled
@@ -226,9 +229,36 @@ def test_the_mpcs_linearisation_is_pinocchios_double_support_derivatives(robot, 
         result, derivatives = robot.double_support_derivatives(q, v, eta[:4], eta[4])
         z, jacobian = linearisation(q, v, eta)
         reference = np.concatenate((result.a, result.forces["left"], result.forces["right"]))
-        np.testing.assert_allclose(z, reference, rtol=0, atol=1e-11 * np.abs(reference).max())
+        np.testing.assert_allclose(z, reference, rtol=0, atol=1e-13 * np.abs(reference).max())
         np.testing.assert_allclose(jacobian, derivatives.jacobian, rtol=0,
-                                   atol=1e-10 * np.abs(derivatives.jacobian).max())
+                                   atol=1e-13 * np.abs(derivatives.jacobian).max())
+
+
+def test_the_double_support_step_is_pinocchios(robot, gait, rng):
+    """The plant's DS period (RK4 on eq. 6, projected on the anchors) and the forces at
+    its start, against Robot.double_support_step and Robot.double_support (Pinocchio's
+    constraint dynamics, proximal to 1e-12), with the feet held where they start and
+    where they were a little before."""
+    step = robot.double_support_step_kernel()
+    contacts = robot.double_support_contacts
+    for _ in range(6):
+        q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
+        u, thrust = rng.normal(0, 0.5, 4), rng.uniform(0, 3)
+        here = contacts.positions(q)
+        for anchors in (here, {foot: p + rng.normal(0, 1e-7, 2) for foot, p in here.items()}):
+            forces, q_next, v_next = step(q, v, u, thrust,
+                                          np.concatenate([anchors[f] for f in FEET]), 1e-3)
+            q_ref, v_ref = robot.double_support_step(q, v, u, thrust, 1e-3, anchors)
+            np.testing.assert_allclose(q_next, q_ref, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(v_next, v_ref, rtol=0, atol=1e-12)
+            reference = robot.double_support(q, v, u, thrust).forces
+            np.testing.assert_allclose(forces, np.concatenate([reference[f] for f in FEET]),
+                                       rtol=0, atol=1e-13)
+            # On the anchors and at rest, as the projection promises.
+            np.testing.assert_allclose(np.concatenate(list(contacts.positions(q_next).values())),
+                                       np.concatenate([anchors[f] for f in FEET]),
+                                       rtol=0, atol=1e-15)
+            np.testing.assert_allclose(contacts.jacobian(q_next) @ v_next, 0.0, atol=1e-13)
 
 
 def test_a_damaged_cache_entry_is_compiled_again(gait, monkeypatch, tmp_path):

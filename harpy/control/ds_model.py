@@ -17,7 +17,7 @@ import casadi as ca
 
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
-from harpy.dynamics.symbolic import HarpySymbolic
+from harpy.dynamics.symbolic import HarpySymbolic, solve_spd
 
 
 def leg_angles(l1: float, l2: float, foot_from_hip, torso):
@@ -57,10 +57,10 @@ class DoubleSupportModel:
         drift = ca.jacobian(v, p) @ dp
         mass = sym.mass_matrix(q)
         load = B @ u + sym.thrust_map(q) * thrust - sym.bias(q, v) - mass @ drift
-        ddp = ca.solve(phi.T @ mass @ phi, phi.T @ load)
+        ddp = solve_spd(phi.T @ mass @ phi, phi.T @ load)
         jacobian = ca.vertcat(sym.foot_jacobian[CANONICAL_STANCE](q),
                               sym.foot_jacobian[CANONICAL_SWING](q))
-        forces = ca.solve(jacobian @ jacobian.T, jacobian @ (mass @ (phi @ ddp) - load))
+        forces = solve_spd(jacobian @ jacobian.T, jacobian @ (mass @ (phi @ ddp) - load))
         self.dynamics = ca.Function("ds", [p, dp, u, thrust, rear_x], [ddp, forces, q, v],
                                     ["p", "dp", "u", "thrust", "rear_x"],
                                     ["ddp", "forces", "q", "v"])
@@ -73,7 +73,7 @@ class DoubleSupportModel:
                        - sym.thrust_map(q) * thrust)
         self.implicit = ca.Function(
             "ds_implicit", [p, dp, given, u, thrust, rear_x],
-            [phi.T @ generalized, ca.solve(jacobian @ jacobian.T, jacobian @ generalized)],
+            [phi.T @ generalized, solve_spd(jacobian @ jacobian.T, jacobian @ generalized)],
             ["p", "dp", "ddp", "u", "thrust", "rear_x"], ["residual", "forces"])
 
     def rk4(self, p, dp, u, thrust, rear_x, h):

@@ -40,8 +40,8 @@ from harpy.dynamics.robot import (
     ACTUATED_JOINT_NAMES,
     BASE_COORDINATES,
     COORDINATE_NAMES,
-    FEET,
 )
+from harpy.dynamics.symbolic import solve_kkt
 from harpy.errors import unknown_name
 from harpy.params import MpcSettings
 
@@ -179,15 +179,13 @@ class DsLinearisation:
         u, thrust = ca.SX.sym("u", 4), ca.SX.sym("thrust")
         a, forces = ca.SX.sym("a", 7), ca.SX.sym("forces", 4)
         tau = ca.DM(robot.actuation_matrix()) @ u + sym.thrust_map(q) * thrust
-        J = ca.vertcat(*(sym.foot_jacobian[foot](q) for foot in FEET))
-        drift = ca.vertcat(*(sym.foot_drift[foot](q, v) for foot in FEET))
-        # M a + h = tau + J^T lambda;  J a + dJ v + d J v = 0 (eq. 5's damping).
-        residual = ca.vertcat(sym.model.rnea(q, v, a) - tau - J.T @ forces,
-                              J @ a + drift + damping * (J @ v))
+        residual = sym.double_support_residual(q, v, tau, a, forces, damping)
         unknowns, x = ca.vertcat(a, forces), ca.vertcat(q, v, u, thrust)
-        K = ca.jacobian(residual, unknowns)  # residual is affine in the unknowns
-        solution = ca.solve(K, -ca.substitute(residual, unknowns, ca.SX.zeros(11)))
-        jacobian = ca.substitute(-ca.solve(K, ca.jacobian(residual, x)), unknowns, solution)
+        solution = sym.double_support(q, v, tau, damping)
+        # The residual's Jacobian in the unknowns is [M -J^T; J 0].
+        d_residual = ca.substitute(ca.jacobian(residual, x), unknowns, solution)
+        jacobian = ca.vertcat(*solve_kkt(sym.mass_matrix(q), sym.foot_rows(q),
+                                         -d_residual[:7, :], -d_residual[7:, :]))
         return KernelSymbols([q, v, u, thrust], [solution, jacobian],
                              ["q", "v", "u", "thrust"], ["z", "jacobian"])
 

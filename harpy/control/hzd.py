@@ -24,6 +24,7 @@ from harpy.control.gait import Gait
 from harpy.dynamics.kernel import Kernel, KernelSymbols
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
+from harpy.dynamics.symbolic import solve_spd
 
 
 def astuple(terms) -> tuple:
@@ -138,7 +139,7 @@ class HzdController:
         h, dh, ddh = gait.bezier.symbolic(s)
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
         jh = ca.DM.eye(5)[1:, :] - dh @ ss.Phi[0, :] / width
-        inverse_d = ca.solve(ss.D_s, ca.horzcat(ss.B_s, ss.H_s))
+        inverse_d = solve_spd(ss.D_s, ca.horzcat(ss.B_s, ss.H_s))
         outputs = OutputTerms(
             y=q_s[1:] - h, dy=v_s[1:] - dh * ds, s=s, theta=theta, dtheta=dtheta,
             LgLfh=jh @ inverse_d[:, :4],

@@ -65,6 +65,7 @@ from harpy.control.hzd import (
     astuple,
 )
 from harpy.dynamics.robot import CANONICAL_STANCE
+from harpy.dynamics.symbolic import solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
 
@@ -284,7 +285,7 @@ class VlipErgController(HzdController):
         kp, kd = self.gains.kp, self.gains.kd
         per_offset = ca.DM.zeros(4)
         per_offset[i] = kp
-        torques = ca.solve(LgLfh, ca.horzcat(-kp * y - kd * dy - Lf2h, per_offset))
+        torques = solve_square(LgLfh, ca.horzcat(-kp * y - kd * dy - Lf2h, per_offset))
         # What torques u do, linear in u through a_s = D_s^-1 (B_s u - H_s): the VLIP force
         # u_v = gravity_force + m l'' and s'' = (Phi[0] a_s - (dJ v)_x) / width.
         rows = ca.vertcat(length_row.T, Phi[0, :] / width)

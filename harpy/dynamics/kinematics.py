@@ -30,9 +30,14 @@ def leg_inverse_kinematics(body: BodyParameters, foot_from_hip: np.ndarray,
     return float(femur_absolute - torso_pitch), knee
 
 
+# Gauss-Newton steps of a projection onto the contacts: from a step's drift the first
+# leaves ~1e-16 m, so the others change round-off only.
+PROJECTION_STEPS = 3
+
+
 def project_on_contacts(model: pin.Model, contacts: PointContacts, q: np.ndarray,
-                        v: np.ndarray, anchors: dict[str, np.ndarray], iterations: int = 3
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        v: np.ndarray, anchors: dict[str, np.ndarray],
+                        iterations: int = PROJECTION_STEPS) -> tuple[np.ndarray, np.ndarray]:
     """The state closest to (q, v) with every contact point at its anchor (keyed by the
     contact labels) and at rest.
 

@@ -506,6 +506,47 @@ class Robot:
         q_next, v_next = rk4_step(q, v, dt, acceleration, partial(pin.integrate, self.model))
         return project_on_contacts(self.model, contacts, q_next, v_next, anchors)
 
+    def double_support_step_kernel(self) -> Kernel:
+        """``double_support_step`` as one CasADi evaluation (``harpy.dynamics.kernel``):
+        ``(q, v, u, thrust, anchors, dt) -> (forces, q, v)``, with ``anchors`` (4,) the feet's
+        (x, z) in m, left then right, ``forces`` (4,) theirs at the start of the step
+        (tangential and normal, N) and (q, v) after it. Eq. (6) is solved exactly where
+        Pinocchio's solver stops at its accuracy (1e-12 on the constraints); the projection
+        takes ``PROJECTION_STEPS`` Gauss-Newton steps."""
+        damping = self.params.double_support.damping
+        return self.kernel(("double_support_step", damping),
+                           lambda: self._double_support_step_symbols(damping))
+
+    def _double_support_step_symbols(self, damping: float) -> KernelSymbols:
+        import casadi as ca
+
+        from harpy.dynamics.kinematics import PROJECTION_STEPS
+        from harpy.dynamics.symbolic import solve_kkt, solve_spd
+
+        sym = self.symbolic()
+        q, v = ca.SX.sym("q", self.nq), ca.SX.sym("v", self.nq)
+        u, thrust = ca.SX.sym("u", len(ACTUATED_JOINT_NAMES)), ca.SX.sym("thrust")
+        anchors, dt = ca.SX.sym("anchors", 2 * len(FEET)), ca.SX.sym("dt")
+        B = ca.DM(self.actuation_matrix())
+
+        def solution(q, v):
+            return sym.double_support(q, v, B @ u + sym.thrust_map(q) * thrust, damping)
+
+        start = solution(q, v)
+        q_next, v_next = rk4_step(q, v, dt, lambda q, v: solution(q, v)[:self.nq],
+                                  a0=start[:self.nq])
+        # project_on_contacts: least-norm steps onto the anchors, then the impact map.
+        for _ in range(PROJECTION_STEPS):
+            J = sym.foot_rows(q_next)
+            residual = ca.vertcat(*(sym.foot_position[foot](q_next) for foot in FEET)) - anchors
+            q_next = q_next - J.T @ solve_spd(J @ J.T, residual)
+        # The impact map: [M -J^T; J 0] [v+; impulses] = [M v; 0].
+        M = sym.mass_matrix(q_next)
+        v_next = solve_kkt(M, sym.foot_rows(q_next), M @ v_next, ca.SX.zeros(anchors.shape[0]))[0]
+        return KernelSymbols([q, v, u, thrust, anchors, dt], [start[self.nq:], q_next, v_next],
+                             ["q", "v", "u", "thrust", "anchors", "dt"],
+                             ["forces", "q", "v"])
+
     # ----------------------------------------------------------------- legs
     def swap_legs(self, x: np.ndarray) -> np.ndarray:
         """R_s^d of section II-C on q or v: exchanges the left and right leg coordinates."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.kernel import Kernel, KernelSymbols
+from harpy.dynamics.symbolic import solve_spd
 from harpy.dynamics.validation import vector
 
 
@@ -195,7 +196,7 @@ class SingleSupportModel:
         def dynamics(q_s, v_s):
             terms = self.symbolic_terms(q_s, v_s)
             tau = B_e @ u + sym.torso_force_map(terms.q_e) @ push
-            a_s = ca.solve(terms.D_s, terms.Phi.T @ tau - terms.H_s)
+            a_s = solve_spd(terms.D_s, terms.Phi.T @ tau - terms.H_s)
             a_e = terms.Phi @ a_s - ca.vertcat(terms.drift, ca.SX.zeros(self.nq))
             # The hip rows of eq. (2), where the foot Jacobian's hip block is the identity.
             return a_s, (terms.D_e @ a_e + terms.H_e - tau)[:2]

@@ -231,3 +231,61 @@ class HarpySymbolic:
             self.foot_position[foot] = ca.Function(f"{foot}_foot_xz", [q], [position])
             self.foot_jacobian[foot] = ca.Function(f"{foot}_foot_jacobian", [q], [jacobian])
             self.foot_drift[foot] = ca.Function(f"{foot}_foot_drift", [q, v], [drift])
+
+    def foot_rows(self, q, v=None):
+        """Both feet stacked, left then right (x, z): the contact Jacobian J (4, nv) at q
+        and, with v, the drift dJ v (4,)."""
+        from harpy.dynamics.robot import FEET
+
+        J = ca.vertcat(*(self.foot_jacobian[foot](q) for foot in FEET))
+        if v is None:
+            return J
+        return J, ca.vertcat(*(self.foot_drift[foot](q, v) for foot in FEET))
+
+    def double_support_residual(self, q, v, tau, a, forces, damping: float) -> ca.SX:
+        """Eq. (6) with the damping of eq. (5), both feet held, as a residual (11,) that
+        vanishes at the accelerations ``a`` (7,) and the feet's forces ``forces`` (4,: left
+        then right, tangential and normal, N):
+        ``[M a + h - tau - J^T forces;  J a + dJ v + damping J v]``."""
+        J, drift = self.foot_rows(q, v)
+        return ca.vertcat(self.model.rnea(q, v, a) - tau - J.T @ forces,
+                          J @ a + drift + damping * (J @ v))
+
+    def double_support(self, q, v, tau, damping: float) -> ca.SX:
+        """[a (7,); forces (4,)] at which ``double_support_residual`` vanishes."""
+        J, drift = self.foot_rows(q, v)
+        a, forces = solve_kkt(self.mass_matrix(q), J, tau - self.bias(q, v),
+                              -(drift + damping * (J @ v)))
+        return ca.vertcat(a, forces)
+
+
+# The linear solves of the kernels. CasADi's ``solve`` of SX matrices factorises A by
+# Gram-Schmidt and then multiplies b by Q^T, which loses cond(A)^2 eps: 1e-11 relative on
+# Harpy's mass matrices, 7e-13 on its decoupling matrices, 1e-10 on the DS KKT system. These
+# lose cond(A) eps, as LAPACK and Pinocchio do (tests/test_symbolic.py measures them).
+
+
+def solve_spd(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a symmetric positive definite A, by its Cholesky factors (A = R^T R)."""
+    R = ca.chol(A)
+    return ca.solve(R, ca.solve(R.T, b))
+
+
+def solve_square(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a general square A: ``ca.qr`` (modified Gram-Schmidt) of [A b], which
+    orthogonalises b with A's columns, Bjorck's backward-stable use of it."""
+    n, k = A.shape[0], b.shape[1]
+    # ca.qr wants at least as many rows as columns; zero rows change nothing.
+    _, R = ca.qr(ca.vertcat(ca.horzcat(A, b), ca.SX.zeros(k, n + k)))
+    return ca.solve(R[:n, :n], R[:n, n:])
+
+
+def solve_kkt(M: ca.SX, J: ca.SX, r_1: ca.SX, r_2: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """x and y of ``[M -J^T; J 0] [x; y] = [r_1; r_2]`` (M positive definite, J of full row
+    rank), by the Cholesky factors of M and of the Delassus matrix J M^-1 J^T, as
+    Pinocchio's constraint dynamics: y = (J M^-1 J^T)^-1 (r_2 - J M^-1 r_1),
+    x = M^-1 (r_1 + J^T y)."""
+    R = ca.chol(M)
+    W, w = ca.solve(R.T, J.T), ca.solve(R.T, r_1)   # M^-1 = R^-1 R^-T
+    y = solve_spd(W.T @ W, r_2 - W.T @ w)
+    return ca.solve(R, w + W @ y), y

@@ -142,6 +142,8 @@ class ContactPlant:
         self._pinned = {foot: robot.single_support(foot) for foot in FEET}
         self._pinned_steps = {foot: pinned.steps_kernel(substeps)
                               for foot, pinned in self._pinned.items()}
+        # Robot.double_support_step with the forces at its start, one evaluation.
+        self._double_support_step = robot.double_support_step_kernel()
         self._no_push = np.zeros(2)
         self._integrate = partial(pin.integrate, robot.model)
 
@@ -286,14 +288,12 @@ class ContactPlant:
         """Eq. (6) over the period, if both feet stick and their forces lie in the cone."""
         if len(state.ground) != 2 or any(c.mode != STICK for c in state.ground.values()):
             return False
-        ds = self.robot.double_support(state.q, state.v, u, thrust)
-        if not all(self._in_cone(ds.forces[foot]) for foot in FEET):
+        anchors = np.concatenate([state.ground[foot].anchor for foot in FEET])
+        forces, q, v = self._double_support_step(state.q, state.v, u, thrust, anchors, dt)
+        if not (self._in_cone(forces[:2]) and self._in_cone(forces[2:])):
             return False
-        anchors = {foot: state.ground[foot].anchor for foot in FEET}
-        state.q, state.v = self.robot.double_support_step(state.q, state.v, u, thrust, dt,
-                                                          anchors)
-        self._record_forces(result, FEET, np.concatenate([ds.forces[f] for f in FEET]),
-                            [STICK, STICK])
+        state.q, state.v = q, v
+        self._record_forces(result, FEET, forces, [STICK, STICK])
         result.duration = dt
         return True
 
