@@ -22,15 +22,14 @@ and sqrt(V) over the operating range; the halving makes the guarantee hold for a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from harpy.errors import InputError
 
 
-@dataclass(frozen=True)
-class LinearConstraints:
+class LinearConstraints(NamedTuple):
     """Rows of ``c_x x + c_w w + c_lim >= 0`` (scalar reference w)."""
 
     c_x: np.ndarray    # (n_c, n_x)
@@ -43,8 +42,7 @@ class LinearConstraints:
         return self.c_x @ x + self.c_w * w + self.c_lim
 
 
-@dataclass(frozen=True)
-class ErgStep:
+class ErgStep(NamedTuple):
     w: float
     gamma: float
     lyapunov: float
@@ -76,6 +74,7 @@ class ExplicitReferenceGovernor:
         # P and G are fixed here (read-only): what is derived from them is kept.
         self.P.flags.writeable = self.G.flags.writeable = False
         self._GPG = float(self.G @ P @ self.G)
+        self._P_floats, self._G_floats = P.tolist(), self.G.tolist()
         self.w: float | None = None
         # Per read-only c_x (a controller passes the same at every sample): the rows'
         # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
@@ -146,12 +145,18 @@ class ExplicitReferenceGovernor:
         e = x - G w_0 and d = w - w_0, its terms once a sample."""
         denominator, slope = self._row_terms(constraints)
         rows = tuple(zip(slope, constraints.c_lim.tolist(), denominator, strict=True))
-        error = x - self.G * w_0
-        Pe = self.P @ error
-        ePe, GPe, GPG = float(error @ Pe), float(self.G @ Pe), self._GPG
+        error = [x_i - g_i * w_0 for x_i, g_i in zip(x.tolist(), self._G_floats, strict=True)]
+        ePe = GPe = 0.0
+        for e_i, g_i, P_i in zip(error, self._G_floats, self._P_floats, strict=True):
+            Pe_i = 0.0
+            for p, e_j in zip(P_i, error, strict=True):
+                Pe_i += p * e_j
+            ePe += e_i * Pe_i
+            GPe += g_i * Pe_i
+        GPG = self._GPG
 
         def gamma_at(w: float) -> float:
-            return min(max(a * w + c, 0.0) ** 2 / d for a, c, d in rows)
+            return min([max(a * w + c, 0.0) ** 2 / d for a, c, d in rows])
 
         def lyapunov_at(w: float) -> float:
             d = w - w_0

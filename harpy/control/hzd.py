@@ -14,7 +14,8 @@ defined by the stance leg and torso alone, and its rate is the walking speed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -27,14 +28,7 @@ from harpy.dynamics.single_support import SingleSupportTerms
 from harpy.dynamics.symbolic import solve_spd
 
 
-def astuple(terms) -> tuple:
-    """A dataclass's fields in order, not copied (``dataclasses.astuple`` deep-copies, which
-    CasADi symbols do not survive)."""
-    return tuple(getattr(terms, field.name) for field in fields(terms))
-
-
-@dataclass(frozen=True)
-class OutputTerms:
+class OutputTerms(NamedTuple):
     """The virtual constraints and their Lie derivatives at one SS state (numpy arrays and
     floats; CasADi symbols while a kernel of them is built)."""
 
@@ -58,11 +52,10 @@ class OutputTerms:
         return float(self.theta_row @ a_s - self.theta_drift)
 
 
-OUTPUT_FIELDS = tuple(f.name for f in fields(OutputTerms))
+OUTPUT_FIELDS = OutputTerms._fields
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """What the controller asked for, what it applied, and whether it hit the limits."""
 
     u: np.ndarray            # (4,) N m applied (saturated when ``saturate``)
@@ -98,7 +91,7 @@ class HzdController:
         # Everything a sample needs in one CasADi evaluation (harpy.dynamics.kernel).
         self._kernel = self._controller_kernel(
             "ss_controller", OUTPUT_FIELDS,
-            lambda q_s, v_s: astuple(self._symbolic_outputs(q_s, v_s)[0]))
+            lambda q_s, v_s: tuple(self._symbolic_outputs(q_s, v_s)[0]))
 
     def _controller_kernel(self, name: str, names: tuple[str, ...], outputs,
                            *depends_on) -> Kernel:

@@ -46,9 +46,9 @@ they produce.
 from __future__ import annotations
 
 import bisect
-import dataclasses
 import functools
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -62,7 +62,6 @@ from harpy.control.hzd import (
     Gains,
     HzdController,
     OutputTerms,
-    astuple,
 )
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.symbolic import solve_square
@@ -123,13 +122,12 @@ class _Ahead:
         k = min(max(bisect.bisect_left(grid, s), 1), len(grid) - 1)
         width = grid[k] - grid[k - 1]
         weight = min(max((s - grid[k - 1]) / width, 0.0), 1.0) if width > 0.0 else 1.0
-        now, high, low = (a + (b - a) * weight
-                          for a, b in zip(self._table[k - 1], self._table[k], strict=True))
-        return high - now, now - low
+        (now_0, high_0, low_0), (now_1, high_1, low_1) = self._table[k - 1], self._table[k]
+        now = now_0 + (now_1 - now_0) * weight
+        return high_0 + (high_1 - high_0) * weight - now, now - (low_0 + (low_1 - low_0) * weight)
 
 
-@dataclass(frozen=True)
-class VlipSample:
+class VlipSample(NamedTuple):
     """The VLIP quantities of one controller sample."""
 
     length: float          # l, m
@@ -138,8 +136,7 @@ class VlipSample:
     governed: float        # w = r + e, m
     force: float           # u_v the applied torques produce, N
     standard_force: float  # u_v the standard control (w = r) asks at this state, N
-    mapped_torques: np.ndarray  # Upsilon(u_v), N m (B_e column order)
-    mapped_standard_torques: np.ndarray  # Upsilon(standard u_v), N m
+    dl_dq_b: np.ndarray    # (4,) m/rad, Upsilon's map: u = (dl/dq_b)^T u_v (eq. 14)
     force_bounds: tuple[float, float]  # the effective (lowest, highest) u_v this sample, N
     erg: ErgStep | None
 
@@ -148,9 +145,18 @@ class VlipSample:
         """The governor held w away from r at this sample."""
         return self.erg is not None and self.erg.active
 
+    @property
+    def mapped_torques(self) -> np.ndarray:
+        """Upsilon(u_v), N m (B_e column order)."""
+        return self.dl_dq_b * self.force
 
-@dataclass(frozen=True)
-class _VlipTerms:
+    @property
+    def mapped_standard_torques(self) -> np.ndarray:
+        """Upsilon(standard u_v), N m."""
+        return self.dl_dq_b * self.standard_force
+
+
+class _VlipTerms(NamedTuple):
     """The VLIP quantities at one SS state, and the standard control's outputs (numpy;
     CasADi symbols while a kernel of them is built)."""
 
@@ -170,10 +176,10 @@ class _VlipTerms:
 
     def flat(self) -> tuple:
         """The outputs' fields, then the others, in order (a kernel's outputs)."""
-        return astuple(self.outputs) + astuple(self)[1:]
+        return tuple(self.outputs) + self[1:]
 
 
-_VLIP_FIELDS = tuple(f.name for f in fields(_VlipTerms) if f.name != "outputs")
+_VLIP_FIELDS = _VlipTerms._fields[1:]  # those after ``outputs``
 
 
 class VlipErgController(HzdController):
@@ -294,7 +300,7 @@ class VlipErgController(HzdController):
         effect_rows[0, :] *= self.mass
         effect_offsets[0] = gravity_force + self.mass * effect_offsets[0]
         return _VlipTerms(
-            dataclasses.replace(terms, y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
+            terms._replace(y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
             nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
             gravity_force=gravity_force,
             known_force=gravity_force + self.mass * r_ss * ds**2, r_s=r_s,
@@ -355,8 +361,7 @@ class VlipErgController(HzdController):
             length=terms.length, length_rate=terms.length_rate,
             reference=terms.nominal_length, governed=terms.nominal_length + offset,
             force=float(force), standard_force=float(standard),
-            mapped_torques=terms.dl_dq_b * force,
-            mapped_standard_torques=terms.dl_dq_b * standard,
+            dl_dq_b=terms.dl_dq_b,
             force_bounds=bounds, erg=step)
         return output
 

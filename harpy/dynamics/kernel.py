@@ -26,6 +26,7 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
+from operator import itemgetter
 from pathlib import Path
 from typing import NamedTuple
 
@@ -141,8 +142,9 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     inputs, outputs, input_names, output_names = symbols()
     dense = [ca.densify(output) for output in outputs]
     shapes = [output.shape for output in dense]
-    # One flat result, copied once a call; the outputs are views of that copy.
-    flat = ca.vertcat(*(ca.vec(output) for output in dense))
+    # One flat result, copied once a call; the outputs are views of that copy, matrices
+    # row by row (numpy's order, so that a view of one is a plain reshape).
+    flat = ca.vertcat(*(ca.vec(output.T) for output in dense))
     function = compiled(ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]),
                         library) if compile else None
     if function is None:
@@ -200,23 +202,27 @@ class Kernel:
             self._buffer.set_arg(i, memoryview(array))
         self._buffer.set_res(0, memoryview(self._result))
         # Where each output lies in the flat result (an index for a scalar, else a slice),
-        # and the matrices among them with their shapes (stored column by column).
-        self._places: list[int | slice] = []
+        # and the matrices among them with their shapes (stored row by row).
+        places: list[int | slice] = []
         self._matrices: list[tuple[int, tuple[int, int]]] = []
         start = 0
         for k, (rows, columns) in enumerate(shapes):
             size = rows * columns
-            self._places.append(start if size == 1 else slice(start, start + size))
+            places.append(start if size == 1 else slice(start, start + size))
             if columns > 1:
                 self._matrices.append((k, (rows, columns)))
             start += size
+        # One C call slices them all (itemgetter of a single place would not give a tuple).
+        self._slice = itemgetter(*places) if len(places) > 1 else lambda flat: (flat[places[0]],)
 
     def __call__(self, *inputs) -> tuple:
         for buffer, value in zip(self._inputs, inputs, strict=True):
             buffer[:] = value
         self._evaluate()
-        result = self._result.copy()
-        outputs = [result[place] for place in self._places]
+        outputs = self._slice(self._result.copy())
+        if not self._matrices:
+            return outputs
+        outputs = list(outputs)
         for k, shape in self._matrices:
-            outputs[k] = outputs[k].reshape(shape, order="F")
+            outputs[k] = outputs[k].reshape(shape)
         return tuple(outputs)

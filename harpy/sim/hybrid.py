@@ -32,6 +32,7 @@ from harpy.errors import ParameterError, SolverError
 from harpy.sim.plant import (
     AIR,
     MODE_CODES,
+    NO_FORCE,
     ContactError,
     ContactPlant,
     PeriodResult,
@@ -63,9 +64,6 @@ class SimulationSettings:
     max_ss_factor: float = 2.0      # an SS longer than this x nominal is "no touchdown"
     fall_hip_height: float = 0.25   # m, hip below this is a fall
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
-
-
-_NO_FORCE = np.zeros(2)  # N, the force on a foot in the air
 
 
 def physical_foot(foot: str, stance: str) -> str:
@@ -225,7 +223,7 @@ class HybridSimulator:
         log.thrust.append(thrust)
         # The canonical feet in the order of the physical ones, left and right.
         feet = FEET if stance == CANONICAL_STANCE else FEET[::-1]
-        log.forces.append(np.concatenate([period.forces.get(f, _NO_FORCE) for f in feet]))
+        log.forces.append(np.concatenate([period.forces.get(f, NO_FORCE) for f in feet]))
         log.modes.append(tuple(MODE_CODES[period.modes.get(f, AIR)] for f in feet))
         log.s.append(s)
 
@@ -243,18 +241,23 @@ class HybridSimulator:
             raise FallError(f"torso pitch {q[2]:.3f} rad beyond"
                             f" {settings.fall_torso_pitch} rad", "torso over")
         joints, rate_limit = self._joints, self.robot.params.limits.joint_velocity_limit
-        for index, name, low, high in zip(joints.indices, joints.physical_names[stance],
-                                          joints.low, joints.high, strict=True):
-            angle, rate = q[index], v[index]
+        names = joints.physical_names[stance]
+        for index, name, low, high in zip(joints.indices, names, joints.low, joints.high,
+                                          strict=True):
+            angle = q[index]
             if not low <= angle <= high:
                 bound = low if angle < low else high
                 report.joint_limit_events.append(JointEvent(t, name, angle, bound))
                 raise FallError(f"{name} joint at {angle:+.3f} rad reached its mechanical stop"
                                 f" at {bound:+.3f} rad", "joint stop")
-            report.max_joint_rate = max(report.max_joint_rate, abs(rate))
-            if abs(rate) > rate_limit and not any(e.joint == name
-                                                  for e in report.joint_rate_events):
-                report.joint_rate_events.append(JointEvent(t, name, rate, rate_limit))
+        rates = [v[index] for index in joints.indices]
+        fastest = max(map(abs, rates))
+        report.max_joint_rate = max(report.max_joint_rate, fastest)
+        if fastest > rate_limit:
+            for name, rate in zip(names, rates, strict=True):
+                if abs(rate) > rate_limit and not any(e.joint == name
+                                                      for e in report.joint_rate_events):
+                    report.joint_rate_events.append(JointEvent(t, name, rate, rate_limit))
 
     def _record_contacts(self, report: StepReport, t: float, period: PeriodResult,
                          stance: str, contact_x: dict[str, float], state: PlantState) -> None:

@@ -53,6 +53,9 @@ GROUND_SLACK = 1e-9
 # bounces are what a real sole's compliance absorbs, and taking them as flights would make
 # a resting foot chatter through thousands of grazing impacts.
 LIFT_OFF_SPEED = 1e-3
+# The force on a foot in the air (N), shared and read-only.
+NO_FORCE = np.zeros(2)
+NO_FORCE.flags.writeable = False
 # Delassus matrices worse conditioned than this mean a straight leg: the contact Jacobian
 # has lost rank and the contact forces are no longer determined.
 CONDITION_LIMIT = 1e10
@@ -279,7 +282,7 @@ class ContactPlant:
         if result.forces:
             return
         forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
-        result.forces = {foot: np.zeros(2) for foot in FEET}
+        result.forces = dict.fromkeys(FEET, NO_FORCE)
         for k, foot in enumerate(feet):
             result.forces[foot] = forces[2 * k:2 * k + 2]
         result.modes = dict(zip(feet, modes, strict=True))
@@ -308,8 +311,9 @@ class ContactPlant:
         push = self._no_push if push is None else push
         q_s0, v_s0 = state.q[2:], state.v[2:]
         q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, span / self.substeps)
-        done = next((k for k in range(self.substeps) if not self._in_cone(forces[k])),
-                    self.substeps)
+        done = 0  # the steps whose stance force at their start is in the cone
+        while done < self.substeps and self._in_cone(forces[done]):
+            done += 1
         if done == 0:
             return 0.0
         self._record_forces(result, (stance,), forces[0], [STICK])

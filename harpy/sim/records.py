@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -14,8 +15,7 @@ from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, FEET
 PHASE_SS, PHASE_DS = 0, 1
 
 
-@dataclass(frozen=True)
-class VlipRecord:
+class VlipRecord(NamedTuple):
     """One SS sample of a VLIP/ERG controller: its VLIP quantities and the torques the
     joints applied (N m, canonical labels, B_e order)."""
 
@@ -46,16 +46,16 @@ class VlipLog:
     def from_records(cls, records: list[VlipRecord]) -> VlipLog:
         n = len(ACTUATED_JOINT_NAMES)
         samples = [r.sample for r in records]
+        force = np.array([s.force for s in samples])
+        standard_force = np.array([s.standard_force for s in samples])
+        dl_dq_b = np.array([s.dl_dq_b for s in samples]).reshape(-1, n)
         return cls(
             t=np.array([r.t for r in records]),
             length=np.array([s.length for s in samples]),
             reference=np.array([s.reference for s in samples]),
             governed=np.array([s.governed for s in samples]),
-            force=np.array([s.force for s in samples]),
-            standard_force=np.array([s.standard_force for s in samples]),
-            mapped=np.array([s.mapped_torques for s in samples]).reshape(-1, n),
-            mapped_standard=np.array([s.mapped_standard_torques for s in samples]
-                                     ).reshape(-1, n),
+            force=force, standard_force=standard_force,
+            mapped=dl_dq_b * force[:, None], mapped_standard=dl_dq_b * standard_force[:, None],
             force_low=np.array([s.force_bounds[0] for s in samples]),
             force_high=np.array([s.force_bounds[1] for s in samples]),
             erg_active=np.array([s.active for s in samples], dtype=bool),
