@@ -1,18 +1,21 @@
 """The walk computes the same numbers as main before the speed work (issue 16): the
 summaries and the sampled trajectories of the reference walks in tests/data (written by
 tests/make_reference.py) agree exactly in every discrete outcome (steps, contact modes,
-events, flags), and every number x within ATOL + RTOL |x_reference|.
+events, flags), and every number x within ATOL + RTOL |x_reference|; the first step to
+1e-9.
 
-Why not 1e-9: since the speed work, the SS plant and controllers evaluate the same
-equations through CasADi instead of Pinocchio, in another order. D_s has a condition number
-of 360 to 920 along the gait, so the torques differ from the reference's in their 14th
-digit; the walk amplifies that (an unstable torso between impacts) to 1.1e-7 m/s in v and
-1.1e-7 N in the forces at the end of an SS, 3e-8 relative (``python
-benchmarks/roundoff.py`` prints the table, and how far a relative 1e-15 on the torques
-alone moves the walk: 5e-10 to 3e-9 m/s). Matching 1e-9 would take the reference's order of
-arithmetic. The tolerance is ten times what the new order does, in the units of each
-number (m, rad, N, N s, s, ...): 1e-7 absolute, a tenth of the plant's contact tolerance
-(``GROUND_TOLERANCE``, 1e-6 m), and 1e-6 of the reference value."""
+Why not 1e-9 for the whole walk: since the speed work, the plant and the controllers
+evaluate the same equations through CasADi instead of Pinocchio, in another order. At the
+first sample the torques differ from the reference's by 4e-15 N m; after the first plant
+period the states differ by one ulp (9e-16 m/s), which the controller's feedback turns into
+7e-13 N m at once and the unstable torso between impacts grows: 2.3e-10 N in the forces by
+the end of the first step, 1.2e-7 m/s in v and 1.1e-7 N by the fifth (3e-8 relative), with
+DS commands then rounding to the neighbouring 1e-8 quantum. ``python
+benchmarks/roundoff.py`` prints the table, and how far a relative 1e-15 on the torques alone
+moves the walk (3e-10 to 2e-9 m/s). Matching 1e-9 throughout would take the reference's
+order of arithmetic, operation by operation. The tolerance is ten times what the new order
+does, in the units of each number (m, rad, N, N s, s, ...): 1e-7 absolute, a tenth of the
+plant's contact tolerance (``GROUND_TOLERANCE``, 1e-6 m), and 1e-6 of the reference value."""
 
 import json
 import math
@@ -48,6 +51,24 @@ def assert_same(value, reference, where: str = "summary") -> None:
                     where, value, reference)
     else:
         assert value == reference, (where, value, reference)
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))
+def test_the_first_step_computes_the_reference_numbers_to_1e_9(robot, name):
+    """The first step (SS with the ERG, the touchdown and its impact, the DS with the MPC)
+    to the issue's 1e-9 in every array: the walk has not yet grown the new order of
+    arithmetic past it there (measured: 2.3e-10 N in the forces, 8e-11 m/s in v; by the end
+    of the second step 1.8e-8 m/s), so any change of the equations shows at this scale."""
+    trajectory = sampled(run_walk(robot, load_gait(), REFERENCE_WALKS[name]).trajectory)
+    with np.load(DATA / f"{name}.npz") as reference:
+        first = reference["step"] == 0
+        end = reference["t"][first].max()
+        first_vlip = reference["vlip_t"] <= end
+        assert first.sum() > 60 and first_vlip.sum() > 50  # the whole first step is kept
+        for key in reference.files:
+            rows = first_vlip if key.startswith("vlip_") else first
+            np.testing.assert_allclose(trajectory[key][rows], reference[key][rows], rtol=0,
+                                       atol=1e-9, err_msg=key)
 
 
 @pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))
