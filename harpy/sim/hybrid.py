@@ -222,9 +222,10 @@ class HybridSimulator:
         log.u.append(u.copy() if stance == CANONICAL_STANCE else self.robot.swap_inputs(u))
         log.thrust.append(thrust)
         # The canonical feet in the order of the physical ones, left and right.
-        feet = FEET if stance == CANONICAL_STANCE else FEET[::-1]
-        log.forces.append(np.concatenate([period.forces.get(f, NO_FORCE) for f in feet]))
-        log.modes.append(tuple(MODE_CODES[period.modes.get(f, AIR)] for f in feet))
+        left, right = FEET if stance == CANONICAL_STANCE else FEET[::-1]
+        forces, modes = period.forces, period.modes
+        log.forces.append((forces.get(left, NO_FORCE), forces.get(right, NO_FORCE)))
+        log.modes.append((MODE_CODES[modes.get(left, AIR)], MODE_CODES[modes.get(right, AIR)]))
         log.s.append(s)
 
     def _check_state(self, report: StepReport, t: float, state: PlantState,

@@ -157,7 +157,8 @@ class WalkLog:
     v: list[np.ndarray] = field(default_factory=list)
     u: list[np.ndarray] = field(default_factory=list)
     thrust: list[float] = field(default_factory=list)
-    forces: list[np.ndarray] = field(default_factory=list)  # [left t, left n, right t, right n]
+    # (left, right), each (tangential, normal) in N; arrays() makes them [l t, l n, r t, r n].
+    forces: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     modes: list[tuple[int, int]] = field(default_factory=list)  # (left, right) MODE_CODES
     s: list[float] = field(default_factory=list)
     steps: list[StepReport] = field(default_factory=list)
