@@ -53,8 +53,13 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, cwd=Path(harpy.__file__).parent).stdout.strip()
+    def git(*command: str) -> str:
+        return subprocess.run(["git", *command], capture_output=True, text=True,
+                              cwd=Path(harpy.__file__).parent).stdout.strip()
+
+    commit = git("rev-parse", "--short", "HEAD")
+    if git("status", "--porcelain", "--untracked-files=no"):
+        commit += " with uncommitted changes"
     robot, gait = harpy.load(), load_gait()
     for name, options in REFERENCE_WALKS.items():
         result = run_walk(robot, gait, options)

@@ -289,6 +289,28 @@ def test_the_plant_with_every_foot_sticking_is_the_pinned_ss_and_ds_model(robot)
         np.testing.assert_allclose(state.v, v, atol=1e-12, rtol=0)
 
 
+def test_a_ds_period_refuses_the_forces_of_a_rank_deficient_contact_jacobian(robot):
+    """The DS period's kernel gives forces whatever the contact Jacobian; where J M^-1 J^T
+    has lost rank they are not determined, and the plant says so as its mode decision does,
+    rather than step with them."""
+    from harpy.sim.plant import ContactError
+
+    plant = ContactPlant(robot, substeps=2)
+    q = robot.neutral()
+    state = PlantState(q.copy(), np.zeros(7), initial_ground(robot, q, robot.feet))
+    assert plant.period(state, np.zeros(4), 0.5, 1e-3).modes == {"left": STICK,
+                                                                "right": STICK}
+    step = plant._double_support_step
+
+    def rank_one(*inputs):
+        forces, q_next, v_next, _ = step(*inputs)
+        return forces, q_next, v_next, np.ones((4, 4))
+
+    plant._double_support_step = rank_one
+    with pytest.raises(ContactError, match="lost rank"):
+        plant.period(state, np.zeros(4), 0.5, 1e-3)
+
+
 def test_the_plant_drops_a_robot_onto_the_ground_losing_energy_only_at_contacts(robot):
     """Inputs off, 2 cm above the ground: energy is conserved in flight (to RK4 error) and
     never grows; the feet land by impacts, then stay inside their cones."""

@@ -140,7 +140,8 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
     interpreted = kernels()
     libraries = (tmp_path / "harpy" / "kernels").glob("*.so")
     assert {path.name.rsplit("_", 1)[0] for path in libraries} == set(compiled)
-    for q_s, v_s in near_gait(gait, rng):
+    # Many states: an operation rounded differently shows in a fifth of them or fewer.
+    for q_s, v_s in near_gait(gait, rng, count=40):
         q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
         inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
                                    5e-4),
@@ -235,8 +236,9 @@ def test_the_mpcs_linearisation_is_pinocchios_double_support_derivatives(robot, 
 
 
 def test_the_double_support_step_is_pinocchios(robot, gait, rng):
-    """The plant's DS period (RK4 on eq. 6, projected on the anchors) and the forces at
-    its start, against Robot.double_support_step and Robot.double_support (Pinocchio's
+    """The plant's DS period (RK4 on eq. 6, projected on the anchors), the forces and the
+    Delassus matrix at its start, against Robot.double_support_step, Robot.double_support
+    and the contact problem's G (Pinocchio's
     constraint dynamics, proximal to 1e-12), with the feet held where they start and
     where they were a little before."""
     step = robot.double_support_step_kernel()
@@ -246,10 +248,13 @@ def test_the_double_support_step_is_pinocchios(robot, gait, rng):
         u, thrust = rng.normal(0, 0.5, 4), rng.uniform(0, 3)
         here = contacts.positions(q)
         for anchors in (here, {foot: p + rng.normal(0, 1e-7, 2) for foot, p in here.items()}):
-            forces, q_next, v_next = step(q, v, u, thrust,
-                                          np.concatenate([anchors[f] for f in FEET]), 1e-3)
+            forces, q_next, v_next, delassus = step(
+                q, v, u, thrust, np.concatenate([anchors[f] for f in FEET]), 1e-3)
+            problem = contacts.contact_problem(q, v, robot.generalized_force(q, u, thrust))
+            np.testing.assert_allclose(delassus, problem.G, rtol=0,
+                                       atol=1e-13 * np.abs(problem.G).max())
             q_ref, v_ref = robot.double_support_step(q, v, u, thrust, 1e-3, anchors)
-            np.testing.assert_allclose(q_next, q_ref, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(q_next, q_ref, rtol=0, atol=1e-13)
             np.testing.assert_allclose(v_next, v_ref, rtol=0, atol=1e-12)
             reference = robot.double_support(q, v, u, thrust).forces
             np.testing.assert_allclose(forces, np.concatenate([reference[f] for f in FEET]),

@@ -13,9 +13,10 @@ the end of the first step, 1.2e-7 m/s in v and 1.1e-7 N by the fifth (3e-8 relat
 DS commands then rounding to the neighbouring 1e-8 quantum. ``python
 benchmarks/roundoff.py`` prints the table, and how far a relative 1e-15 on the torques alone
 moves the walk (3e-10 to 2e-9 m/s). Matching 1e-9 throughout would take the reference's
-order of arithmetic, operation by operation. The tolerance is ten times what the new order
-does, in the units of each number (m, rad, N, N s, s, ...): 1e-7 absolute, a tenth of the
-plant's contact tolerance (``GROUND_TOLERANCE``, 1e-6 m), and 1e-6 of the reference value."""
+order of arithmetic, operation by operation. The tolerance, in the units of each number
+(m, rad, N, N s, s, ...), is 1e-7 absolute (a tenth of the plant's contact tolerance,
+``GROUND_TOLERANCE``, 1e-6 m) and 1e-6 of the reference value; the new order uses at most
+a fifth of it (0.08 in the default walk, 0.19 in the pushed walk's forces)."""
 
 import json
 import math
@@ -53,12 +54,13 @@ def assert_same(value, reference, where: str = "summary") -> None:
         assert value == reference, (where, value, reference)
 
 
-@pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))
-def test_the_first_step_computes_the_reference_numbers_to_1e_9(robot, name):
-    """The first step (SS with the ERG, the touchdown and its impact, the DS with the MPC)
-    to the issue's 1e-9 in every array: the walk has not yet grown the new order of
-    arithmetic past it there (measured: 2.3e-10 N in the forces, 8e-11 m/s in v; by the end
-    of the second step 1.8e-8 m/s), so any change of the equations shows at this scale."""
+def test_the_first_step_computes_the_reference_numbers_to_1e_9(robot):
+    """The default walk's first step (SS with the ERG, the touchdown and its impact, the DS
+    with the MPC) to the issue's 1e-9 in every array: the walk has not yet grown the new
+    order of arithmetic past it there (measured: 2.3e-10 N in the forces, 8e-11 m/s in v;
+    by the end of the second step 1.8e-8 m/s), so any change of the equations shows at this
+    scale. (The pushed walk's first step is the same walk: its push comes at step 2.)"""
+    name = "default_walk"
     trajectory = sampled(run_walk(robot, load_gait(), REFERENCE_WALKS[name]).trajectory)
     with np.load(DATA / f"{name}.npz") as reference:
         first = reference["step"] == 0

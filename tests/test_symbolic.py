@@ -71,7 +71,8 @@ def test_the_kernels_solves_are_as_accurate_as_lapack(robot, rng):
     M, J = ca.SX.sym("M", 7, 7), ca.SX.sym("J", 4, 7)
     A, b, c = ca.SX.sym("A", 4, 4), ca.SX.sym("b", 7, 2), ca.SX.sym("c", 4, 2)
     solves = ca.Function("solves", [M, J, A, b, c],
-                         [solve_spd(M, b), solve_square(A, c), ca.vertcat(*solve_kkt(M, J, b, c))])
+                         [solve_spd(M, b), *solve_square(A, c),
+                          ca.vertcat(*solve_kkt(M, J, b, c))])
     for _ in range(40):
         q, _ = random_state(robot, rng)
         mass = robot.mass_matrix(q)
@@ -79,9 +80,24 @@ def test_the_kernels_solves_are_as_accurate_as_lapack(robot, rng):
         U, _, Vt = np.linalg.svd(rng.normal(size=(4, 4)))
         general = U @ np.diag(np.geomspace(1.0, 1e-3, 4)) @ Vt
         rhs, rhs_4 = rng.normal(size=(7, 2)), rng.normal(size=(4, 2))
-        spd, square, kkt_solution = solves(mass, jacobian, general, rhs, rhs_4)
+        spd, square, pivots, kkt_solution = solves(mass, jacobian, general, rhs, rhs_4)
         kkt = np.block([[mass, -jacobian.T], [jacobian, np.zeros((4, 4))]])
         assert _relative_error(spd, np.linalg.solve(mass, rhs)) < 1e-14
         assert _relative_error(square, np.linalg.solve(general, rhs_4)) < 1e-13
+        assert 1e-4 < float(pivots) < 1e-1  # about 1 / cond = 1e-3
         assert _relative_error(kkt_solution, np.linalg.solve(kkt, np.vstack([rhs, rhs_4]))
                                ) < 3e-14
+
+
+def test_solve_square_reports_a_singular_matrix():
+    """A symbolic solve returns numbers whatever the matrix: its pivot ratio says when they
+    mean nothing (0 for a singular matrix)."""
+    import casadi as ca
+
+    from harpy.dynamics.symbolic import solve_square
+
+    A, b = ca.SX.sym("A", 3, 3), ca.SX.sym("b", 3)
+    solve = ca.Function("solve", [A, b], list(solve_square(A, b)))
+    singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
+    assert float(solve(singular, np.ones(3))[1]) < 1e-15
+    assert float(solve(np.eye(3), np.ones(3))[1]) == 1.0

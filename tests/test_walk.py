@@ -177,6 +177,26 @@ def test_a_controller_failure_is_a_result(robot, gait):
     assert log.fall_reason.startswith("controller failure")
 
 
+def test_a_singular_decoupling_matrix_ends_the_walk_as_a_controller_failure(robot, gait):
+    """The VLIP controller's torques come from a symbolic solve, which returns numbers even
+    for a singular LgLf h: the controller reads the solve's pivot ratio and fails as the
+    HZD controller's np.linalg.solve does."""
+    from harpy.control.vlip_erg import VlipErgController
+    from harpy.sim.hybrid import HybridSimulator
+
+    controller = VlipErgController(robot, gait)
+    vlip_terms = controller.vlip_terms
+
+    def singular_from_mid_step(q_s, v_s):
+        terms = vlip_terms(q_s, v_s)
+        return terms._replace(decoupling_pivots=0.0) if terms.outputs.s > 0.5 else terms
+
+    controller.vlip_terms = singular_from_mid_step
+    log = HybridSimulator(robot, gait, controller).run(2)
+    assert log.fell and log.fall_step == 0
+    assert log.fall_reason.startswith("controller failure: singular decoupling matrix")
+
+
 def test_ds_duration_off_the_control_grid_is_a_parameter_error(robot, gait):
     import dataclasses
 

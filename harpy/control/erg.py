@@ -145,7 +145,8 @@ class ExplicitReferenceGovernor:
         e = x - G w_0 and d = w - w_0, its terms once a sample."""
         denominator, slope = self._row_terms(constraints)
         rows = tuple(zip(slope, constraints.c_lim.tolist(), denominator, strict=True))
-        error = [x_i - g_i * w_0 for x_i, g_i in zip(x.tolist(), self._G_floats, strict=True)]
+        x = np.asarray(x, dtype=float).tolist()
+        error = [x_i - g_i * w_0 for x_i, g_i in zip(x, self._G_floats, strict=True)]
         ePe = GPe = 0.0
         for e_i, g_i, P_i in zip(error, self._G_floats, self._P_floats, strict=True):
             Pe_i = 0.0

@@ -68,6 +68,9 @@ from harpy.dynamics.symbolic import solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
 
+# A decoupling matrix whose QR pivots span more than this (condition about 1e12) is singular
+# to working precision.
+SINGULAR_PIVOTS = 1e-12
 _FIT_SAMPLES = 80
 _FIT_DEGREE = 12
 
@@ -173,6 +176,7 @@ class _VlipTerms(NamedTuple):
     dl_dq_b: np.ndarray     # (4,) m/rad
     u_standard: np.ndarray  # (4,) N m, the I/O linearisation's torques for e = 0
     u_per_offset: np.ndarray  # (4,) N m/m, their change per metre of e
+    decoupling_pivots: float  # min over max |R_ii| of LgLfh's QR: 0 where it is singular
 
     def flat(self) -> tuple:
         """The outputs' fields, then the others, in order (a kernel's outputs)."""
@@ -291,7 +295,7 @@ class VlipErgController(HzdController):
         kp, kd = self.gains.kp, self.gains.kd
         per_offset = ca.DM.zeros(4)
         per_offset[i] = kp
-        torques = solve_square(LgLfh, ca.horzcat(-kp * y - kd * dy - Lf2h, per_offset))
+        torques, pivots = solve_square(LgLfh, ca.horzcat(-kp * y - kd * dy - Lf2h, per_offset))
         # What torques u do, linear in u through a_s = D_s^-1 (B_s u - H_s): the VLIP force
         # u_v = gravity_force + m l'' and s'' = (Phi[0] a_s - (dJ v)_x) / width.
         rows = ca.vertcat(length_row.T, Phi[0, :] / width)
@@ -305,7 +309,7 @@ class VlipErgController(HzdController):
             gravity_force=gravity_force,
             known_force=gravity_force + self.mass * r_ss * ds**2, r_s=r_s,
             dl_dq_b=vlip.dl_dq_b, u_standard=torques[:, 0], u_per_offset=torques[:, 1],
-            effect_rows=effect_rows, effect_offsets=effect_offsets)
+            effect_rows=effect_rows, effect_offsets=effect_offsets, decoupling_pivots=pivots)
 
     def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
         """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
@@ -342,6 +346,10 @@ class VlipErgController(HzdController):
 
     def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
         terms = self.vlip_terms(q_s, v_s)
+        if terms.decoupling_pivots < SINGULAR_PIVOTS:
+            # What np.linalg.solve raises for the HZD controller, a walk's controller failure.
+            raise np.linalg.LinAlgError(
+                f"singular decoupling matrix LgLf h (pivot ratio {terms.decoupling_pivots:.1e})")
         # f_0 with r'' = r_ss s'^2 + r_s s'', s'' from the last sample (it depends on the
         # torques about to be chosen).
         f_0 = terms.known_force + self.mass * terms.r_s * self._phase_acceleration

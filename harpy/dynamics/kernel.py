@@ -143,19 +143,18 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     dense = [ca.densify(output) for output in outputs]
     shapes = [output.shape for output in dense]
     # One flat result, copied once a call; the outputs are views of that copy, matrices
-    # row by row (numpy's order, so that a view of one is a plain reshape).
-    flat = ca.vertcat(*(ca.vec(output.T) for output in dense))
-    function = compiled(ca.Function(name, list(inputs), [flat], list(input_names), ["flat"]),
-                        library) if compile else None
-    if function is None:
-        # The kinematics each term recomputes, evaluated once (the C compiler does this
-        # itself). Merging equal subexpressions leaves every result as it was.
-        return Kernel(ca.Function(name, list(inputs), [ca.cse(flat)], list(input_names),
-                                  ["flat"]), False, shapes, input_names, output_names)
+    # row by row (numpy's order, so that a view of one is a plain reshape). The kinematics
+    # each term recomputes are merged into one evaluation (ca.cse), in the function that is
+    # both compiled and interpreted: the two then round every operation alike.
+    flat = ca.cse(ca.vertcat(*(ca.vec(output.T) for output in dense)))
+    function = ca.Function(name, list(inputs), [flat], list(input_names), ["flat"])
+    compiled_function = compiled(function, library) if compile else None
+    if compiled_function is None:
+        return Kernel(function, False, shapes, input_names, output_names)
     if layout is not None:
         _save_layout(layout, {"shapes": shapes, "input_names": list(input_names),
                               "output_names": list(output_names)})
-    return Kernel(function, True, shapes, input_names, output_names)
+    return Kernel(compiled_function, True, shapes, input_names, output_names)
 
 
 def _load(name: str, library: Path, layout: Path) -> Kernel | None:
@@ -212,6 +211,8 @@ class Kernel:
             if columns > 1:
                 self._matrices.append((k, (rows, columns)))
             start += size
+        if not places:
+            raise InputError(f"the {function.name()} kernel has no outputs: give it at least one")
         # One C call slices them all (itemgetter of a single place would not give a tuple).
         self._slice = itemgetter(*places) if len(places) > 1 else lambda flat: (flat[places[0]],)
 

@@ -508,11 +508,12 @@ class Robot:
 
     def double_support_step_kernel(self) -> Kernel:
         """``double_support_step`` as one CasADi evaluation (``harpy.dynamics.kernel``):
-        ``(q, v, u, thrust, anchors, dt) -> (forces, q, v)``, with ``anchors`` (4,) the feet's
-        (x, z) in m, left then right, ``forces`` (4,) theirs at the start of the step
-        (tangential and normal, N) and (q, v) after it. Eq. (6) is solved exactly where
-        Pinocchio's solver stops at its accuracy (1e-12 on the constraints); the projection
-        takes ``PROJECTION_STEPS`` Gauss-Newton steps."""
+        ``(q, v, u, thrust, anchors, dt) -> (forces, q, v, delassus)``, with ``anchors`` (4,)
+        the feet's (x, z) in m, left then right, ``forces`` (4,) theirs at the start of the
+        step (tangential and normal, N), (q, v) after it, and the Delassus matrix J M^-1 J^T
+        (4, 4) at the start, whose conditioning says whether the forces mean anything.
+        Eq. (6) is solved exactly where Pinocchio's solver stops at its accuracy (1e-12 on
+        the constraints); the projection takes ``PROJECTION_STEPS`` Gauss-Newton steps."""
         damping = self.params.double_support.damping
         return self.kernel(("double_support_step", damping),
                            lambda: self._double_support_step_symbols(damping))
@@ -533,6 +534,8 @@ class Robot:
             return sym.double_support(q, v, B @ u + sym.thrust_map(q) * thrust, damping)
 
         start = solution(q, v)
+        J = sym.foot_rows(q)
+        delassus = J @ solve_spd(sym.mass_matrix(q), J.T)
         q_next, v_next = rk4_step(q, v, dt, lambda q, v: solution(q, v)[:self.nq],
                                   a0=start[:self.nq])
         # project_on_contacts: least-norm steps onto the anchors, then the impact map.
@@ -543,9 +546,10 @@ class Robot:
         # The impact map: [M -J^T; J 0] [v+; impulses] = [M v; 0].
         M = sym.mass_matrix(q_next)
         v_next = solve_kkt(M, sym.foot_rows(q_next), M @ v_next, ca.SX.zeros(anchors.shape[0]))[0]
-        return KernelSymbols([q, v, u, thrust, anchors, dt], [start[self.nq:], q_next, v_next],
+        return KernelSymbols([q, v, u, thrust, anchors, dt],
+                             [start[self.nq:], q_next, v_next, delassus],
                              ["q", "v", "u", "thrust", "anchors", "dt"],
-                             ["forces", "q", "v"])
+                             ["forces", "q", "v", "delassus"])
 
     # ----------------------------------------------------------------- legs
     def swap_legs(self, x: np.ndarray) -> np.ndarray:

@@ -260,9 +260,10 @@ class HarpySymbolic:
 
 
 # The linear solves of the kernels. CasADi's ``solve`` of SX matrices factorises A by
-# Gram-Schmidt and then multiplies b by Q^T, which loses cond(A)^2 eps: 1e-11 relative on
-# Harpy's mass matrices, 7e-13 on its decoupling matrices, 1e-10 on the DS KKT system. These
-# lose cond(A) eps, as LAPACK and Pinocchio do (tests/test_symbolic.py measures them).
+# Gram-Schmidt and then multiplies b by Q^T: on Harpy's matrices it is 10 to 100 times less
+# accurate than LAPACK (relative errors 2e-14 on the mass matrix, 2e-13 on a decoupling
+# matrix of condition 1e3, 3e-13 to 5e-12 on the DS KKT system). These are as accurate as
+# LAPACK and Pinocchio (3e-15, 3e-14, 4e-15; tests/test_symbolic.py).
 
 
 def solve_spd(A: ca.SX, b: ca.SX) -> ca.SX:
@@ -271,13 +272,16 @@ def solve_spd(A: ca.SX, b: ca.SX) -> ca.SX:
     return ca.solve(R, ca.solve(R.T, b))
 
 
-def solve_square(A: ca.SX, b: ca.SX) -> ca.SX:
+def solve_square(A: ca.SX, b: ca.SX) -> tuple[ca.SX, ca.SX]:
     """A^-1 b for a general square A: ``ca.qr`` (modified Gram-Schmidt) of [A b], which
-    orthogonalises b with A's columns, Bjorck's backward-stable use of it."""
+    orthogonalises b with A's columns, Bjorck's backward-stable use of it. Also the
+    smallest over the largest |R_ii| of A's factor, 0 where A is singular (about 1/cond(A)):
+    a symbolic solve cannot fail, so its caller checks this."""
     n, k = A.shape[0], b.shape[1]
     # ca.qr wants at least as many rows as columns; zero rows change nothing.
     _, R = ca.qr(ca.vertcat(ca.horzcat(A, b), ca.SX.zeros(k, n + k)))
-    return ca.solve(R[:n, :n], R[:n, n:])
+    pivots = ca.fabs(ca.diag(R[:n, :n]))
+    return ca.solve(R[:n, :n], R[:n, n:]), ca.mmin(pivots) / ca.mmax(pivots)
 
 
 def solve_kkt(M: ca.SX, J: ca.SX, r_1: ca.SX, r_2: ca.SX) -> tuple[ca.SX, ca.SX]:

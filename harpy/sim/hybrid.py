@@ -243,14 +243,7 @@ class HybridSimulator:
                             f" {settings.fall_torso_pitch} rad", "torso over")
         joints, rate_limit = self._joints, self.robot.params.limits.joint_velocity_limit
         names = joints.physical_names[stance]
-        for index, name, low, high in zip(joints.indices, names, joints.low, joints.high,
-                                          strict=True):
-            angle = q[index]
-            if not low <= angle <= high:
-                bound = low if angle < low else high
-                report.joint_limit_events.append(JointEvent(t, name, angle, bound))
-                raise FallError(f"{name} joint at {angle:+.3f} rad reached its mechanical stop"
-                                f" at {bound:+.3f} rad", "joint stop")
+        # The rates first: a sample that ends at a joint stop is reported whole.
         rates = [v[index] for index in joints.indices]
         fastest = max(map(abs, rates))
         report.max_joint_rate = max(report.max_joint_rate, fastest)
@@ -259,6 +252,14 @@ class HybridSimulator:
                 if abs(rate) > rate_limit and not any(e.joint == name
                                                       for e in report.joint_rate_events):
                     report.joint_rate_events.append(JointEvent(t, name, rate, rate_limit))
+        for index, name, low, high in zip(joints.indices, names, joints.low, joints.high,
+                                          strict=True):
+            angle = q[index]
+            if not low <= angle <= high:
+                bound = low if angle < low else high
+                report.joint_limit_events.append(JointEvent(t, name, angle, bound))
+                raise FallError(f"{name} joint at {angle:+.3f} rad reached its mechanical stop"
+                                f" at {bound:+.3f} rad", "joint stop")
 
     def _record_contacts(self, report: StepReport, t: float, period: PeriodResult,
                          stance: str, contact_x: dict[str, float], state: PlantState) -> None:

@@ -180,11 +180,7 @@ class ContactPlant:
             return (), (), np.zeros(0)
         contacts = self._contacts(feet)
         problem = contacts.contact_problem(state.q, state.v, tau)
-        condition = np.linalg.cond(problem.G)
-        if condition > CONDITION_LIMIT:
-            raise ContactError(
-                f"contact Jacobian of the {' and '.join(feet)} foot lost rank (Delassus"
-                f" condition {condition:.1e}): a leg is straight")
+        _check_rank(problem.G, feet)
         try:
             solution = solve_contacts(problem.G, problem.b, self.friction,
                                       self._slips(state, feet))
@@ -292,7 +288,9 @@ class ContactPlant:
         if len(state.ground) != 2 or any(c.mode != STICK for c in state.ground.values()):
             return False
         anchors = np.concatenate([state.ground[foot].anchor for foot in FEET])
-        forces, q, v = self._double_support_step(state.q, state.v, u, thrust, anchors, dt)
+        forces, q, v, delassus = self._double_support_step(state.q, state.v, u, thrust,
+                                                           anchors, dt)
+        _check_rank(delassus, FEET)
         if not (self._in_cone(forces[:2]) and self._in_cone(forces[2:])):
             return False
         state.q, state.v = q, v
@@ -466,11 +464,22 @@ class ContactPlant:
         return impact
 
 
+def _check_rank(delassus: np.ndarray, feet: tuple[str, ...]) -> None:
+    """A ContactError where the feet's contact Jacobian has lost rank (a straight leg): the
+    contact forces are then not determined."""
+    condition = np.linalg.cond(delassus)
+    if condition > CONDITION_LIMIT:
+        raise ContactError(
+            f"contact Jacobian of the {' and '.join(feet)} foot lost rank (Delassus"
+            f" condition {condition:.1e}): a leg is straight")
+
+
 def ground_anchor(robot: Robot, q: np.ndarray, foot: str) -> np.ndarray:
     """Where a foot that starts to stick is held: on the ground plane (x, 0) below where it
-    is. A foot is found on the ground only to within ``GROUND_SLACK`` (a landing is located
-    to that, projections leave round-off); held where it was found, it would carry force up
-    to that far below the floor for as long as it sticks."""
+    is. A foot is found on the ground only to within a tolerance (a landing to
+    ``GROUND_SLACK`` below it, a starting configuration to ``GROUND_TOLERANCE``, projections
+    to round-off); held where it was found, it would carry force off the floor for as long
+    as it sticks. The next period's projection or pinned embedding puts it on the plane."""
     return np.array([robot.foot_position(q, foot)[0], 0.0])
 
 
