@@ -185,6 +185,20 @@ def test_a_function_compiled_with_its_derivatives_is_differentiated_in_compiled_
         np.testing.assert_array_equal(fast.nonzeros(), slow.nonzeros())
 
 
+def test_functions_compiled_side_by_side_come_back_in_order(monkeypatch, tmp_path):
+    """compiled_all (the gait design's nodes): each function its own library, in the order
+    given, with the virtual machine's numbers."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    functions = [ca.Function(f"f{k}", [x], [ca.sin(k * x) + x.T @ x]) for k in range(1, 4)]
+    loaded = kernel.compiled_all(functions)
+    assert [f.name() for f in loaded] == ["f1", "f2", "f3"]
+    assert all(f.class_name() == "External" for f in loaded)
+    point = np.array([0.3, -1.2, 2.0])
+    for fast, slow in zip(loaded, functions, strict=True):
+        np.testing.assert_array_equal(np.array(fast(point)), np.array(slow(point)))
+
+
 def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails

@@ -42,7 +42,7 @@ from harpy.control.ds_model import DoubleSupportModel
 from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.kernel import compiled
+from harpy.dynamics.kernel import compiled_all
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
@@ -172,6 +172,7 @@ class _Model:
         self.ds_first_stage = _Node("ds_first_stage", [p, dp, ddp, u, thrust, rear_x],
                                     [ds_residual, forces])
         self.ds_stage = _Node("ds_stage", [p, dp, ddp, u, thrust, rear_x], [ds_residual])
+        _Node.compile([self.ss, self.impact, self.ds_first_stage, self.ds_stage])
         explicit = []
 
         def explicit_stage(p_stage, dp_stage):
@@ -190,17 +191,24 @@ class _Node:
     function of all its inputs stacked in one column, returning all its outputs stacked in
     one, so that the NLP's derivatives multiply one Jacobian block a node rather than one
     for each pair of an input and an output (whose bookkeeping in MX cost more than the
-    compiled node). Compiled with its first and second derivatives where a C compiler
-    exists."""
+    compiled node). ``compile`` compiles nodes with their first and second derivatives
+    where a C compiler exists."""
 
     def __init__(self, name: str, inputs: list[ca.SX], outputs: list[ca.SX]):
         self.inputs = [symbol.shape for symbol in inputs]
         self.outputs = [expression.shape for expression in outputs]
         stacked = ca.vertcat(*(ca.vec(symbol) for symbol in inputs))
-        function = ca.Function(name, [stacked], [ca.vertcat(*(ca.vec(expression)
-                                                               for expression in outputs))],
-                               NODE_OPTIONS)
-        self.function = compiled(function, derivatives=True) or function
+        self.function = ca.Function(name, [stacked], [ca.vertcat(*(ca.vec(expression)
+                                                                    for expression in outputs))],
+                                    NODE_OPTIONS)
+
+    @staticmethod
+    def compile(nodes: list[_Node]) -> None:
+        """The nodes' functions compiled side by side (``compiled_all``), each left to the
+        virtual machine where that fails."""
+        for node, function in zip(nodes, compiled_all([node.function for node in nodes],
+                                                      derivatives=True), strict=True):
+            node.function = function or node.function
 
     def __call__(self, *arguments):
         """The outputs at ``count`` nodes, node k's in the k-th block of columns; an argument

@@ -26,6 +26,7 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from operator import itemgetter
 from pathlib import Path
 from typing import NamedTuple
@@ -121,6 +122,17 @@ def compiled(function: ca.Function, library: Path | None = None,
                       " using CasADi's virtual machine (same numbers, slower). Set"
                       " HARPY_KERNELS=vm to skip compiling.", RuntimeWarning, stacklevel=3)
         return None
+
+
+def compiled_all(functions: Sequence[ca.Function], derivatives: bool = False
+                 ) -> list[ca.Function | None]:
+    """``compiled`` of each function, the C compilers running side by side (one per core):
+    what a cold cache spends is mostly in them. CasADi's own calls keep Python's lock, so
+    only the compilers overlap."""
+    workers = max(1, min(len(functions), os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda function: compiled(function, derivatives=derivatives),
+                             functions))
 
 
 def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | None = None,
