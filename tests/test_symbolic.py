@@ -26,6 +26,12 @@ def test_symbolic_model_matches_pinocchio(robot, symbolic, rng):
         np.testing.assert_allclose(np.array(symbolic.thrust_map(q)).ravel(), robot.thrust_map(q),
                                    atol=1e-10)
         np.testing.assert_allclose(np.array(symbolic.com(q)).ravel(), robot.com(q), atol=1e-10)
+        np.testing.assert_allclose(np.array(symbolic.com_jacobian(q)), robot.com_jacobian(q),
+                                   atol=1e-10)
+        np.testing.assert_allclose(np.array(symbolic.com_drift(q, v)).ravel(),
+                                   robot.com_drift(q, v), atol=1e-10)
+        np.testing.assert_allclose(np.array(symbolic.torso_force_map(q)),
+                                   robot.torso_force_map(q), atol=1e-10)
         for foot in robot.feet:
             np.testing.assert_allclose(np.array(symbolic.foot_position[foot](q)).ravel(),
                                        robot.foot_position(q, foot), atol=1e-10)
