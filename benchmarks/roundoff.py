@@ -1,13 +1,14 @@
 """How far round-off moves the reference walks: the largest difference, per trajectory
 array, between the walk and the same walk with its SS torques perturbed by a relative
 ``--noise`` (seeded, a fresh draw at every sample); beside it, how far this tree's walk is
-from the references of tests/data (made before the speed work, issue 16).
+from the references of tests/data (main before the speed work, issue 16).
 
     python benchmarks/roundoff.py [--noise 1e-15] [--seeds 3]
 
-The first column is how far round-off alone moves the walk (its sensitivity); the second,
-how far another order of the same arithmetic has moved it: why tests/test_same_numbers.py
-compares at its tolerance and not at 1e-9.
+The first column is how far round-off alone moves each walk (its sensitivity); the second,
+how far the kernels' other order of the same arithmetic has moved it. The first sets the
+tolerances of tests/test_same_numbers.py: 1e-9 for the default walk, 1e-8 for the pushed
+walk, which is seven times as sensitive.
 """
 
 from __future__ import annotations

@@ -1,32 +1,48 @@
 """Writes the reference walks that tests/test_same_numbers.py compares against (issue 16):
-the default walk (5 steps) and the pushed walk of tests/test_walk.py, whose feet slide (the
-plant's generic modes): their summaries without the timing fields, and every tenth sample of
-their trajectories and the last. The summary's extremes (peak torques, least normal forces, ...)
-cover every sample, and an error at one sample shows in all later ones.
+the default walk (5 steps) and a pushed walk whose feet slide (the plant's generic modes):
+their summaries, and every tenth sample of their trajectories and the last. The summary's
+extremes (peak torques, least normal forces, ...) cover every sample, and an error at one
+sample shows in all later ones.
 
-    python tests/make_reference.py [--out tests/data]
+The references are main at b5c69d3, before the speed work, with the two fixes of
+``reference.patch`` (beside them in tests/data) and nothing else:
 
-Made from main at b5c69d3, before the speed work, with one physics fix applied to that
-tree: a foot that starts to stick is held on the ground plane (``plant.ground_anchor``), not
-up to GROUND_SLACK below it. Run it on a tree only to re-make the reference after a change
-that is meant to change the numbers, and say so in the commit.
+- a foot that starts to stick is held on the ground plane (``plant.ground_anchor``), not up
+  to GROUND_SLACK below it;
+- a Bezier polynomial at a scalar phase is evaluated in its Bernstein form. The power form
+  that b5c69d3 used there loses 5e-13 m in the degree-12 fit r(s) of the VLIP (against
+  exact rational arithmetic; the Bernstein form: 3e-16), which the ERG's gains made 2e-10
+  N m in the torques and the walk 1e-7 m/s by its fifth step.
+
+To re-make them (only after a change that is meant to change the numbers; say so in the
+commit), from the repository's root:
+
+    git worktree add /tmp/reference b5c69d3
+    git -C /tmp/reference apply "$PWD/tests/data/reference.patch"
+    PYTHONPATH=/tmp/reference python tests/make_reference.py
+
+The JSON records the commit of the tree that ran and the SHA-256 of its ``git diff``, which
+the test checks against reference.patch.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 from pathlib import Path
 
 import numpy as np
-from test_walk import PUSH
 
 import harpy
 from harpy.control.gait import load_gait
-from harpy.sim.walk import Push, WalkOptions, run_walk, without_timing
+from harpy.sim.walk import Push, WalkOptions, run_walk
 
-# name -> options; the push is the one of tests/test_walk.py that makes a foot slide.
+# N s forward on the torso COM late in step 2 (0.21 m/s for 0.7 kg): its touchdown comes
+# early and fast, and a foot slides.
+PUSH = "impulse=0.15,step=2,phase=0.9"
+# name -> options
 REFERENCE_WALKS = {
     "default_walk": WalkOptions(steps=5),
     "pushed_walk": WalkOptions(push=Push.parse(PUSH)),
@@ -47,27 +63,29 @@ def sampled(trajectory: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {**kept, "index": index, "vlip_index": vlip_index}
 
 
+def patch_sha256(diff: str) -> str:
+    return hashlib.sha256(diff.encode()).hexdigest()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).parent / "data"))
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    def git(*command: str) -> str:
-        return subprocess.run(["git", *command], capture_output=True, text=True,
-                              cwd=Path(harpy.__file__).parent).stdout.strip()
 
-    commit = git("rev-parse", "--short", "HEAD")
-    if git("status", "--porcelain", "--untracked-files=no"):
-        commit += " with uncommitted changes"
+    def git(*command: str) -> str:
+        return subprocess.run(["git", *command], capture_output=True, text=True, check=True,
+                              cwd=Path(harpy.__file__).parent).stdout
+
+    tree = {"commit": git("rev-parse", "--short", "HEAD").strip(),
+            "patch_sha256": patch_sha256(git("diff", "HEAD"))}
     robot, gait = harpy.load(), load_gait()
     for name, options in REFERENCE_WALKS.items():
         result = run_walk(robot, gait, options)
-        summary = without_timing(result.summary)
-        (out / f"{name}.json").write_text(json.dumps({"commit": commit, "summary": summary},
-                                                     indent=None))
+        (out / f"{name}.json").write_text(json.dumps({"tree": tree, "summary": result.summary}))
         np.savez_compressed(out / f"{name}.npz", **sampled(result.trajectory))
-        print(f"{name}: {len(result.trajectory['t'])} samples, from {commit}")
+        print(f"{name}: {len(result.trajectory['t'])} samples, from {tree}")
 
 
 if __name__ == "__main__":

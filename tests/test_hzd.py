@@ -3,6 +3,8 @@ the zero dynamics, gait files, and the closed-loop walk on the default gait."""
 
 import dataclasses
 import json
+from fractions import Fraction
+from math import comb
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ from harpy.control.bezier import Bezier
 from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait, GaitFileError, load_gait
 from harpy.control.hzd import HzdController
+from harpy.control.vlip_erg import VlipErgController
 from harpy.control.zero_dynamics import HybridZeroDynamics
 from harpy.params import Parameters
 from harpy.sim.hybrid import HybridSimulator
@@ -48,6 +51,27 @@ def test_bezier_derivatives_against_finite_differences(rng):
         # End points are the first and last coefficients.
         np.testing.assert_allclose(bezier.value(0.0), bezier.coefficients[:, 0])
         np.testing.assert_allclose(bezier.value(1.0), bezier.coefficients[:, -1])
+
+
+def test_bezier_values_are_exact_to_round_off(robot, gait):
+    """h_d(s) and its derivatives against exact rational arithmetic, within the Bernstein
+    form's bound 2 (M + 1) eps max |coefficient|, for the gait's outputs and the VLIP's
+    degree-12 fit r(s), whose power form loses 5e-13 m (its coefficients reach 2.7e3)."""
+    def exact(coefficients, s):
+        degree, s = len(coefficients) - 1, Fraction(s)
+        return float(sum(Fraction(c) * comb(degree, k) * s**k * (1 - s) ** (degree - k)
+                         for k, c in enumerate(coefficients)))
+
+    for bezier in (gait.bezier, VlipErgController(robot, gait).nominal_length):
+        for evaluate, coefficients in ((bezier.value, bezier.coefficients),
+                                       (bezier.first, bezier._first),
+                                       (bezier.second, bezier._second)):
+            bound = 2 * coefficients.shape[1] * np.finfo(float).eps * np.abs(coefficients).max()
+            for s in np.linspace(0.0, 1.0, 41):
+                expected = [exact(row, s) for row in coefficients]
+                np.testing.assert_allclose(evaluate(s), expected, rtol=0, atol=bound)
+                np.testing.assert_allclose(evaluate(np.array([s]))[:, 0], expected, rtol=0,
+                                           atol=bound)
 
 
 def test_bezier_fit_recovers_a_bezier(rng):

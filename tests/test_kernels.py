@@ -104,10 +104,11 @@ def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
         assert terms.length == pytest.approx(vlip.length, abs=1e-14)
         assert terms.length_rate == pytest.approx(vlip.length_rate, abs=1e-13)
         np.testing.assert_allclose(terms.dl_dq_b, vlip.dl_dq_b, rtol=0, atol=1e-14)
-        assert terms.nominal_length == pytest.approx(r, abs=1e-12)
-        assert terms.r_s == pytest.approx(r_s, abs=1e-10)
+        # r(s) in the Bernstein form, as nominal() evaluates it: round-off apart.
+        assert terms.nominal_length == pytest.approx(r, abs=1e-14)
+        assert terms.r_s == pytest.approx(r_s, abs=1e-14)
         outputs = terms.outputs
-        assert outputs.y[i] == pytest.approx(vlip.length - r, abs=1e-12)
+        assert outputs.y[i] == pytest.approx(vlip.length - r, abs=1e-14)
         for offset in (0.0, 0.004):
             y = outputs.y.copy()
             y[i] -= offset
@@ -348,12 +349,11 @@ def test_the_vlip_rows_are_the_pinocchio_quantities(robot, gait, rng):
         vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
         s, ds = gait.phase(ss.q_e[0]), ss.v_e[0] / width
         r, r_s, r_ss = controller.nominal(s)
-        # r(s) is a degree-12 fit, evaluated in another basis than nominal(): 1e-12 apart.
         np.testing.assert_allclose(terms.x, [vlip.length - r, vlip.length_rate - r_s * ds],
-                                   rtol=0, atol=1e-10)
+                                   rtol=0, atol=1e-14)
         gravity = m * (g * np.cos(vlip.angle) - vlip.length * vlip.angle_rate**2)
         assert terms.gravity_force == pytest.approx(gravity, abs=1e-11)
-        assert terms.known_force == pytest.approx(gravity + m * r_ss * ds**2, abs=1e-9)
+        assert terms.known_force == pytest.approx(gravity + m * r_ss * ds**2, abs=1e-13)
         u = rng.normal(0, 0.5, 4)
         a_s, _ = controller.ss.forward_dynamics(q_s, v_s, u)
         phase_acceleration = (ss.Phi[0] @ a_s - ss.drift[0]) / width

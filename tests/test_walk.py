@@ -9,16 +9,13 @@ import subprocess
 
 import numpy as np
 import pytest
+from make_reference import PUSH  # late in step 2: an early, fast touchdown; a foot slides
 
 from harpy.cli import main
 from harpy.control.gait import load_gait
 from harpy.sim.plant import MODE_CODES
 from harpy.sim.records import PHASE_DS
 from harpy.sim.walk import Push, WalkOptions, WalkResult, run_walk, without_timing
-
-# N s forward on the torso COM late in step 2 (0.21 m/s for 0.7 kg): its touchdown comes
-# early and fast.
-PUSH = "impulse=0.15,step=2,phase=0.9"
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,9 @@
 ``h_d(s) = sum_k alpha_k C(M, k) s^k (1 - s)^(M - k)`` on s in [0, 1], one row of
 coefficients per output. The same functions evaluate numpy arrays (many phases at once)
 and CasADi symbols, so the gait optimisation and the controller share one definition.
+Always in the Bernstein form, within 2 (M + 1) eps max |alpha_k| of exact: the power form
+of the VLIP's degree-12 fit r(s) has coefficients up to 2.7e3 and loses 5e-13 m to
+cancellation, which the ERG's gains make 2e-10 N m in the torques.
 """
 
 from __future__ import annotations
@@ -50,13 +53,6 @@ class Bezier:
         second = (derivative_coefficients(first) if first.shape[1] > 1
                   else np.zeros((coefficients.shape[0], 1)))
         object.__setattr__(self, "_second", second)
-        # Scalar evaluations (the controller's hot path) use the power basis: one numpy
-        # product instead of a Python sum over the Bernstein terms.
-        for name, bernstein_form in (("_value_power", coefficients), ("_first_power", first),
-                                     ("_second_power", second)):
-            object.__setattr__(self, name, bernstein_form @ _bernstein_to_power(
-                bernstein_form.shape[1] - 1))
-        object.__setattr__(self, "_exponents", np.arange(coefficients.shape[1]))
 
     @property
     def degree(self) -> int:
@@ -64,21 +60,14 @@ class Bezier:
 
     def value(self, s):
         """h_d(s): (n_outputs,) for a scalar s, (n_outputs, len(s)) for an array."""
-        if np.ndim(s) == 0:
-            return self._value_power @ float(s) ** self._exponents
         return _evaluate(self.coefficients, s)
 
     def first(self, s):
         """dh_d/ds."""
-        if np.ndim(s) == 0:
-            return self._first_power @ float(s) ** self._exponents[:self.degree]
         return _evaluate(self._first, s)
 
     def second(self, s):
         """d^2 h_d/ds^2."""
-        if np.ndim(s) == 0:
-            width = self._second_power.shape[1]
-            return self._second_power @ float(s) ** self._exponents[:width]
         return _evaluate(self._second, s)
 
     def symbolic(self, s):
@@ -92,16 +81,6 @@ class Bezier:
         basis = np.column_stack(bernstein(degree, np.asarray(s, dtype=float)))
         coefficients = np.linalg.lstsq(basis, np.asarray(values, dtype=float).T, rcond=None)[0]
         return cls(coefficients.T)
-
-
-def _bernstein_to_power(degree: int) -> np.ndarray:
-    """T with Bernstein coefficients @ T = power-basis coefficients (of s^0 .. s^degree):
-    C(M, k) s^k (1 - s)^(M - k) = sum_j C(M, k) C(M - k, j - k) (-1)^(j - k) s^j."""
-    T = np.zeros((degree + 1, degree + 1))
-    for k in range(degree + 1):
-        for j in range(k, degree + 1):
-            T[k, j] = comb(degree, k) * comb(degree - k, j - k) * (-1) ** (j - k)
-    return T
 
 
 def _evaluate(coefficients: np.ndarray, s):
