@@ -39,19 +39,38 @@ def run(parser: argparse.ArgumentParser, measure: Callable[[argparse.Namespace],
         trees = {"baseline": Path(args.baseline).resolve(), **trees}
     samples: dict[str, Samples] = {label: {} for label in trees}
     script = Path(sys.argv[0]).resolve()
+    for tree in trees.values():
+        _warm_up(tree)
     for round_ in range(args.rounds):
         for label, tree in trees.items():
             print(f"round {round_ + 1}/{args.rounds}: {label} ({tree})", file=sys.stderr)
-            env = {**os.environ, "PYTHONPATH": str(tree)}
             # Outside the tree: the working folder must not shadow PYTHONPATH's harpy.
             done = subprocess.run([sys.executable, str(script), *sys.argv[1:], "--worker"],
-                                  env=env, cwd=tempfile.gettempdir(), capture_output=True,
-                                  text=True)
+                                  env=_importing(tree), cwd=tempfile.gettempdir(),
+                                  capture_output=True, text=True)
             if done.returncode != 0:
                 sys.exit(f"the {label} worker failed:\n{done.stderr}")
             for row, values in json.loads(done.stdout.splitlines()[-1]).items():
                 samples[label].setdefault(row, []).extend(values)
     return args, samples
+
+
+# One step of the default walk: a kernel not in the cache runs on CasADi's virtual machine
+# while it compiles, so no measured run may be a tree's first. The process waits for its
+# compiles at exit.
+_WARM_UP = ("import harpy; from harpy.control.gait import load_gait;"
+            " from harpy.sim.walk import WalkOptions, run_walk;"
+            " run_walk(harpy.load(), load_gait(), WalkOptions(steps=1))")
+
+
+def _warm_up(tree: Path) -> None:
+    subprocess.run([sys.executable, "-c", _WARM_UP], env=_importing(tree),
+                   cwd=tempfile.gettempdir(), check=True, capture_output=True)
+
+
+def _importing(tree: Path) -> dict[str, str]:
+    """The environment of a process that imports ``harpy`` from ``tree``."""
+    return {**os.environ, "PYTHONPATH": str(tree)}
 
 
 def print_table(title: str, unit: str, samples: dict[str, Samples], rows: dict[str, str],

@@ -136,7 +136,7 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
                 "ds_linearisation": [DsLinearisation(fresh).kernel],
                 "double_support_step": [fresh.double_support_step_kernel()]}
 
-    compiled = kernels()
+    compiled = {name: [made.wait() for made in kernels] for name, kernels in kernels().items()}
     monkeypatch.setenv("HARPY_KERNELS", "vm")
     interpreted = kernels()
     libraries = (tmp_path / "harpy" / "kernels").glob("*.so")
@@ -200,11 +200,25 @@ def test_functions_compiled_side_by_side_come_back_in_order(monkeypatch, tmp_pat
         np.testing.assert_array_equal(np.array(fast(point)), np.array(slow(point)))
 
 
+def test_a_kernel_runs_on_the_virtual_machine_until_its_compile_ends(gait, monkeypatch,
+                                                                     tmp_path):
+    """A kernel not in the cache is usable at once, and its numbers do not change when its
+    compiled code takes over."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
+    assert not made.compiled
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.full(4, 0.3), np.zeros(2), 5e-4)
+    before = made(*inputs)
+    assert made.wait().compiled
+    for a, b in zip(before, made(*inputs), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     with pytest.warns(RuntimeWarning, match="could not compile the pinned_steps kernel"):
-        fallback = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
+        fallback = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1).wait()
     assert not fallback.compiled
     assert not list((tmp_path / "harpy" / "kernels").glob("*.so"))
 
@@ -216,7 +230,7 @@ def test_a_cached_kernel_is_loaded_without_building_and_another_model_is_built(
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], rng.normal(0, 0.5, 4), np.zeros(2), 5e-4)
-    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2).wait()
     built = []
     symbols = SingleSupportModel._steps_symbols
     monkeypatch.setattr(SingleSupportModel, "_steps_symbols",
@@ -295,7 +309,7 @@ def test_a_damaged_cache_entry_is_compiled_again(gait, monkeypatch, tmp_path):
     damaged = library.with_suffix(".damaged")
     damaged.write_bytes(b"not a shared library")
     os.replace(damaged, library)
-    again = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
+    again = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2).wait()
     assert again.compiled and library.stat().st_size > 100
     monkeypatch.setenv("HARPY_KERNELS", "vm")
     interpreted = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)

@@ -9,7 +9,8 @@ ways that give the same numbers to the last bit:
 - the C that CasADi generates for it, compiled once per machine with the C compiler found
   (``$CC``, else ``cc`` on the PATH) and cached under ``$XDG_CACHE_HOME/harpy/kernels``
   (default ``~/.cache``): about six times faster. Floating-point contraction is off, so the
-  compiled code rounds every operation as the virtual machine does.
+  compiled code rounds every operation as the virtual machine does. A kernel runs on the
+  virtual machine while it is being compiled, in a thread of its own.
 
 ``HARPY_KERNELS=vm`` keeps the virtual machine even where a compiler exists.
 """
@@ -26,7 +27,7 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from operator import itemgetter
 from pathlib import Path
 from typing import NamedTuple
@@ -141,7 +142,12 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     False. ``content`` describes everything the symbols depend on but harpy's code (the
     model, the gait, ...): a compiled kernel of the same content and code is then loaded
     from the cache without building the symbols. A cache entry that cannot be read is made
-    anew."""
+    anew.
+
+    A kernel not in the cache is compiled in the background (``_compilers``): until its
+    library is ready it evaluates on CasADi's virtual machine, with the same numbers, so a
+    walk's first run on a machine overlaps its compiles with each other and with the walk.
+    ``Kernel.wait`` waits for it."""
     library = layout = None
     if compile and content is not None and compiler() is not None:
         key = hashlib.sha256(f"{name} {content} {_builders()}".encode()).hexdigest()[:20]
@@ -160,13 +166,29 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     # both compiled and interpreted: the two then round every operation alike.
     flat = ca.cse(ca.vertcat(*(ca.vec(output.T) for output in dense)))
     function = ca.Function(name, list(inputs), [flat], list(input_names), ["flat"])
-    compiled_function = compiled(function, library) if compile else None
-    if compiled_function is None:
-        return Kernel(function, False, shapes, input_names, output_names)
-    if layout is not None:
-        _save_layout(layout, {"shapes": shapes, "input_names": list(input_names),
-                              "output_names": list(output_names)})
-    return Kernel(compiled_function, True, shapes, input_names, output_names)
+    pending = None
+    if compile and compiler() is not None:
+        names = {"shapes": shapes, "input_names": list(input_names),
+                 "output_names": list(output_names)}
+        pending = _compilers().submit(_compile_and_record, function, library, layout, names)
+    return Kernel(function, shapes, input_names, output_names, pending=pending)
+
+
+@functools.cache
+def _compilers() -> ThreadPoolExecutor:
+    """The threads kernels are compiled in, one per core. Python waits for them at exit, so
+    a compile that has started is finished and cached."""
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1,
+                              thread_name_prefix="harpy-kernel-compiler")
+
+
+def _compile_and_record(function: ca.Function, library: Path | None, layout: Path | None,
+                        names: dict) -> ca.Function | None:
+    """``compiled``, and the layout that lets the next process load it without building."""
+    loaded = compiled(function, library)
+    if loaded is not None and layout is not None:
+        _save_layout(layout, names)
+    return loaded
 
 
 def _load(name: str, library: Path, layout: Path) -> Kernel | None:
@@ -176,7 +198,7 @@ def _load(name: str, library: Path, layout: Path) -> Kernel | None:
         return None
     try:
         saved = json.loads(layout.read_text())
-        return Kernel(ca.external(name, str(library)), True,
+        return Kernel(ca.external(name, str(library)),
                       [tuple(shape) for shape in saved["shapes"]], saved["input_names"],
                       saved["output_names"])
     except (OSError, RuntimeError, ValueError, KeyError, TypeError):
@@ -199,19 +221,19 @@ class Kernel:
     """``kernel(*inputs)`` returns the outputs of a function of one flat output holding
     outputs of ``shapes`` (``make_kernel`` makes them), fresh on every call: a ``float`` for
     a 1 x 1 output, a vector for a column, a 2-D array otherwise. Not thread-safe: an
-    evaluation writes the kernel's buffers."""
+    evaluation writes the kernel's buffers.
 
-    def __init__(self, function: ca.Function, is_compiled: bool,
-                 shapes: Sequence[tuple[int, int]], input_names: Sequence[str],
-                 output_names: Sequence[str]):
-        self.function, self.compiled = function, is_compiled
+    ``pending``: the compiled function on its way (a future of it, or of None where the
+    compile failed); the kernel evaluates ``function`` until it is there."""
+
+    def __init__(self, function: ca.Function, shapes: Sequence[tuple[int, int]],
+                 input_names: Sequence[str], output_names: Sequence[str],
+                 pending: Future | None = None):
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._result = np.zeros(function.nnz_out(0))
-        self._buffer, self._evaluate = function.buffer()
-        for i, array in enumerate(self._inputs):
-            self._buffer.set_arg(i, memoryview(array))
-        self._buffer.set_res(0, memoryview(self._result))
+        self._bind(function)
+        self._pending = pending
         # Where each output lies in the flat result (an index for a scalar, else a slice),
         # and the matrices among them with their shapes (stored row by row).
         places: list[int | slice] = []
@@ -228,7 +250,35 @@ class Kernel:
         # One C call slices them all (itemgetter of a single place would not give a tuple).
         self._slice = itemgetter(*places) if len(places) > 1 else lambda flat: (flat[places[0]],)
 
+    @property
+    def compiled(self) -> bool:
+        """Evaluating compiled code (not CasADi's virtual machine)."""
+        return self.function.class_name() == "External"
+
+    def wait(self) -> Kernel:
+        """This kernel once its compile has ended (compiled, or on the virtual machine where
+        the compile failed)."""
+        if self._pending is not None:
+            self._adopt()
+        return self
+
+    def _bind(self, function: ca.Function) -> None:
+        """Evaluate ``function`` on the kernel's input and result arrays."""
+        self.function = function
+        self._buffer, self._evaluate = function.buffer()
+        for i, array in enumerate(self._inputs):
+            self._buffer.set_arg(i, memoryview(array))
+        self._buffer.set_res(0, memoryview(self._result))
+
+    def _adopt(self) -> None:
+        """The pending compile's function in place of the virtual machine (waits for it)."""
+        loaded, self._pending = self._pending.result(), None
+        if loaded is not None:
+            self._bind(loaded)
+
     def __call__(self, *inputs) -> tuple:
+        if self._pending is not None and self._pending.done():
+            self._adopt()
         for buffer, value in zip(self._inputs, inputs, strict=True):
             buffer[:] = value
         self._evaluate()
