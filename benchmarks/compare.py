@@ -55,9 +55,9 @@ def run(parser: argparse.ArgumentParser, measure: Callable[[argparse.Namespace],
     return args, samples
 
 
-# One step of the default walk: a kernel not in the cache runs on CasADi's virtual machine
-# while it compiles, so no measured run may be a tree's first. The process waits for its
-# compiles at exit.
+# One step of the default walk, so that no measured walk runs on the virtual machine while
+# its kernels compile (a kernel not in the cache does). The process waits for its compiles
+# at exit. (The gait design's node functions compile before its first design ends.)
 _WARM_UP = ("import harpy; from harpy.control.gait import load_gait;"
             " from harpy.sim.walk import WalkOptions, run_walk;"
             " run_walk(harpy.load(), load_gait(), WalkOptions(steps=1))")

@@ -21,8 +21,9 @@ commit), from the repository's root:
     git -C /tmp/reference apply "$PWD/tests/data/reference.patch"
     PYTHONPATH=/tmp/reference python tests/make_reference.py
 
-The JSON records the commit of the tree that ran and the SHA-256 of its ``git diff``, which
-the test checks against reference.patch.
+The JSON records the commit of the tree that ran and the SHA-256 of its diff (``DIFF``,
+whose options make it the same whatever git's configuration), which the test checks
+against reference.patch, written by that command.
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ REFERENCE_WALKS = {
 }
 # Every this many control samples (and the last) are kept in the reference.
 EVERY = 10
+# The tree's changes since its commit, as reference.patch holds them.
+DIFF = ("diff", "--no-color", "--no-ext-diff", "--no-textconv", "--no-relative", "--no-renames",
+        "--full-index", "--src-prefix=a/", "--dst-prefix=b/", "--unified=3",
+        "--diff-algorithm=myers", "--indent-heuristic", "HEAD")
 
 
 def sampled(trajectory: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -78,8 +83,7 @@ def main() -> None:
         return subprocess.run(["git", *command], capture_output=True, text=True, check=True,
                               cwd=Path(harpy.__file__).parent).stdout
 
-    tree = {"commit": git("rev-parse", "--short", "HEAD").strip(),
-            "patch_sha256": patch_sha256(git("diff", "HEAD"))}
+    tree = {"commit": git("rev-parse", "HEAD").strip(), "patch_sha256": patch_sha256(git(*DIFF))}
     robot, gait = harpy.load(), load_gait()
     for name, options in REFERENCE_WALKS.items():
         result = run_walk(robot, gait, options)

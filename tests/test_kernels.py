@@ -3,6 +3,9 @@ slow obvious references they replace: Pinocchio's pinned dynamics stepped by ``r
 the SS terms of ``SingleSupportModel.terms`` with numpy's Bezier, the VLIP terms of
 ``vlip_terms``; and the compiled kernels against CasADi's virtual machine, bit for bit."""
 
+import multiprocessing
+from concurrent.futures import Future
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -212,6 +215,43 @@ def test_a_kernel_runs_on_the_virtual_machine_until_its_compile_ends(gait, monke
     assert made.wait().compiled
     for a, b in zip(before, made(*inputs), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_compile_that_raises_leaves_the_kernel_on_the_virtual_machine(gait, monkeypatch,
+                                                                        tmp_path):
+    """Once, with a warning; the walk's calls go on."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+
+    def broken(*args, **options):
+        raise ValueError("a bug in the compile thread")
+
+    monkeypatch.setattr(kernel, "_build", broken)
+    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 5e-4)
+    with pytest.warns(RuntimeWarning, match="a bug in the compile thread"):
+        made.wait()
+    assert not made.compiled
+    made(*inputs)  # no warning, no exception
+
+
+def test_a_forked_child_compiles_in_threads_of_its_own(monkeypatch, tmp_path):
+    """A fork inherits no compile threads: a compile pending in the parent leaves the
+    child's kernel on the virtual machine (wait returns), and the child's new kernels
+    compile."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    x = ca.SX.sym("x")
+    parents = kernel.Kernel(ca.Function("f", [x], [ca.sin(x)]), [(1, 1)], ["x"], ["y"],
+                            pending=Future())  # a compile that never ends
+
+    def child():
+        assert not parents.wait().compiled
+        assert harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1).wait().compiled
+
+    kernel.wait_for_compiles()
+    process = multiprocessing.get_context("fork").Process(target=child)
+    process.start()
+    process.join(timeout=120)
+    assert process.exitcode == 0
 
 
 def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatch, tmp_path):

@@ -11,6 +11,10 @@ number, whole walk long:
 - the pushed walk to 1e-8. Measured: 5.2e-10. Its push, a foot that slides and an early,
   fast touchdown make it seven times as sensitive: the same relative 1e-15 moves it by up to
   9.6e-10, so 1e-9 would leave it no margin over round-off.
+
+The DS commands are quantised to 1e-8 (``mpc.input_resolution``): one that lay within the
+kernels' difference of a rounding boundary would move by a whole quantum and fail the
+default walk's test. None does in these walks.
 """
 
 import json
@@ -51,8 +55,8 @@ def assert_same(value, reference, tolerance: float, where: str = "summary") -> N
 @pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))
 def test_the_references_are_main_before_the_speed_work_with_the_two_fixes(name):
     tree = json.loads((DATA / f"{name}.json").read_text())["tree"]
-    assert tree == {"commit": REFERENCE_COMMIT,
-                    "patch_sha256": patch_sha256((DATA / "reference.patch").read_text())}
+    assert tree["commit"].startswith(REFERENCE_COMMIT)
+    assert tree["patch_sha256"] == patch_sha256((DATA / "reference.patch").read_text())
 
 
 @pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))

@@ -81,26 +81,32 @@ def _builders() -> str:
     return digest.hexdigest()
 
 
-def compiled(function: ca.Function, library: Path | None = None,
-             derivatives: bool = False) -> ca.Function | None:
-    """``function`` compiled to the shared library ``library`` (default: named by a hash of
-    the function, in ``cache_folder()``), made once and then loaded; None where there is no
-    compiler (``compiler()``), and with a warning where compiling fails.
+class _Built(NamedTuple):
+    """What a compile gave: the function loaded from its library, or None and why not."""
+
+    function: ca.Function | None
+    failure: str | None
+
+
+def _library(function: ca.Function, flags: Sequence[str], derivatives: bool) -> Path:
+    """A library of ``cache_folder()`` named by a hash of the function and its flags."""
+    key = hashlib.sha256(f"{function.serialize()}{tuple(flags)}{derivatives}".encode())
+    return cache_folder() / f"{function.name()}_{key.hexdigest()[:20]}.so"
+
+
+def _build(function: ca.Function, cc: list[str], library: Path, derivatives: bool = False,
+           reuse: bool = True) -> _Built:
+    """``function`` compiled by ``cc`` to ``library`` (kept where it exists and ``reuse``)
+    and loaded from it.
 
     ``derivatives``: the library also holds the function's Jacobian, its reverse-mode
     derivative and that one's Jacobian, which CasADi finds by their names: the Jacobian and
     Hessian of an NLP made of the loaded function evaluate compiled code too (multiplying
     seeds by these Jacobians, the way CasADi does for a function without forward mode)."""
-    cc = compiler()
-    if cc is None:
-        return None
     name = function.name()
     flags = DERIVATIVE_FLAGS if derivatives else COMPILE_FLAGS
-    if library is None:
-        key = hashlib.sha256(f"{function.serialize()}{flags}{derivatives}".encode())
-        library = cache_folder() / f"{name}_{key.hexdigest()[:20]}.so"
     try:
-        if not library.exists():
+        if not (reuse and library.exists()):
             library.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=library.parent) as work:
                 generator = ca.CodeGenerator(f"{name}.c")
@@ -113,27 +119,51 @@ def compiled(function: ca.Function, library: Path | None = None,
                 built = Path(work) / library.name
                 subprocess.run([*cc, *flags, f"{work}/{name}.c", "-o", str(built)],
                                check=True, capture_output=True, text=True)
-                # Atomic: parallel walks (a campaign's workers) may compile the same kernel.
+                # Atomic: parallel walks (a campaign's workers) may compile the same kernel,
+                # and a process that has loaded the old file keeps it.
                 os.replace(built, library)
-        return ca.external(name, str(library))
+        return _Built(ca.external(name, str(library)), None)
     except (OSError, subprocess.CalledProcessError, RuntimeError) as failure:
         detail = getattr(failure, "stderr", "") or failure
-        warnings.warn(f"harpy: could not compile the {name} kernel with {' '.join(cc)}"
-                      f" ({detail});"
-                      " using CasADi's virtual machine (same numbers, slower). Set"
-                      " HARPY_KERNELS=vm to skip compiling.", RuntimeWarning, stacklevel=3)
-        return None
+        return _Built(None, f"could not compile the {name} kernel with {' '.join(cc)}"
+                            f" ({detail})")
+
+
+def _warn(failure: str, stacklevel: int) -> None:
+    warnings.warn(f"harpy: {failure}; using CasADi's virtual machine (same numbers, slower)."
+                  " Set HARPY_KERNELS=vm to skip compiling.", RuntimeWarning,
+                  stacklevel=stacklevel + 1)
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
 
 
 def compiled_all(functions: Sequence[ca.Function], derivatives: bool = False
                  ) -> list[ca.Function | None]:
-    """``compiled`` of each function, the C compilers running side by side (one per core):
-    what a cold cache spends is mostly in them. CasADi's own calls keep Python's lock, so
-    only the compilers overlap."""
-    workers = max(1, min(len(functions), os.cpu_count() or 1))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(lambda function: compiled(function, derivatives=derivatives),
-                             functions))
+    """Each function compiled to a library of ``cache_folder()`` named by its hash (made
+    once, then loaded), the C compilers running side by side, one per core; None for each
+    where there is no compiler (``compiler()``), and with a warning where compiling fails.
+    ``derivatives``: see ``_build``."""
+    cc = compiler()
+    if cc is None:
+        return [None] * len(functions)
+    flags = DERIVATIVE_FLAGS if derivatives else COMPILE_FLAGS
+    with ThreadPoolExecutor(max_workers=max(1, min(len(functions), _cores()))) as pool:
+        built = list(pool.map(
+            lambda function: _build(function, cc, _library(function, flags, derivatives),
+                                    derivatives), functions))
+    for outcome in built:
+        if outcome.failure is not None:
+            _warn(outcome.failure, stacklevel=2)
+    return [outcome.function for outcome in built]
+
+
+def compiled(function: ca.Function, derivatives: bool = False) -> ca.Function | None:
+    """``compiled_all`` of one function."""
+    return compiled_all([function], derivatives)[0]
 
 
 def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | None = None,
@@ -144,19 +174,19 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     from the cache without building the symbols. A cache entry that cannot be read is made
     anew.
 
-    A kernel not in the cache is compiled in the background (``_compilers``): until its
+    A kernel not in the cache is compiled in the background (``_compile``): until its
     library is ready it evaluates on CasADi's virtual machine, with the same numbers, so a
     walk's first run on a machine overlaps its compiles with each other and with the walk.
     ``Kernel.wait`` waits for it."""
+    cc = compiler() if compile else None
     library = layout = None
-    if compile and content is not None and compiler() is not None:
+    if cc is not None and content is not None:
         key = hashlib.sha256(f"{name} {content} {_builders()}".encode()).hexdigest()[:20]
         library = cache_folder() / f"{name}_{key}.so"
         layout = library.with_suffix(".json")
         loaded = _load(name, library, layout)
         if loaded is not None:
             return loaded
-        library.unlink(missing_ok=True)  # unreadable: compiled again below
     inputs, outputs, input_names, output_names = symbols()
     dense = [ca.densify(output) for output in outputs]
     shapes = [output.shape for output in dense]
@@ -166,29 +196,64 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     # both compiled and interpreted: the two then round every operation alike.
     flat = ca.cse(ca.vertcat(*(ca.vec(output.T) for output in dense)))
     function = ca.Function(name, list(inputs), [flat], list(input_names), ["flat"])
-    pending = None
-    if compile and compiler() is not None:
-        names = {"shapes": shapes, "input_names": list(input_names),
-                 "output_names": list(output_names)}
-        pending = _compilers().submit(_compile_and_record, function, library, layout, names)
-    return Kernel(function, shapes, input_names, output_names, pending=pending)
+    if cc is None:
+        return Kernel(function, shapes, input_names, output_names)
+    if library is None:
+        library = _library(function, COMPILE_FLAGS, False)
+    names = {"shapes": shapes, "input_names": list(input_names),
+             "output_names": list(output_names)}
+    return Kernel(function, shapes, input_names, output_names,
+                  pending=_compile(function, cc, library, layout, names))
+
+
+# Compiles submitted and not yet ended, by library: a second robot of the same model waits
+# for the first one's (and does not start another into the same file).
+_in_progress: dict[Path, Future] = {}
 
 
 @functools.cache
 def _compilers() -> ThreadPoolExecutor:
-    """The threads kernels are compiled in, one per core. Python waits for them at exit, so
-    a compile that has started is finished and cached."""
-    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1,
-                              thread_name_prefix="harpy-kernel-compiler")
+    """The threads kernels are compiled in, one per core. Python waits at exit for every
+    compile submitted: each ends in the cache (an interrupted first walk on a machine exits
+    when its compilers are done)."""
+    return ThreadPoolExecutor(max_workers=_cores(), thread_name_prefix="harpy-kernel-compiler")
 
 
-def _compile_and_record(function: ca.Function, library: Path | None, layout: Path | None,
-                        names: dict) -> ca.Function | None:
-    """``compiled``, and the layout that lets the next process load it without building."""
-    loaded = compiled(function, library)
-    if loaded is not None and layout is not None:
-        _save_layout(layout, names)
-    return loaded
+def wait_for_compiles() -> None:
+    """Wait for every compile this process has submitted (before a fork, e.g.: a thread
+    that holds a lock at the fork leaves it held in the child for ever)."""
+    for future in list(_in_progress.values()):
+        future.exception()
+
+
+def _forget_compiles() -> None:
+    """In a forked child: the compile threads stayed in the parent."""
+    _compilers.cache_clear()
+    _in_progress.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_compiles)
+
+
+def _compile(function: ca.Function, cc: list[str], library: Path, layout: Path | None,
+             names: dict) -> Future:
+    """The future ``_Built`` of ``function``'s compile to ``library`` (and its ``layout``,
+    which lets the next process load it without building it), in a compile thread. The
+    thread works on a copy of the function: no CasADi object is shared between threads."""
+    running = _in_progress.get(library)
+    if running is not None and not running.done():
+        return running
+    copy = ca.Function.deserialize(function.serialize())
+
+    def job() -> _Built:
+        built = _build(copy, cc, library, reuse=False)
+        if built.function is not None and layout is not None:
+            _save_layout(layout, names)
+        return built
+
+    _in_progress[library] = future = _compilers().submit(job)
+    return future
 
 
 def _load(name: str, library: Path, layout: Path) -> Kernel | None:
@@ -223,8 +288,9 @@ class Kernel:
     a 1 x 1 output, a vector for a column, a 2-D array otherwise. Not thread-safe: an
     evaluation writes the kernel's buffers.
 
-    ``pending``: the compiled function on its way (a future of it, or of None where the
-    compile failed); the kernel evaluates ``function`` until it is there."""
+    ``pending``: the compile on its way (a future ``_Built``); the kernel evaluates
+    ``function`` until it has ended, and for good where it failed or runs in the parent of a
+    forked process."""
 
     def __init__(self, function: ca.Function, shapes: Sequence[tuple[int, int]],
                  input_names: Sequence[str], output_names: Sequence[str],
@@ -233,7 +299,7 @@ class Kernel:
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
-        self._pending = pending
+        self._pending, self._owner = pending, os.getpid()
         # Where each output lies in the flat result (an index for a scalar, else a slice),
         # and the matrices among them with their shapes (stored row by row).
         places: list[int | slice] = []
@@ -271,10 +337,20 @@ class Kernel:
         self._buffer.set_res(0, memoryview(self._result))
 
     def _adopt(self) -> None:
-        """The pending compile's function in place of the virtual machine (waits for it)."""
-        loaded, self._pending = self._pending.result(), None
-        if loaded is not None:
-            self._bind(loaded)
+        """The pending compile's function in place of the virtual machine (waits for it);
+        the virtual machine stays where the compile failed, with a warning."""
+        pending, self._pending = self._pending, None
+        if os.getpid() != self._owner:  # a forked child: the compile runs in the parent
+            return
+        try:
+            built = pending.result()
+        except Exception as error:  # whatever failed, the virtual machine gives the same numbers
+            built = _Built(None, f"compiling the {self.function.name()} kernel failed:"
+                                 f" {error!r}")
+        if built.failure is not None:
+            _warn(built.failure, stacklevel=3)
+        if built.function is not None:
+            self._bind(built.function)
 
     def __call__(self, *inputs) -> tuple:
         if self._pending is not None and self._pending.done():

@@ -11,6 +11,8 @@ from __future__ import annotations
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
 
+from harpy.dynamics.kernel import wait_for_compiles
+
 
 def _import_figures() -> None:
     import harpy.sim.figures  # noqa: F401  (matplotlib: the slow import)
@@ -27,6 +29,7 @@ class FigureProcess:
     the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
 
     def __enter__(self) -> FigureProcess:
+        wait_for_compiles()  # no kernel compile thread may be inside CasADi at the fork
         self._pool = ProcessPoolExecutor(1, initializer=signal.signal,
                                          initargs=(signal.SIGINT, signal.SIG_IGN))
         self._pool.submit(_import_figures)
