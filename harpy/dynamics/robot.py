@@ -522,7 +522,7 @@ class Robot:
         import casadi as ca
 
         from harpy.dynamics.kinematics import PROJECTION_STEPS
-        from harpy.dynamics.symbolic import solve_kkt, solve_spd
+        from harpy.dynamics.symbolic import delassus, solve_kkt, solve_spd
 
         sym = self.symbolic()
         q, v = ca.SX.sym("q", self.nq), ca.SX.sym("v", self.nq)
@@ -534,8 +534,6 @@ class Robot:
             return sym.double_support(q, v, B @ u + sym.thrust_map(q) * thrust, damping)
 
         start = solution(q, v)
-        J = sym.foot_rows(q)
-        delassus = J @ solve_spd(sym.mass_matrix(q), J.T)
         q_next, v_next = rk4_step(q, v, dt, lambda q, v: solution(q, v)[:self.nq],
                                   a0=start[:self.nq])
         # project_on_contacts: least-norm steps onto the anchors, then the impact map.
@@ -547,7 +545,8 @@ class Robot:
         M = sym.mass_matrix(q_next)
         v_next = solve_kkt(M, sym.foot_rows(q_next), M @ v_next, ca.SX.zeros(anchors.shape[0]))[0]
         return KernelSymbols([q, v, u, thrust, anchors, dt],
-                             [start[self.nq:], q_next, v_next, delassus],
+                             [start[self.nq:], q_next, v_next,
+                              delassus(sym.mass_matrix(q), sym.foot_rows(q))],
                              ["q", "v", "u", "thrust", "anchors", "dt"],
                              ["forces", "q", "v", "delassus"])
 

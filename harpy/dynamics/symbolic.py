@@ -284,12 +284,25 @@ def solve_square(A: ca.SX, b: ca.SX) -> tuple[ca.SX, ca.SX]:
     return ca.solve(R[:n, :n], R[:n, n:]), ca.mmin(pivots) / ca.mmax(pivots)
 
 
+def _delassus_factors(M: ca.SX, J: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """R and W of M = R^T R and J M^-1 J^T = W^T W (W = R^-T J^T)."""
+    R = ca.chol(M)
+    return R, ca.solve(R.T, J.T)
+
+
+def delassus(M: ca.SX, J: ca.SX) -> ca.SX:
+    """The Delassus matrix J M^-1 J^T, formed as ``solve_kkt`` forms it: in one kernel the
+    two share their factors (``ca.cse``)."""
+    W = _delassus_factors(M, J)[1]
+    return W.T @ W
+
+
 def solve_kkt(M: ca.SX, J: ca.SX, r_1: ca.SX, r_2: ca.SX) -> tuple[ca.SX, ca.SX]:
     """x and y of ``[M -J^T; J 0] [x; y] = [r_1; r_2]`` (M positive definite, J of full row
     rank), by the Cholesky factors of M and of the Delassus matrix J M^-1 J^T, as
     Pinocchio's constraint dynamics: y = (J M^-1 J^T)^-1 (r_2 - J M^-1 r_1),
     x = M^-1 (r_1 + J^T y)."""
-    R = ca.chol(M)
-    W, w = ca.solve(R.T, J.T), ca.solve(R.T, r_1)   # M^-1 = R^-1 R^-T
+    R, W = _delassus_factors(M, J)   # M^-1 = R^-1 R^-T
+    w = ca.solve(R.T, r_1)
     y = solve_spd(W.T @ W, r_2 - W.T @ w)
     return ca.solve(R, w + W @ y), y
