@@ -16,6 +16,7 @@ import harpy
 from harpy.control.erg import ExplicitReferenceGovernor
 from harpy.control.gait import load_gait
 from harpy.control.hzd import Gains, HzdController
+from harpy.control.interface import Measurement
 from harpy.control.vlip_erg import VlipErgController, vlip_constraints
 
 
@@ -44,15 +45,15 @@ def main() -> None:
         print(f"{'ERG update, ' + name:<40}{median_us(update, args.number):>10.1f}")
 
     robot, gait = harpy.load(), load_gait()
-    q_s, v_s = gait.ss_q[20][2:], gait.ss_v[20][2:]
+    measurement = Measurement(gait.ss_q[20], gait.ss_v[20], contact=(False, True))
     number = max(args.number // 20, 100)
     hzd = HzdController(robot, gait)
-    baseline = median_us(lambda: hzd.control(q_s, v_s), number)
+    baseline = median_us(lambda: hzd.control(0.0, measurement), number)
     print(f"{'SS sample, plain HZD (baseline)':<40}{baseline:>10.1f}")
     for name, use_erg in (("standard (w = r)", False), ("with the ERG", True)):
         controller = VlipErgController(robot, gait, use_erg=use_erg)
-        controller.start_single_support(q_s, v_s)
-        us = median_us(lambda c=controller: c.control(q_s, v_s), number)
+        controller.start(0.0, measurement)
+        us = median_us(lambda c=controller: c.control(0.0, measurement), number)
         print(f"{'SS sample, ' + name:<40}{us:>10.1f}   {us / baseline:.2f}x the baseline")
 
 

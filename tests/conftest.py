@@ -21,6 +21,13 @@ def rng():
     return np.random.default_rng(20261213)
 
 
+def ss_measurement(q, v):
+    """A canonical SS measurement of (q, v): the stance (right) foot's switch closed."""
+    from harpy.control.interface import Measurement
+
+    return Measurement(np.asarray(q, dtype=float), np.asarray(v, dtype=float), (False, True))
+
+
 def random_state(robot, rng, spread=1.0):
     """A random configuration (joint angles within their limits) and velocity."""
     limits = robot.params.limits

@@ -5,18 +5,20 @@ contact-faithful plant against the pinned SS and DS models it must reproduce."""
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import ss_measurement
 from scipy.optimize import brentq
 
 from harpy.control.gait import load_gait
 from harpy.control.hzd import HzdController
 from harpy.dynamics.contact import PointContacts
+from harpy.dynamics.contact_model import initial_ground
 from harpy.dynamics.coulomb import SEPARATE, SLIDE, STICK, Friction, solve_contacts
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.ncp import solve_coulomb_ncp
 from harpy.dynamics.touchdown import touchdown_reset
 from harpy.errors import InputError
 from harpy.sim.hybrid import HybridSimulator
-from harpy.sim.plant import ContactPlant, PlantState, initial_ground
+from harpy.sim.plant import ContactPlant, PlantState
 
 G = 9.81
 
@@ -263,7 +265,7 @@ def test_the_plant_with_every_foot_sticking_is_the_pinned_ss_and_ds_model(robot)
     ss = robot.single_support("right")
     q_s, v_s = gait.q0[2:].copy(), gait.v0[2:].copy()
     for _ in range(150):
-        u = controller.control(state.q[2:], state.v[2:]).u
+        u = controller.control(0.0, ss_measurement(state.q, state.v)).u
         result = plant.period(state, u, 0.0, period)
         assert result.modes == {"right": STICK}
         state = result.state
@@ -293,7 +295,7 @@ def test_a_ds_period_refuses_the_forces_of_a_rank_deficient_contact_jacobian(rob
     """The DS period's kernel gives forces whatever the contact Jacobian; where J M^-1 J^T
     has lost rank they are not determined, and the plant says so as its mode decision does,
     rather than step with them."""
-    from harpy.sim.plant import ContactError
+    from harpy.dynamics.contact_model import ContactError
 
     plant = ContactPlant(robot, substeps=2)
     q = robot.neutral()
@@ -345,7 +347,7 @@ def pinned_walk(robot, gait, controller, steps: int, period: float = 1e-3, subst
     for _ in range(steps):
         q_s, v_s = q[2:], v[2:]
         while True:
-            output = controller.control(q_s, v_s)
+            output = controller.control(0.0, ss_measurement(*ss.embed(q_s, v_s))).diagnostics.output
 
             def advance(duration, q_s=q_s, v_s=v_s, u=output.u):
                 def acceleration(a, b):

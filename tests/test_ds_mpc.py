@@ -11,6 +11,7 @@ from harpy.control.ds_mpc import JOINTS, TRACKED, LinearizedMpc, state_distance
 from harpy.control.ds_nmpc import NonlinearMpc
 from harpy.control.gait import load_gait
 from harpy.control.hzd import HzdController
+from harpy.control.interface import Measurement
 from harpy.params import Parameters
 from harpy.sim.hybrid import FallError, HybridSimulator
 from harpy.sim.scenarios import nominal_post_impact, perturbed_post_impact
@@ -119,7 +120,7 @@ def test_condensed_qp_matches_a_stage_by_stage_rollout(robot, gait, rng, k):
     one-sample linear model rolled forward stage by stage, for random input blocks."""
     controller = LinearizedMpc(robot, gait)
     q, v = perturbed_post_impact(robot, gait, hip_velocity=(0.05, -0.02), torso_rate=0.5)
-    controller.start(q, v)
+    controller.start(0.0, Measurement(q, v, (True, True)))
     problem = controller.problem
     H, g, C, lower, upper = controller.build(k, q, v)
 

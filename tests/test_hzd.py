@@ -9,17 +9,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ss_measurement
 
 import harpy
 from harpy.control.bezier import Bezier
 from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait, GaitFileError, load_gait
 from harpy.control.hzd import HzdController
+from harpy.control.interface import Command
 from harpy.control.vlip_erg import VlipErgController
 from harpy.control.zero_dynamics import HybridZeroDynamics
 from harpy.params import Parameters
 from harpy.sim.hybrid import HybridSimulator
-from harpy.sim.plant import PlantState, initial_ground
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
 
@@ -89,6 +90,17 @@ def _random_ss_state(controller, rng):
     return q_s, v_s
 
 
+def _terms(controller, q_s, v_s):
+    """The output terms at the pinned state (q_s, v_s), the stance foot at the origin."""
+    return controller.output_terms(*controller.ss.embed(q_s, v_s))
+
+
+def _control(controller, q_s, v_s):
+    """The controller's output at the pinned state (q_s, v_s)."""
+    measurement = ss_measurement(*controller.ss.embed(q_s, v_s))
+    return controller.control(0.0, measurement).diagnostics.output
+
+
 def test_lie_derivatives_against_finite_differences(controller, rng):
     """y'' = LgLf h u + Lf^2 h for any u, against the derivative of y' along the flow."""
     ss = controller.ss
@@ -96,28 +108,28 @@ def test_lie_derivatives_against_finite_differences(controller, rng):
         q_s, v_s = _random_ss_state(controller, rng)
         u = rng.normal(scale=0.5, size=4)
         a_s = ss.forward_dynamics(q_s, v_s, u)[0]
-        terms = controller.output_terms(q_s, v_s)
+        terms = _terms(controller, q_s, v_s)
         dt = 1e-6
-        ahead = controller.output_terms(q_s + dt * v_s, v_s + dt * a_s).dy
-        behind = controller.output_terms(q_s - dt * v_s, v_s - dt * a_s).dy
+        ahead = _terms(controller, q_s + dt * v_s, v_s + dt * a_s).dy
+        behind = _terms(controller, q_s - dt * v_s, v_s - dt * a_s).dy
         np.testing.assert_allclose(terms.LgLfh @ u + terms.Lf2h, (ahead - behind) / (2 * dt),
                                    rtol=1e-5, atol=1e-5)
         # y' is the derivative of y along the flow.
         np.testing.assert_allclose(
-            terms.dy, (controller.output_terms(q_s + dt * v_s, v_s).y
-                       - controller.output_terms(q_s - dt * v_s, v_s).y) / (2 * dt), atol=1e-7)
+            terms.dy, (_terms(controller, q_s + dt * v_s, v_s).y
+                       - _terms(controller, q_s - dt * v_s, v_s).y) / (2 * dt), atol=1e-7)
 
 
 def test_controller_imposes_the_linear_output_dynamics(controller, rng):
     gains = controller.gains
     q_s, v_s = _random_ss_state(controller, rng)
     unsaturated = HzdController(controller.robot, controller.gait, saturate=False)
-    output = unsaturated.control(q_s, v_s)
+    output = _control(unsaturated, q_s, v_s)
     a_s = controller.ss.forward_dynamics(q_s, v_s, output.u)[0]
     terms = output.terms
     dt = 1e-6
-    ahead = controller.output_terms(q_s + dt * v_s, v_s + dt * a_s).dy
-    behind = controller.output_terms(q_s - dt * v_s, v_s - dt * a_s).dy
+    ahead = _terms(controller, q_s + dt * v_s, v_s + dt * a_s).dy
+    behind = _terms(controller, q_s - dt * v_s, v_s - dt * a_s).dy
     np.testing.assert_allclose((ahead - behind) / (2 * dt),
                                -gains.kp * terms.y - gains.kd * terms.dy, rtol=1e-5, atol=1e-4)
 
@@ -126,7 +138,7 @@ def test_saturation_is_reported_not_silent(robot, gait):
     tight = robot.__class__(robot.model, Parameters.from_dict({"limits": {"torque_limit": 0.05}}),
                             robot.source)
     controller = HzdController(tight, gait)
-    output = controller.control(gait.ss_q[10, 2:], gait.ss_v[10, 2:] + 0.5)
+    output = _control(controller, gait.ss_q[10, 2:], gait.ss_v[10, 2:] + 0.5)
     assert output.saturated
     assert np.abs(output.u).max() <= 0.05 + 1e-15
     assert np.abs(output.u_requested).max() > 0.05
@@ -135,8 +147,7 @@ def test_saturation_is_reported_not_silent(robot, gait):
 def test_lift_puts_the_state_on_the_zero_dynamics_manifold(controller, gait):
     for s in (0.1, 0.5, 0.9):
         theta = gait.theta_start + s * gait.theta_range
-        q_s, v_s = controller.lift(theta, 0.5)
-        terms = controller.output_terms(q_s, v_s)
+        terms = controller.output_terms(*controller.lift(theta, 0.5))
         np.testing.assert_allclose(terms.y, 0.0, atol=1e-12)
         np.testing.assert_allclose(terms.dy, 0.0, atol=1e-12)
         assert terms.theta == pytest.approx(theta, abs=1e-12)
@@ -162,15 +173,15 @@ def test_touchdown_is_located_by_root_finding(robot, gait, controller):
     assert abs(report.ss_duration / 1e-3 - round(report.ss_duration / 1e-3)) > 1e-6
     # Re-run the SS on the plant up to the reported event time: the swing foot is on the
     # ground there.
-    state = PlantState(gait.q0.copy(), gait.v0.copy(),
-                       initial_ground(robot, gait.q0, robot.feet))
+    plant = simulator.plant
+    measurement = plant.reset(gait.q0, gait.v0)
     t = 0.0
     while t + 1e-3 <= report.ss_duration:
-        u = controller.control(state.q[2:], state.v[2:]).u
-        state = simulator.plant.period(state, u, 0.0, 1e-3).state
+        measurement = plant.advance(controller.control(t, measurement), 1e-3).measurement
         t += 1e-3
-    u = controller.control(state.q[2:], state.v[2:]).u
-    end = simulator.plant.period(state, u, 0.0, report.ss_duration - t, stop_foot="left")
+    u = controller.control(t, measurement).u
+    end = plant.advance(Command(u, 0.0, arm="left"), report.ss_duration - t + 1e-3)
+    assert end.touchdown and end.duration == pytest.approx(report.ss_duration - t, abs=1e-12)
     assert abs(robot.foot_position(end.state.q, "left")[1]) < 1e-10
 
 

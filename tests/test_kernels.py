@@ -80,7 +80,7 @@ def reference_output_terms(controller, q_s, v_s):
 def test_output_terms_are_the_pinocchio_terms(robot, gait, rng):
     controller = HzdController(robot, gait)
     for q_s, v_s in near_gait(gait, rng):
-        terms = controller.output_terms(q_s, v_s)
+        terms = controller.output_terms(*controller.ss.embed(q_s, v_s))
         for name, value in reference_output_terms(controller, q_s, v_s).items():
             scale = max(1.0, float(np.abs(value).max()))
             np.testing.assert_allclose(getattr(terms, name), value, rtol=0,
@@ -92,14 +92,13 @@ def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
     e against the I/O linearisation solved with numpy."""
     controller = VlipErgController(robot, gait)
     i, kp, kd = controller.length_row, controller.gains.kp, controller.gains.kd
-    states = list(near_gait(gait, rng))
+    states = [controller.ss.embed(q_s, v_s) for q_s, v_s in near_gait(gait, rng)]
     # Outside [0, 1] r(s) continues along its tangent: states before and after the SS.
     states += [controller.lift(theta, 0.4) for theta in
                (gait.theta_start - 0.02, gait.theta_end + 0.02)]
     phases = []
-    for q_s, v_s in states:
-        terms = controller.vlip_terms(q_s, v_s)
-        q_e, v_e = controller.ss.embed(q_s, v_s)
+    for q_e, v_e in states:
+        terms = controller.vlip_terms(q_e, v_e)
         vlip = vlip_terms(robot, q_e, v_e, CANONICAL_STANCE)
         s = terms.outputs.s
         phases.append(s)
@@ -121,7 +120,8 @@ def test_vlip_terms_are_the_pinocchio_vlip_terms(robot, gait, rng):
     assert min(phases) < 0.0 and max(phases) > 1.0
 
 
-def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypatch, tmp_path):
+def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, monkeypatch,
+                                                           tmp_path):
     """Bit for bit, every kernel of the walk: the C compiler must round every operation as
     CasADi's VM does."""
     from harpy.control.ds_mpc import DsLinearisation
@@ -133,12 +133,15 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
         """The walk's kernels, of a robot of their own (a robot keeps those it made)."""
         fresh = harpy.load()
         controller = VlipErgController(fresh, gait)
+        gait_inputs.update(ss_controller=controller._gait_values,
+                           vlip_controller=controller._vlip_values)
         return {"pinned_steps": [fresh.single_support(foot).steps_kernel(2) for foot in FEET],
                 "ss_controller": [controller._kernel],
                 "vlip_controller": [controller._vlip_kernel],
                 "ds_linearisation": [DsLinearisation(fresh).kernel],
                 "double_support_step": [fresh.double_support_step_kernel()]}
 
+    gait_inputs = {}
     compiled = {name: [made.wait() for made in kernels] for name, kernels in kernels().items()}
     monkeypatch.setenv("HARPY_KERNELS", "vm")
     interpreted = kernels()
@@ -147,9 +150,11 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(gait, rng, monkeypat
     # Many states: an operation rounded differently shows in a fifth of them or fewer.
     for q_s, v_s in near_gait(gait, rng, count=40):
         q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
+        q_e, v_e = robot.single_support(CANONICAL_STANCE).embed(q_s, v_s)
         inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
                                    5e-4),
-                  "ss_controller": (q_s, v_s), "vlip_controller": (q_s, v_s),
+                  "ss_controller": (q_e, v_e, gait_inputs["ss_controller"]),
+                  "vlip_controller": (q_e, v_e, gait_inputs["vlip_controller"]),
                   "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5),
                   "double_support_step": (q, v, rng.normal(0, 0.5, 4), 1.5,
                                           rng.normal(0, 0.1, 4), 1e-3)}
@@ -398,7 +403,7 @@ def test_the_vlip_rows_are_the_pinocchio_quantities(robot, gait, rng):
     controller = VlipErgController(robot, gait)
     m, g, width = controller.mass, controller.gravity, gait.theta_range
     for q_s, v_s in near_gait(gait, rng):
-        terms = controller.vlip_terms(q_s, v_s)
+        terms = controller.vlip_terms(*controller.ss.embed(q_s, v_s))
         ss = controller.ss.terms(q_s, v_s)
         vlip = vlip_terms(robot, ss.q_e, ss.v_e, CANONICAL_STANCE)
         s, ds = gait.phase(ss.q_e[0]), ss.v_e[0] / width

@@ -19,6 +19,7 @@ default walk's test. None does in these walks.
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -59,10 +60,19 @@ def test_the_references_are_main_before_the_speed_work_with_the_two_fixes(name):
     assert tree["patch_sha256"] == patch_sha256((DATA / "reference.patch").read_text())
 
 
-@pytest.mark.parametrize("name", sorted(REFERENCE_WALKS))
-def test_the_walk_computes_the_reference_numbers(robot, name):
+# The pushed walk's stance foot leaves the ground for 0.2 ms, where the phase of the
+# measured hip (the default) and of leg odometry (the reference's, which assumed the foot
+# held) part: it is walked with the phase from the legs, the default walk with both.
+WALKS = {"default_walk": [REFERENCE_WALKS["default_walk"],
+                          replace(REFERENCE_WALKS["default_walk"], phase_from_legs=True)],
+         "pushed_walk": [replace(REFERENCE_WALKS["pushed_walk"], phase_from_legs=True)]}
+
+
+@pytest.mark.parametrize(("name", "options"), [(name, options) for name in sorted(WALKS)
+                                               for options in WALKS[name]])
+def test_the_walk_computes_the_reference_numbers(robot, name, options):
     tolerance = TOLERANCE[name]
-    result = run_walk(robot, load_gait(), REFERENCE_WALKS[name])
+    result = run_walk(robot, load_gait(), options)
     # JSON's round trip: tuples as lists, inf as Infinity, exactly as the reference was kept.
     summary = json.loads(json.dumps(without_timing(result.summary)))
     reference = without_timing(json.loads((DATA / f"{name}.json").read_text())["summary"])

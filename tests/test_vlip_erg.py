@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ss_measurement
 
 import harpy
 from harpy.control.gait import load_gait
@@ -38,13 +39,14 @@ def test_vlip_force_is_the_ground_force_along_the_leg(robot, gait, rng, use_erg)
     controller = VlipErgController(robot, gait, use_erg=use_erg)
     ss = controller.ss
     for q_s, v_s in near_orbit_states(gait, rng):
-        controller.start_single_support(q_s, v_s)
-        output = controller.control(q_s, v_s)
-        q_e, _ = ss.embed(q_s, v_s)
+        measurement = ss_measurement(*ss.embed(q_s, v_s))
+        controller.start(0.0, measurement)
+        sample = controller.control(0.0, measurement).diagnostics
+        q_e = measurement.q
         leg = robot.com(q_e) - robot.foot_position(q_e, CANONICAL_STANCE)
-        ground = ss.stance_force(q_s, v_s, output.u)
-        assert controller.last.force == pytest.approx(ground @ leg / np.linalg.norm(leg),
-                                                      rel=1e-9, abs=1e-9)
+        ground = ss.stance_force(q_s, v_s, sample.output.u)
+        assert sample.vlip.force == pytest.approx(ground @ leg / np.linalg.norm(leg),
+                                                  rel=1e-9, abs=1e-9)
 
 
 def test_the_length_output_has_the_model_second_derivative(robot, gait, rng):
@@ -54,11 +56,11 @@ def test_the_length_output_has_the_model_second_derivative(robot, gait, rng):
     row, h = controller.length_row, 1e-6
     for q_s, v_s in near_orbit_states(gait, rng, count=4):
         u = rng.normal(0, 0.3, 4)
-        terms = controller.vlip_terms(q_s, v_s).outputs
+        terms = controller.vlip_terms(*controller.ss.embed(q_s, v_s)).outputs
         a_s, _ = controller.ss.forward_dynamics(q_s, v_s, u)
 
         def rate(q, v):
-            return controller.vlip_terms(q, v).outputs.dy[row]
+            return controller.vlip_terms(*controller.ss.embed(q, v)).outputs.dy[row]
 
         ahead, behind = rate(q_s + h * v_s, v_s + h * a_s), rate(q_s - h * v_s, v_s - h * a_s)
         numeric = (ahead - behind) / (2 * h)
@@ -71,8 +73,10 @@ def test_standard_control_on_the_orbit_is_the_gaits_hzd_control(robot, gait):
     gait's own samples both controllers ask the same torques (to the r(s) fit)."""
     standard, hzd = VlipErgController(robot, gait, use_erg=False), HzdController(robot, gait)
     for q_e, v_e in zip(gait.ss_q[5:-5:7], gait.ss_v[5:-5:7], strict=True):
-        np.testing.assert_allclose(standard.control(q_e[2:], v_e[2:]).u_requested,
-                                   hzd.control(q_e[2:], v_e[2:]).u_requested, atol=2e-3)
+        measurement = ss_measurement(q_e, v_e)
+        np.testing.assert_allclose(
+            standard.control(0.0, measurement).diagnostics.output.u_requested,
+            hzd.control(0.0, measurement).diagnostics.output.u_requested, atol=2e-3)
 
 
 @pytest.mark.parametrize(("landing", "limit"), [

@@ -13,7 +13,7 @@ from make_reference import PUSH  # late in step 2: an early, fast touchdown; a f
 
 from harpy.cli import main
 from harpy.control.gait import load_gait
-from harpy.sim.plant import MODE_CODES
+from harpy.dynamics.contact_model import MODE_CODES
 from harpy.sim.records import PHASE_DS
 from harpy.sim.walk import Push, WalkOptions, WalkResult, run_walk, without_timing
 
@@ -166,7 +166,7 @@ def test_a_controller_failure_is_a_result(robot, gait):
     from harpy.sim.hybrid import HybridSimulator
 
     class Singular(HzdController):
-        def control(self, q_s, v_s):
+        def control(self, t, measurement):
             raise np.linalg.LinAlgError("Singular matrix")
 
     log = HybridSimulator(robot, gait, Singular(robot, gait)).run(2)
@@ -184,8 +184,8 @@ def test_a_singular_decoupling_matrix_ends_the_walk_as_a_controller_failure(robo
     controller = VlipErgController(robot, gait)
     vlip_terms = controller.vlip_terms
 
-    def singular_from_mid_step(q_s, v_s):
-        terms = vlip_terms(q_s, v_s)
+    def singular_from_mid_step(q, v):
+        terms = vlip_terms(q, v)
         return terms._replace(decoupling_pivots=0.0) if terms.outputs.s > 0.5 else terms
 
     controller.vlip_terms = singular_from_mid_step

@@ -28,12 +28,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 import proxsuite
 
 from harpy.control.gait import Gait
+from harpy.control.interface import Command, Measurement
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.kernel import KernelSymbols
 from harpy.dynamics.robot import (
@@ -73,6 +75,12 @@ class MpcStats:
     step_us: list[float] = field(default_factory=list)
     solve_us: list[float] = field(default_factory=list)
     fallbacks: list[str] = field(default_factory=list)   # one entry per fallback sample
+
+    def record(self, step_us: float, solve_us: float, fallback: str | None) -> None:
+        self.step_us.append(step_us)
+        self.solve_us.append(solve_us)
+        if fallback is not None:
+            self.fallbacks.append(fallback)
 
     def summary(self) -> dict[str, float]:
         steps = np.array(self.step_us) if self.step_us else np.array([math.nan])
@@ -253,9 +261,31 @@ class DsProblem:
         return command(eta, self.input_low, self.input_high, self.settings.input_resolution)
 
 
+class DsSample(NamedTuple):
+    """A DS controller's record of one sample (``Command.diagnostics``)."""
+
+    step_us: float          # the sample's computing time, us (nan: an open-loop controller)
+    fallback: str | None    # why the plan is not the QP's optimum, if it is not
+
+
+class NominalDsController:
+    """The gait's nominal DS inputs, open loop (held, as the gait design assumed)."""
+
+    def __init__(self, gait: Gait):
+        self.gait = gait
+
+    def start(self, t: float, measurement: Measurement) -> None:
+        pass
+
+    def control(self, t: float, measurement: Measurement) -> Command:
+        u, thrust = self.gait.nominal_ds_input(t)
+        return Command(u, thrust, DsSample(math.nan, None))
+
+
 class DsPredictiveController:
-    """The DsController interface shared by the two MPCs: ``start`` a DS phase from the
-    relabelled post-impact state, then ``control`` at each sample."""
+    """What the two MPCs share: ``start`` a DS phase from the relabelled post-impact
+    measurement (canonical labels, stance foot at the origin), then ``control`` at each
+    sample, ``t`` the time since the impact."""
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None, use_thrust: bool):
         self.robot, self.gait = robot, gait
@@ -266,8 +296,8 @@ class DsPredictiveController:
         self.start_state: np.ndarray | None = None
         self.previous_input: np.ndarray | None = None
 
-    def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        self.start_state = np.concatenate([q, v])[TRACKED]
+    def start(self, t: float, measurement: Measurement) -> None:
+        self.start_state = np.concatenate([measurement.q, measurement.v])[TRACKED]
         u, thrust = self.gait.nominal_ds_input(0.0)
         self.previous_input = np.concatenate([u, [thrust if self.use_thrust else 0.0]])
 
@@ -351,34 +381,35 @@ class LinearizedMpc(DsPredictiveController):
         self._transition = np.eye(14 + 1 + N_INPUTS)
         self.previous_plan: np.ndarray | None = None
 
-    # ----------------------------------------------------------------- DsController
-    def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        super().start(q, v)
+    # ----------------------------------------------------------------- Controller
+    def start(self, t: float, measurement: Measurement) -> None:
+        super().start(t, measurement)
         self.previous_plan = None
 
-    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+    def control(self, t: float, measurement: Measurement) -> Command:
         started = time.perf_counter()
+        q, v = measurement.q, measurement.v
         k = round(t / self.dt)
         horizon = self._horizons[self.problem.stage_count(k)]
         H, g, C, lower, upper = self.build(k, q, v)
         solve_started = time.perf_counter()
         blocks = horizon.qp.solve(H, g, C, lower, upper, horizon.box_lower, horizon.box_upper)
+        fallback = None
         if blocks is None:
             blocks = self._soft_solve(horizon, H, g, C, lower, upper)
-            if blocks is not None:
-                self.stats.fallbacks.append("softened constraints")
+            fallback = "softened constraints" if blocks is not None else "previous plan"
         if blocks is not None:
             plan = horizon.expand @ blocks  # the input of every stage
         else:
-            self.stats.fallbacks.append("previous plan")
             plan = (self.previous_plan[N_INPUTS:] if self.previous_plan is not None
                     and len(self.previous_plan) > N_INPUTS else self.previous_input)
         done = time.perf_counter()
-        self.stats.solve_us.append((done - solve_started) * 1e6)
-        self.stats.step_us.append((done - started) * 1e6)
+        step_us = (done - started) * 1e6
+        self.stats.record(step_us, (done - solve_started) * 1e6, fallback)
         self.previous_plan = plan
         self.previous_input = self.problem.command(plan[:N_INPUTS])
-        return self.previous_input[:4].copy(), float(self.previous_input[4])
+        return Command(self.previous_input[:4].copy(), float(self.previous_input[4]),
+                       DsSample(step_us, fallback))
 
     # ----------------------------------------------------------------- the QP
     def build(self, k: int, q: np.ndarray, v: np.ndarray):

@@ -17,8 +17,9 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.ds_model import DoubleSupportModel
-from harpy.control.ds_mpc import JOINTS, TRACKED, DsPredictiveController
+from harpy.control.ds_mpc import JOINTS, TRACKED, DsPredictiveController, DsSample
 from harpy.control.gait import Gait
+from harpy.control.interface import Command, Measurement
 from harpy.dynamics.contact import friction_cone
 from harpy.dynamics.robot import CANONICAL_SWING
 from harpy.params import MpcSettings
@@ -96,12 +97,13 @@ class NonlinearMpc(DsPredictiveController):
                             bounds_high)
         return self._solvers[N]
 
-    def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        super().start(q, v)
-        self.rear_x = float(self.robot.foot_position(q, CANONICAL_SWING)[0])
+    def start(self, t: float, measurement: Measurement) -> None:
+        super().start(t, measurement)
+        self.rear_x = float(self.robot.foot_position(measurement.q, CANONICAL_SWING)[0])
 
-    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+    def control(self, t: float, measurement: Measurement) -> Command:
         started = time.perf_counter()
+        q, v = measurement.q, measurement.v
         problem = self.problem
         k = round(t / problem.dt)
         N = problem.stage_count(k)
@@ -120,12 +122,11 @@ class NonlinearMpc(DsPredictiveController):
             guess = {"x0": warm["x"], "lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
         solution = solver(p=parameters, lbg=g_low, ubg=g_high, lbx=x_low, ubx=x_high, **guess)
         values = np.array(solution["x"]).ravel()
-        if not solver.stats()["success"]:
-            self.stats.fallbacks.append(f"ipopt: {solver.stats()['return_status']}")
+        fallback = (None if solver.stats()["success"]
+                    else f"ipopt: {solver.stats()['return_status']}")
         self._warm[N] = {key: solution[key] for key in ("x", "lam_x", "lam_g")}
         eta = problem.command(values[6 * (N + 1):6 * (N + 1) + 5])
         self.previous_input = eta.copy()
         elapsed = (time.perf_counter() - started) * 1e6
-        self.stats.step_us.append(elapsed)
-        self.stats.solve_us.append(elapsed)
-        return eta[:4].copy(), float(eta[4])
+        self.stats.record(elapsed, elapsed, fallback)
+        return Command(eta[:4].copy(), float(eta[4]), DsSample(elapsed, fallback))

@@ -15,17 +15,23 @@ defined by the stance leg and torso alone, and its rate is the walking speed.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
+from harpy.control.bezier import bezier_value, derivative_coefficients
 from harpy.control.gait import Gait
+from harpy.control.interface import Command, Measurement
 from harpy.dynamics.kernel import Kernel, KernelSymbols
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
 from harpy.dynamics.symbolic import solve_spd
+from harpy.errors import InputError
+
+if TYPE_CHECKING:
+    from harpy.control.vlip_erg import VlipSample
 
 
 class OutputTerms(NamedTuple):
@@ -64,6 +70,13 @@ class ControlOutput(NamedTuple):
     terms: OutputTerms
 
 
+class SsSample(NamedTuple):
+    """An SS controller's record of one sample (``Command.diagnostics``)."""
+
+    output: ControlOutput
+    vlip: VlipSample | None  # the VLIP quantities, for a controller that has them
+
+
 @dataclass(frozen=True)
 class Gains:
     """PD gains of v = -Kp y - Kd y': critically damped at ``bandwidth`` rad/s."""
@@ -78,58 +91,113 @@ class Gains:
         return cls(kp=bandwidth**2, kd=2.0 * bandwidth)
 
 
-class HzdController:
-    """Input-output linearisation of the virtual constraints of ``gait`` on ``robot``."""
+class ConstraintSymbols(NamedTuple):
+    """The numbers of a gait's virtual constraints as the SS kernels take them (inputs, so
+    that one compiled kernel serves every gait of a Bezier degree)."""
 
-    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True):
+    alpha: ca.SX        # (4, M + 1) Bezier coefficients
+    theta_start: ca.SX  # m
+    theta_end: ca.SX    # m
+
+    @classmethod
+    def of(cls, flat: ca.SX, degree: int) -> ConstraintSymbols:
+        """From the flat input that ``constraint_values`` fills."""
+        size = 4 * (degree + 1)
+        return cls(ca.reshape(flat[:size], 4, degree + 1), flat[size], flat[size + 1])
+
+
+def constraint_values(gait: Gait) -> np.ndarray:
+    """The flat kernel input of ``gait``'s virtual constraints (``ConstraintSymbols.of``)."""
+    return np.concatenate([gait.bezier.coefficients.ravel(order="F"),
+                           [gait.theta_start, gait.theta_end]])
+
+
+class HzdController:
+    """Input-output linearisation of the virtual constraints of ``gait`` on ``robot``.
+
+    It runs in the gait's canonical labels (stance = right), on a measurement whose
+    origin is the stance foot's contact point (the supervisor hands it so). The phase is
+    the measured hip's horizontal position and rate from there, so that a foot that slides
+    or leaves moves the phase as it moves the hip; with ``phase_from_legs`` it is what the
+    stance leg's joints and the torso say with the foot held (leg odometry, the estimate
+    of a robot that does not measure its hip), which is the same while the foot sticks.
+    The decoupling and drift terms are the pinned model's (eq. 1) at the measured joints
+    and torso.
+    """
+
+    def __init__(self, robot, gait: Gait, gains: Gains | None = None, saturate: bool = True,
+                 phase_from_legs: bool = False):
         self.robot = robot
-        self.gait = gait
         self.gains = gains or Gains.critically_damped()
         self.saturate = saturate
+        self.phase_from_legs = phase_from_legs
         self.ss = robot.single_support(CANONICAL_STANCE)
         self.torque_limit = robot.params.limits.torque_limit
-        # Everything a sample needs in one CasADi evaluation (harpy.dynamics.kernel).
+        self.degree = gait.bezier.degree
+        self._build_kernels()
+        self.use_gait(gait)
+
+    def _build_kernels(self) -> None:
+        """Everything a sample needs in one CasADi evaluation (harpy.dynamics.kernel)."""
         self._kernel = self._controller_kernel(
             "ss_controller", OUTPUT_FIELDS,
-            lambda q_s, v_s: tuple(self._symbolic_outputs(q_s, v_s)[0]))
+            lambda q, v, constraints: tuple(self._symbolic_outputs(q, v, constraints)[0]))
+
+    def use_gait(self, gait: Gait) -> None:
+        """Track ``gait``'s virtual constraints from now on (a gait of the same degree)."""
+        if gait.bezier.degree != self.degree:
+            raise InputError(f"{gait.source} has Bezier degree {gait.bezier.degree}; this"
+                             f" controller's kernels are for degree {self.degree}")
+        self.gait = gait
+        self._gait_values = constraint_values(gait)
 
     def _controller_kernel(self, name: str, names: tuple[str, ...], outputs,
-                           *depends_on) -> Kernel:
-        """The kernel of ``outputs(q_s, v_s)``, CasADi symbols of the quantities ``names``,
-        shared by the controllers of this robot, gait, gains and ``depends_on`` (what else
-        ``outputs`` reads)."""
-        def symbols() -> KernelSymbols:
-            q_s, v_s = ca.SX.sym("q_s", self.ss.nq), ca.SX.sym("v_s", self.ss.nq)
-            return KernelSymbols([q_s, v_s], outputs(q_s, v_s), ["q_s", "v_s"], names)
+                           *depends_on, extra: int = 0) -> Kernel:
+        """The kernel of ``outputs(q, v, ConstraintSymbols)``, CasADi symbols of the
+        quantities ``names`` at a canonical state (q, v), with ``extra`` more gait numbers
+        after the constraints' (``outputs`` gets them as ``ConstraintSymbols`` and the
+        flat input's tail). Shared by the controllers of this robot, degree, gains and
+        ``depends_on`` (what else ``outputs`` reads)."""
+        degree = self.degree
+        size = 4 * (degree + 1) + 2
 
-        gait, kind = self.gait, type(self)
+        def symbols() -> KernelSymbols:
+            q, v = ca.SX.sym("q", self.robot.nq), ca.SX.sym("v", self.robot.nq)
+            flat = ca.SX.sym("gait", size + extra)
+            constraints = ConstraintSymbols.of(flat, degree)
+            arguments = (q, v, constraints) + ((flat[size:],) if extra else ())
+            return KernelSymbols([q, v, flat], outputs(*arguments), ["q", "v", "gait"], names)
+
+        kind = type(self)
         # A class of harpy's own builds its symbols with harpy's code, which the disk cache
         # keys on; a user's subclass may build others: its kernels are compiled afresh.
-        return self.robot.kernel((name, f"{kind.__module__}.{kind.__qualname__}",
-                                  gait.bezier.coefficients.tobytes(), gait.theta_start,
-                                  gait.theta_end, self.gains, *depends_on), symbols,
+        return self.robot.kernel((name, f"{kind.__module__}.{kind.__qualname__}", degree,
+                                  extra, self.gains, self.phase_from_legs, *depends_on),
+                                 symbols,
                                  cached=kind.__module__.startswith("harpy."))
 
-    # The VLIP quantities of the last sample: None here, set by controllers that have them.
-    last = None
-
-    def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None:
+    def start(self, t: float, measurement: Measurement) -> None:
         """Called at the start of every SS phase; this controller keeps no state."""
 
-    def phase(self, q_s: np.ndarray) -> float:
-        """theta(q_s) (m): hip x relative to the stance foot."""
-        return float(self.ss.embed(q_s)[0][0])
+    def phase(self, q: np.ndarray) -> float:
+        """theta (m) at a canonical configuration: the hip's x from the stance foot's contact
+        point, or (``phase_from_legs``) from the stance foot as the leg puts it."""
+        if self.phase_from_legs:
+            return float(q[0] - self.robot.foot_position(q, CANONICAL_STANCE)[0])
+        return float(q[0])
 
-    def _symbolic_outputs(self, q_s: ca.SX, v_s: ca.SX
+    def _symbolic_outputs(self, q: ca.SX, v: ca.SX, gait: ConstraintSymbols
                           ) -> tuple[OutputTerms, SingleSupportTerms]:
         """``OutputTerms`` in CasADi symbols, and the SS terms they are made of."""
+        q_s, v_s = q[2:], v[2:]
         ss = self.ss.symbolic_terms(q_s, v_s)
-        gait = self.gait
-        width = gait.theta_range
-        theta, dtheta = ss.q_e[0], ss.v_e[0]
-        s = gait.phase(theta)
+        width = gait.theta_end - gait.theta_start
+        theta, dtheta = (ss.q_e[0], ss.v_e[0]) if self.phase_from_legs else (q[0], v[0])
+        s = (theta - gait.theta_start) / width
         ds = dtheta / width
-        h, dh, ddh = gait.bezier.symbolic(s)
+        first = derivative_coefficients(gait.alpha)
+        h, dh, ddh = (bezier_value(c, s) for c in (gait.alpha, first,
+                                                    derivative_coefficients(first)))
         # theta'' = Phi[0] a_s - (dJ v)_x, so y'' = Jh a_s + dh (dJ v)_x / width - ddh s'^2.
         jh = ca.DM.eye(5)[1:, :] - dh @ ss.Phi[0, :] / width
         inverse_d = solve_spd(ss.D_s, ca.horzcat(ss.B_s, ss.H_s))
@@ -140,13 +208,14 @@ class HzdController:
             inverse_d=inverse_d, theta_row=ss.Phi[0, :].T, theta_drift=ss.drift[0])
         return outputs, ss
 
-    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms:
-        return OutputTerms(*self._kernel(q_s, v_s))
+    def output_terms(self, q: np.ndarray, v: np.ndarray) -> OutputTerms:
+        """The virtual constraints and their Lie derivatives at a canonical state."""
+        return OutputTerms(*self._kernel(q, v, self._gait_values))
 
-    def control(self, q_s: np.ndarray, v_s: np.ndarray,
-                extra_v: np.ndarray | None = None) -> ControlOutput:
-        """u = (LgLf h)^-1 (-Lf^2 h + v), v = -Kp y - Kd y' (+ ``extra_v``)."""
-        return self.linearising_control(self.output_terms(q_s, v_s), extra_v)
+    def control(self, t: float, measurement: Measurement) -> Command:
+        """u = (LgLf h)^-1 (-Lf^2 h + v), v = -Kp y - Kd y', no thrust (the paper's SS)."""
+        output = self.linearising_control(self.output_terms(measurement.q, measurement.v))
+        return Command(output.u, 0.0, SsSample(output, None))
 
     def linearising_control(self, terms: OutputTerms,
                             extra_v: np.ndarray | None = None) -> ControlOutput:
@@ -166,25 +235,25 @@ class HzdController:
 
     # ----------------------------------------------------------------- zero dynamics
     def lift(self, theta: float, dtheta: float) -> tuple[np.ndarray, np.ndarray]:
-        """The SS state on the zero-dynamics manifold Z with phase ``theta`` and rate ``dtheta``:
-        q_b = h_d(s), the torso angle solving theta(q_s) = theta, y' = 0."""
+        """The canonical state on the zero-dynamics manifold Z with phase ``theta`` and rate
+        ``dtheta``, the stance foot at the origin and at rest: q_b = h_d(s), the torso
+        angle placing the hip at theta, y' = 0."""
         gait = self.gait
         s = gait.phase(theta)
         q_b = gait.bezier.value(s)
 
         def mismatch(torso: float) -> float:
-            return self.phase(np.concatenate([[torso], q_b])) - theta
+            return self.ss.embed(np.concatenate([[torso], q_b]))[0][0] - theta
 
         torso = brentq(mismatch, -1.2, 1.2, xtol=1e-14)
         q_s = np.concatenate([[torso], q_b])
         phi = self.ss.basis(self.ss.embed(q_s)[0])
         v_b = gait.bezier.first(s) * dtheta / gait.theta_range
         v_torso = (dtheta - phi[0, 1:] @ v_b) / phi[0, 0]
-        return q_s, np.concatenate([[v_torso], v_b])
+        return self.ss.embed(q_s, np.concatenate([[v_torso], v_b]))
 
     def zero_dynamics(self, theta: float, dtheta: float) -> float:
         """theta'' on Z under u* (y = y' = 0): the 2-D restricted dynamics f_z."""
-        q_s, v_s = self.lift(theta, dtheta)
-        terms = self.output_terms(q_s, v_s)
+        terms = self.output_terms(*self.lift(theta, dtheta))
         a_s = terms.acceleration(np.linalg.solve(terms.LgLfh, -terms.Lf2h))
         return terms.theta_acceleration(a_s)

@@ -53,16 +53,20 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from harpy.control.bezier import Bezier
+from harpy.control.bezier import Bezier, bezier_value, derivative_coefficients
 from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
 from harpy.control.gait import Gait
 from harpy.control.hzd import (
     OUTPUT_FIELDS,
+    ConstraintSymbols,
     ControlOutput,
     Gains,
     HzdController,
     OutputTerms,
+    SsSample,
+    constraint_values,
 )
+from harpy.control.interface import Command, Measurement
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.symbolic import solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
@@ -196,25 +200,34 @@ class VlipErgController(HzdController):
     """
 
     def __init__(self, robot, gait: Gait, gains: Gains | None = None, use_erg: bool = True,
-                 control_period: float | None = None):
-        super().__init__(robot, gait, gains)
+                 control_period: float | None = None, phase_from_legs: bool = False):
         self.use_erg = use_erg
         self.settings = robot.params.erg
         self.mass = robot.total_mass()
         self.gravity = robot.params.body.gravity
         self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
-        self.nominal_length = self._fit_nominal_length()
-        # Its outputs: OutputTerms' fields, then the others of _VlipTerms.
-        self._vlip_kernel = self._controller_kernel(
-            "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS,
-            lambda q_s, v_s: self._symbolic_vlip_terms(q_s, v_s).flat(),
-            self.nominal_length.coefficients.tobytes(), self.length_row, self.gravity)
-        self.ahead = self._free_force_ahead()
+        self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
+        super().__init__(robot, gait, gains, phase_from_legs=phase_from_legs)
         P = np.diag([self.mass * self.gains.kp, self.mass])
         self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
                                              dt=control_period or robot.params.control.period)
-        self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
-        self.last: VlipSample | None = None
+
+    def _build_kernels(self) -> None:
+        super()._build_kernels()
+        # Its outputs: OutputTerms' fields, then the others of _VlipTerms; its gait input
+        # the virtual constraints' numbers, then r(s)'s coefficients.
+        self._vlip_kernel = self._controller_kernel(
+            "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS,
+            lambda q, v, constraints, r: self._symbolic_vlip_terms(q, v, constraints,
+                                                                   r).flat(),
+            self.length_row, self.gravity, extra=_FIT_DEGREE + 1)
+
+    def use_gait(self, gait: Gait) -> None:
+        super().use_gait(gait)
+        self.nominal_length = self._fit_nominal_length()
+        self._vlip_values = np.concatenate([constraint_values(gait),
+                                            self.nominal_length.coefficients[0]])
+        self.ahead = self._free_force_ahead()
 
     def _fit_nominal_length(self) -> Bezier:
         """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]."""
@@ -222,8 +235,7 @@ class VlipErgController(HzdController):
         phases = np.linspace(0.0, 1.0, _FIT_SAMPLES)
         lengths = []
         for s in phases:
-            q_s, v_s = self.lift(gait.theta_start + s * gait.theta_range, 0.0)
-            q_e, v_e = self.ss.embed(q_s, v_s)
+            q_e, v_e = self.lift(gait.theta_start + s * gait.theta_range, 0.0)
             lengths.append(vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE).length)
         return Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
 
@@ -232,7 +244,7 @@ class VlipErgController(HzdController):
         its extremes ahead."""
         phases, forces = [], []
         for q_e, v_e in zip(self.gait.ss_q, self.gait.ss_v, strict=True):
-            terms = self.vlip_terms(q_e[2:], v_e[2:])
+            terms = self.vlip_terms(q_e, v_e)
             phases.append(terms.outputs.s)
             forces.append(self._effect(terms, self.linearising_control(terms.outputs).u)[0])
         forces = np.array(forces)
@@ -240,9 +252,9 @@ class VlipErgController(HzdController):
                       force_max=np.maximum.accumulate(forces[::-1])[::-1],
                       force_min=np.minimum.accumulate(forces[::-1])[::-1])
 
-    def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None:
+    def start(self, t: float, measurement: Measurement) -> None:
         """w starts at the measured COM distance: e = l - r(s)."""
-        self.erg.reset(float(self.vlip_terms(q_s, v_s).x[0]))
+        self.erg.reset(float(self.vlip_terms(measurement.q, measurement.v).x[0]))
         self._phase_acceleration = 0.0
 
     def nominal(self, s: float) -> tuple[float, float, float]:
@@ -255,16 +267,20 @@ class VlipErgController(HzdController):
         slope = float(curve.first(end)[0])
         return float(curve.value(end)[0]) + slope * (s - end), slope, 0.0
 
-    def _symbolic_nominal(self, s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-        """``nominal`` at a CasADi symbol."""
+    @staticmethod
+    def _symbolic_nominal(s: ca.SX, coefficients: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """``nominal`` at a CasADi symbol, r(s)'s ``coefficients`` (a row) symbols too."""
         end = ca.fmin(ca.fmax(s, 0.0), 1.0)
-        value, slope, curvature = (x[0] for x in self.nominal_length.symbolic(end))
+        first = derivative_coefficients(coefficients)
+        value, slope, curvature = (bezier_value(c, end)[0] for c in (
+            coefficients, first, derivative_coefficients(first)))
         return value + slope * (s - end), slope, ca.if_else(s == end, curvature, 0.0)
 
-    def _symbolic_vlip_terms(self, q_s: ca.SX, v_s: ca.SX) -> _VlipTerms:
+    def _symbolic_vlip_terms(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
+                             nominal_length: ca.SX) -> _VlipTerms:
         """``_VlipTerms`` in CasADi symbols, its ``outputs`` with the stance-knee row replaced
-        by l - r(s)."""
-        terms, ss = self._symbolic_outputs(q_s, v_s)
+        by l - r(s) (r's coefficients ``nominal_length``)."""
+        terms, ss = self._symbolic_outputs(q, v, constraints)
         q_e, v_e, Phi, drift = ss.q_e, ss.v_e, ss.Phi, ss.drift
         vlip = symbolic_vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
@@ -276,9 +292,9 @@ class VlipErgController(HzdController):
         length_drift = (p.T @ com_drift + velocity.T @ velocity
                         - vlip.length_rate**2) / vlip.length
         # y = l - r(s) - e: y'' = l'' - r_ss s'^2 - r_s s'', s'' = (Phi[0] a_s - (dJ v)_x) / width.
-        width = self.gait.theta_range
+        width = constraints.theta_end - constraints.theta_start
         ds = terms.dtheta / width
-        r, r_s, r_ss = self._symbolic_nominal(terms.s)
+        r, r_s, r_ss = self._symbolic_nominal(terms.s, nominal_length.T)
         row = length_row.T - r_s * Phi[0, :] / width
         inverse_d = terms.inverse_d
         i = self.length_row
@@ -311,10 +327,10 @@ class VlipErgController(HzdController):
             dl_dq_b=vlip.dl_dq_b, u_standard=torques[:, 0], u_per_offset=torques[:, 1],
             effect_rows=effect_rows, effect_offsets=effect_offsets, decoupling_pivots=pivots)
 
-    def vlip_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> _VlipTerms:
-        """The VLIP quantities at (q_s, v_s) and the standard control's outputs: the
-        stance-knee row replaced by l - r(s)."""
-        values = self._vlip_kernel(q_s, v_s)
+    def vlip_terms(self, q: np.ndarray, v: np.ndarray) -> _VlipTerms:
+        """The VLIP quantities at a canonical state (q, v) and the standard control's
+        outputs: the stance-knee row replaced by l - r(s)."""
+        values = self._vlip_kernel(q, v, self._vlip_values)
         return _VlipTerms(OutputTerms(*values[:len(OUTPUT_FIELDS)]),
                           *values[len(OUTPUT_FIELDS):])
 
@@ -344,8 +360,8 @@ class VlipErgController(HzdController):
         ``terms.outputs`` are those of offset 0."""
         return self._output(terms.u_standard + offset * terms.u_per_offset, terms.outputs)
 
-    def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput:
-        terms = self.vlip_terms(q_s, v_s)
+    def control(self, t: float, measurement: Measurement) -> Command:
+        terms = self.vlip_terms(measurement.q, measurement.v)
         if terms.decoupling_pivots < SINGULAR_PIVOTS:
             # What np.linalg.solve raises for the HZD controller, a walk's controller failure.
             raise np.linalg.LinAlgError(
@@ -358,20 +374,20 @@ class VlipErgController(HzdController):
         offset = 0.0
         if self.use_erg:
             if self.erg.w is None:
-                self.start_single_support(q_s, v_s)
+                self.start(t, measurement)
             step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0, bounds))
             offset = step.w
         output = self._control_at(terms, offset)
         force, self._phase_acceleration = self._effect(terms, output.u)
         kp, kd = self.gains.kp, self.gains.kd
         standard = f_0 + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
-        self.last = VlipSample(
+        vlip = VlipSample(
             length=terms.length, length_rate=terms.length_rate,
             reference=terms.nominal_length, governed=terms.nominal_length + offset,
             force=float(force), standard_force=float(standard),
             dl_dq_b=terms.dl_dq_b,
             force_bounds=bounds, erg=step)
-        return output
+        return Command(output.u, 0.0, SsSample(output, vlip))
 
 
 @dataclass(frozen=True)

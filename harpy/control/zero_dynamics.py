@@ -48,8 +48,7 @@ class HybridZeroDynamics:
     def reset(self, dtheta_minus: float) -> float:
         """dtheta at the next SS start from the touchdown rate: impact, relabel, nominal DS."""
         robot, gait = self.robot, self.gait
-        q_s, v_s = self.controller.lift(gait.theta_end, dtheta_minus)
-        touchdown = touchdown_reset(robot, *self.controller.ss.embed(q_s, v_s))
+        touchdown = touchdown_reset(robot, *self.controller.lift(gait.theta_end, dtheta_minus))
         q, v = touchdown.q, touchdown.v
         anchors = robot.double_support_contacts.positions(q)
         dt = gait.ds_times[1] - gait.ds_times[0] if len(gait.ds_times) > 1 else gait.ds_duration

@@ -1,48 +1,43 @@
-"""The hybrid walk: SS -> impact -> relabel -> DS -> SS -> ..., run on the contact-faithful
-plant (``harpy.sim.plant``).
+"""The hybrid walk: a plant (``harpy.sim.plant``) and the supervisor that runs on the robot
+(``harpy.control.supervisor``), sample by sample, with the walk's records.
 
-The phases are the controllers' schedule, not the plant's: the SS controller runs from the
-end of DS until the swing foot lands past ``touchdown_guard``, then the DS controller for
-the gait's DS duration, whatever the feet do. The feet are unilateral Coulomb contacts
-throughout; a foot that slides, leaves or lands is recorded as an event of its step.
-
-The state is kept in the canonical labels of the gait (stance = right, stance foot at the
-origin at the start of the step) and relabelled with R_s^d at every touchdown; the physical
-stance leg and the stance foot's world x are carried beside it, and every logged sample is
-in physical coordinates.
+The supervisor's phases are the controllers' schedule (SS until the swing foot touches
+down past mid-step, DS for its duration), not the plant's: the feet are unilateral Coulomb
+contacts throughout, and a foot that slides, leaves or lands is recorded as an event of its
+step. The walk ends at a fall (the hip low, the torso over, a joint at its mechanical stop,
+no touchdown), at a contact or controller failure, or after the steps asked for.
 
 Controllers run at a fixed rate (``control_period``) with zero-order hold, as on the robot.
+Every logged sample is in the world frame and the physical legs.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
 
-from harpy.control.ds_mpc import MpcStats, state_distance
+from harpy.control.ds_mpc import NominalDsController
 from harpy.control.gait import Gait, other_leg, warn_if_made_for_other_parameters
-from harpy.control.hzd import ControlOutput, OutputTerms
-from harpy.control.vlip_erg import VlipSample
-from harpy.dynamics.coulomb import STICK
-from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, CANONICAL_SWING, FEET
-from harpy.errors import ParameterError, SolverError
-from harpy.sim.plant import (
-    AIR,
-    MODE_CODES,
-    NO_FORCE,
-    ContactError,
-    ContactPlant,
-    PeriodResult,
-    PlantState,
-    ground_after_impact,
-    initial_ground,
-)
-from harpy.sim.records import (
+from harpy.control.interface import Measurement
+from harpy.control.supervisor import (
     PHASE_DS,
     PHASE_SS,
+    DsController,
+    SsController,
+    Supervisor,
+    SupervisorSample,
+    SupervisorSettings,
+)
+from harpy.dynamics.contact_model import AIR, MODE_CODES, NO_FORCE, ContactError
+from harpy.dynamics.coulomb import SLIDE, STICK
+from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, FEET
+from harpy.errors import ParameterError, SolverError
+from harpy.sim.plant import ContactPlant, ImpactRecord, Plant, PlantStep
+from harpy.sim.records import (
     ContactEventRecord,
     ImpactReport,
     JointEvent,
@@ -59,51 +54,31 @@ __all__ = ["PHASE_DS", "PHASE_SS", "FallError",
 @dataclass(frozen=True)
 class SimulationSettings:
     control_period: float | None = None  # s, zero-order hold; None: 1 / params.control.rate
-    substeps: int = 2               # RK4 steps of the plant per control period
+    substeps: int = 2               # RK4 steps of the rigid plant per control period
     touchdown_guard: float = 0.5    # phase s before which a landing is not the touchdown
     max_ss_factor: float = 2.0      # an SS longer than this x nominal is "no touchdown"
     fall_hip_height: float = 0.25   # m, hip below this is a fall
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
 
 
-def physical_foot(foot: str, stance: str) -> str:
-    """The physical leg of canonical ``foot`` while the physical ``stance`` leg is in stance."""
-    return foot if stance == CANONICAL_STANCE else other_leg(foot)
-
-
 @dataclass(frozen=True)
 class _JointTable:
-    """The actuated joints' coordinates, mechanical ranges (rad) and physical names with
-    either leg in stance, as the fall check reads them at every sample."""
+    """The actuated joints' coordinates and mechanical ranges (rad), as the fall check reads
+    them at every sample."""
 
     indices: tuple[int, ...]
+    names: tuple[str, ...]
     low: tuple[float, ...]
     high: tuple[float, ...]
-    physical_names: dict[str, tuple[str, ...]]  # by the physical stance leg
 
     @classmethod
     def of(cls, robot) -> _JointTable:
         limits = robot.params.limits
         ranges = [(limits.hip_min, limits.hip_max) if name.endswith("hip")
                   else (limits.knee_min, limits.knee_max) for name in ACTUATED_JOINT_NAMES]
-        names = {stance: tuple(name.replace(leg, physical_foot(leg, stance))
-                               for name in ACTUATED_JOINT_NAMES
-                               for leg in [name.split("_")[0]]) for stance in FEET}
         return cls(indices=tuple(robot.index(name) for name in ACTUATED_JOINT_NAMES),
-                   low=tuple(r[0] for r in ranges), high=tuple(r[1] for r in ranges),
-                   physical_names=names)
-
-
-class SsController(Protocol):
-    """What the simulator asks of an SS controller (``HzdController`` and its kind)."""
-
-    last: VlipSample | None  # the VLIP quantities of the last sample, if it has them
-
-    def start_single_support(self, q_s: np.ndarray, v_s: np.ndarray) -> None: ...
-
-    def control(self, q_s: np.ndarray, v_s: np.ndarray) -> ControlOutput: ...
-
-    def output_terms(self, q_s: np.ndarray, v_s: np.ndarray) -> OutputTerms: ...
+                   names=ACTUATED_JOINT_NAMES,
+                   low=tuple(r[0] for r in ranges), high=tuple(r[1] for r in ranges))
 
 
 class Disturbance(Protocol):
@@ -112,29 +87,6 @@ class Disturbance(Protocol):
 
     def at(self, t: float, step: int, s: float) -> tuple[np.ndarray | None,
                                                          np.ndarray | None]: ...
-
-
-class DsController(Protocol):
-    stats: MpcStats | None  # timings and fallbacks of a predictive controller
-
-    def start(self, q: np.ndarray, v: np.ndarray) -> None: ...
-
-    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]: ...
-
-
-class NominalDsController:
-    """The gait's nominal DS inputs, open loop (held, as the gait design assumed)."""
-
-    stats = None
-
-    def __init__(self, gait: Gait):
-        self.gait = gait
-
-    def start(self, q: np.ndarray, v: np.ndarray) -> None:
-        pass
-
-    def control(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
-        return self.gait.nominal_ds_input(t)
 
 
 # Why a walk ended early, the category of its ``fall_reason`` (for tables of many walks).
@@ -166,73 +118,72 @@ def _check_same_kinematics(robot, plant_robot) -> None:
                              " robot; perturb only masses, inertias and the floor")
 
 
-class HybridSimulator:
-    """Walks ``gait`` on ``robot`` with an SS controller and a DS controller.
+class _Step:
+    """The bookkeeping of the step being walked: its report and where its records start."""
 
-    The plant is ``plant_robot`` if given: the true body and floor (``params.limits.mu_s``,
-    ``mu_k``) against the controllers' model ``robot``. It must have the same kinematics,
-    since states are relabelled and measured with ``robot``."""
+    def __init__(self, log: WalkLog, index: int, stance: str, t: float):
+        self.report = StepReport(index=index, stance=stance, t_start=t)
+        log.steps.append(self.report)
+        self.vlip_first = len(log.vlip)
+        self.contact_x: dict[str, float] = {}  # each foot's x where its contact began
+        self.ds_step_us: list[float] = []
+        self.ds_minimum = {foot: math.inf for foot in FEET}
+        self.ds_ratio = dict.fromkeys(FEET, 0.0)
+
+
+class HybridSimulator:
+    """Walks ``gait`` with an SS controller and a DS controller under a ``Supervisor``, on
+    ``plant`` (default: the rigid ``ContactPlant`` of ``plant_robot``, the true body and
+    floor, or of ``robot``, the controllers' model). The plant's robot must have the
+    controllers' kinematics."""
 
     def __init__(self, robot, gait: Gait, ss_controller: SsController,
                  ds_controller: DsController | None = None,
                  settings: SimulationSettings | None = None,
-                 disturbance: Disturbance | None = None, plant_robot=None):
+                 disturbance: Disturbance | None = None, plant_robot=None,
+                 plant: Plant | None = None):
         warn_if_made_for_other_parameters(gait, robot.params)
         self.robot = robot
         self.gait = gait
-        self.ss_controller = ss_controller
         self.settings = settings or SimulationSettings()
         if self.settings.control_period is None:
-            from dataclasses import replace
-
             self.settings = replace(self.settings, control_period=robot.params.control.period)
         self.disturbance = disturbance
+        self.ss_controller = ss_controller
         self.ds_controller = ds_controller or NominalDsController(gait)
-        self.ss = robot.single_support(CANONICAL_STANCE)
-        if plant_robot is not None:
-            _check_same_kinematics(robot, plant_robot)
-        self.plant = ContactPlant(plant_robot or robot, self.settings.substeps)
-        self.mpc_settings = robot.params.mpc
+        if plant is None:
+            if plant_robot is not None:
+                _check_same_kinematics(robot, plant_robot)
+            plant = ContactPlant(plant_robot or robot, self.settings.substeps)
+        self.plant = plant
+        self.supervisor = Supervisor(robot, gait, ss_controller, self.ds_controller,
+                                     self.settings.control_period,
+                                     SupervisorSettings(self.settings.touchdown_guard))
+        self.ds_samples = self.supervisor.ds_samples
         self._joints = _JointTable.of(robot)
-        n_ds = gait.ds_duration / self.settings.control_period
-        self.ds_samples = round(n_ds)
-        if not math.isclose(n_ds, self.ds_samples, rel_tol=1e-9):
-            raise ParameterError(
-                f"the gait's DS duration {gait.ds_duration} s is not a whole number of control"
-                f" periods ({self.settings.control_period} s): design the gait with a"
-                " double_support.duration that is a multiple of the control period")
 
-    # ----------------------------------------------------------------- frames
-    def _physical(self, x: np.ndarray, stance: str, offset: float = 0.0) -> np.ndarray:
-        """Canonical q or v (7) to physical coordinates, a copy; ``offset`` added to hip x."""
-        out = x.copy() if stance == CANONICAL_STANCE else x[self.robot.swap_permutation]
-        out[0] += offset
-        return out
-
-    def _log(self, log: WalkLog, t, phase, report: StepReport, foot_x, state: PlantState,
-             u, thrust, period: PeriodResult, s: float) -> None:
-        stance = report.stance if phase == PHASE_SS else other_leg(report.stance)
+    # ----------------------------------------------------------------- records
+    def _log(self, log: WalkLog, t: float, sample: SupervisorSample, q: np.ndarray,
+             v: np.ndarray, u: np.ndarray, thrust: float, step: PlantStep) -> None:
         log.t.append(t)
-        log.phase.append(phase)
-        log.step.append(report.index)
-        log.stance.append(stance)
-        log.stance_foot_x.append(foot_x)
-        log.q.append(self._physical(state.q, stance, foot_x))
-        log.v.append(self._physical(state.v, stance))
-        log.u.append(u.copy() if stance == CANONICAL_STANCE else self.robot.swap_inputs(u))
+        log.phase.append(sample.phase)
+        log.step.append(sample.step)
+        log.stance.append(sample.stance)
+        log.stance_foot_x.append(sample.stance_x)
+        log.q.append(q)
+        log.v.append(v)
+        log.u.append(u.copy())
         log.thrust.append(thrust)
-        # The canonical feet in the order of the physical ones, left and right.
-        left, right = FEET if stance == CANONICAL_STANCE else FEET[::-1]
-        forces, modes = period.forces, period.modes
-        log.forces.append((forces.get(left, NO_FORCE), forces.get(right, NO_FORCE)))
-        log.modes.append((MODE_CODES[modes.get(left, AIR)], MODE_CODES[modes.get(right, AIR)]))
-        log.s.append(s)
+        forces, modes = step.forces, step.modes
+        log.forces.append(tuple(forces.get(foot, NO_FORCE) for foot in FEET))
+        log.modes.append(tuple(MODE_CODES[modes.get(foot, AIR)] for foot in FEET))
+        log.s.append(sample.s)
 
-    def _check_state(self, report: StepReport, t: float, state: PlantState,
-                     stance: str) -> None:
+    def _check_state(self, report: StepReport, t: float, q: np.ndarray,
+                     v: np.ndarray) -> None:
         """A fall ends the walk: non-finite, hip low, torso over, a joint at its stop."""
         # Python floats: a few numbers are cheaper to check one by one than as arrays.
-        settings, q, v = self.settings, state.q.tolist(), state.v.tolist()
+        settings, q, v = self.settings, q.tolist(), v.tolist()
         if not all(map(math.isfinite, q + v)):
             raise FallError("non-finite state", "non-finite state")
         if q[1] < settings.fall_hip_height:
@@ -242,18 +193,17 @@ class HybridSimulator:
             raise FallError(f"torso pitch {q[2]:.3f} rad beyond"
                             f" {settings.fall_torso_pitch} rad", "torso over")
         joints, rate_limit = self._joints, self.robot.params.limits.joint_velocity_limit
-        names = joints.physical_names[stance]
         # The rates first: a sample that ends at a joint stop is reported whole.
         rates = [v[index] for index in joints.indices]
         fastest = max(map(abs, rates))
         report.max_joint_rate = max(report.max_joint_rate, fastest)
         if fastest > rate_limit:
-            for name, rate in zip(names, rates, strict=True):
+            for name, rate in zip(joints.names, rates, strict=True):
                 if abs(rate) > rate_limit and not any(e.joint == name
                                                       for e in report.joint_rate_events):
                     report.joint_rate_events.append(JointEvent(t, name, rate, rate_limit))
-        for index, name, low, high in zip(joints.indices, names, joints.low, joints.high,
-                                          strict=True):
+        for index, name, low, high in zip(joints.indices, joints.names, joints.low,
+                                          joints.high, strict=True):
             angle = q[index]
             if not low <= angle <= high:
                 bound = low if angle < low else high
@@ -261,225 +211,209 @@ class HybridSimulator:
                 raise FallError(f"{name} joint at {angle:+.3f} rad reached its mechanical stop"
                                 f" at {bound:+.3f} rad", "joint stop")
 
-    def _record_contacts(self, report: StepReport, t: float, period: PeriodResult,
-                         stance: str, contact_x: dict[str, float], state: PlantState) -> None:
-        """Contact events, slip distances and sliding of one period, physical feet."""
-        for event in period.events:
-            report.contact_events.append(ContactEventRecord(
-                t + event.t, physical_foot(event.foot, stance), event.before,
-                event.after))
+    def _record_contacts(self, current: _Step, t: float, events, q: np.ndarray,
+                         ground) -> None:
+        """Contact events and slip distances of one period."""
+        report = current.report
+        for event in events:
+            report.contact_events.append(ContactEventRecord(t + event.t, event.foot,
+                                                            event.before, event.after))
         for foot in FEET:
-            physical = physical_foot(foot, stance)
-            if foot not in state.ground:
-                contact_x.pop(foot, None)
+            if foot not in ground:
+                current.contact_x.pop(foot, None)
                 continue
-            contact = state.ground[foot]
+            contact = ground[foot]
             # A sticking foot is at its anchor (the plant holds it there).
             x = float(contact.anchor[0] if contact.mode == STICK
-                      else self.robot.foot_position(state.q, foot)[0])
-            start = contact_x.setdefault(foot, x)
-            report.slip[physical] = max(report.slip[physical], abs(x - start))
-            if period.modes.get(foot) == "slide":
-                report.slid = True
+                      else self.robot.foot_position(q, foot)[0])
+            start = current.contact_x.setdefault(foot, x)
+            report.slip[foot] = max(report.slip[foot], abs(x - start))
 
-    # ----------------------------------------------------------------- phases
-    def _single_support(self, log, report, state: PlantState, t, foot_x):
-        settings, period = self.settings, self.settings.control_period
-        t_max = t + settings.max_ss_factor * self.gait.ss_duration
-        t_start = t
-        self.ss_controller.start_single_support(state.q[2:], state.v[2:])
-        vlip_first = len(log.vlip)
-        contact_x: dict[str, float] = {}
-        while True:
-            push, impulse = None, None
-            if self.disturbance is not None:
-                s_now = self.gait.phase(float(state.q[0] - self._stance_x(state)))
-                # World (x, z) vectors: relabelling the legs leaves them as they are.
-                push, impulse = self.disturbance.at(t, report.index, s_now)
-                if impulse is not None:
-                    events = self.plant.push(state, impulse)
-                    self._record_contacts(report, t, PeriodResult(state, {}, 0.0,
-                                                                  events=events),
-                                          report.stance, contact_x, state)
-            output = self.ss_controller.control(state.q[2:], state.v[2:])
-            u = output.u
-            self._check_state(report, t, state, report.stance)
-            armed = output.terms.s > settings.touchdown_guard
-            try:
-                result = self.plant.period(state, u, 0.0, period, push,
-                                           stop_foot=CANONICAL_SWING if armed else None)
-            except ContactError as failure:
-                raise FallError(f"contact: {failure}", "contact failure") from None
-            self._log(log, t, PHASE_SS, report, foot_x, state, u, 0.0, result,
-                      output.terms.s)
-            if self.ss_controller.last is not None:
-                log.vlip.append(VlipRecord(t, self.ss_controller.last, u))
-            if push is not None or impulse is not None:
-                report.pushed = True
-            report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))
-            report.peak_requested_torque = max(report.peak_requested_torque,
-                                               *map(abs, output.u_requested.tolist()))
-            report.saturated_samples += int(output.saturated)
-            stance_force = result.forces[CANONICAL_STANCE]
-            if CANONICAL_STANCE in state.ground:
-                report.ss_min_normal_force = min(report.ss_min_normal_force,
-                                                 float(stance_force[1]))
-                report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
-                                                   friction_ratio(stance_force))
-            height = self._swing_height(state)
-            report.max_swing_height = max(report.max_swing_height, height)
-            if 0.1 < output.terms.s < 0.9:
-                report.min_swing_height = min(report.min_swing_height, height)
-            state = result.state
-            self._record_contacts(report, t, result, report.stance, contact_x, state)
-            t += result.duration
-            if result.touchdown:
-                report.ss_duration = t - t_start
-                if len(log.vlip) > vlip_first:
-                    report.erg_active_fraction = float(np.mean(
-                        [record.sample.active for record in log.vlip[vlip_first:]]))
-                return state, t
-            if t > t_max:
-                raise FallError(f"no touchdown within {settings.max_ss_factor} x the nominal SS",
-                                "no touchdown")
-
-    def _stance_x(self, state: PlantState) -> float:
-        return float(self.robot.foot_position(state.q, CANONICAL_STANCE)[0])
-
-    def _swing_height(self, state: PlantState) -> float:
-        return float(self.robot.foot_position(state.q, CANONICAL_SWING)[1])
-
-    def _touchdown(self, report: StepReport, state: PlantState) -> PlantState:
-        """The step's impact at the swing foot's landing, then R_s^d. The physical impact is
-        the complementarity one; eq. (3)'s two-point map is what the paper assumes, and it is
-        admissible when both feet are down and its impulses are ones the ground can give."""
-        robot, stance = self.plant.robot, report.stance
-        q_minus, v_minus = state.q, state.v
-        both_down = CANONICAL_STANCE in state.ground
-        all_stick = robot.contacts(FEET).impact(q_minus, v_minus) if both_down else None
-        feet = FEET if both_down else (CANONICAL_SWING,)
-        impact = robot.contacts(feet).complementarity_impact(q_minus, v_minus)
-        report.step_length = float(robot.foot_position(q_minus, CANONICAL_SWING)[0])
-        report.energy_lost = (robot.energy(q_minus, v_minus).kinetic
-                              - robot.energy(q_minus, impact.v_plus).kinetic)
-
-        def physical(values: dict) -> dict:
-            return {physical_foot(f, stance): value for f, value in values.items()}
-
+    def _touchdown(self, current: _Step, impact: ImpactRecord) -> None:
+        """The step's impact at the swing foot's landing. The physical impact is the
+        complementarity one the plant applied; eq. (3)'s two-point map is what the paper
+        assumes, and it is admissible when both feet were down and its impulses are ones
+        the ground can give."""
+        report, robot = current.report, self.plant.robot
+        both_down = len(impact.feet) == len(FEET)
+        all_stick = robot.contacts(FEET).impact(impact.q, impact.v_minus) if both_down else None
+        report.step_length = (float(robot.foot_position(impact.q, impact.landing)[0])
+                              - self.supervisor.stance_x)
+        report.energy_lost = (robot.energy(impact.q, impact.v_minus).kinetic
+                              - robot.energy(impact.q, impact.v_plus).kinetic)
         report.impact = ImpactReport(
-            model=impact.model, admissible=bool(all_stick is not None and all_stick.admissible),
-            impulses=physical({f: p.tolist() for f, p in impact.impulses.items()}),
-            modes=physical(impact.modes),
-            all_stick_impulses=(physical({f: p.tolist() for f, p in all_stick.impulses.items()})
+            model="complementarity",
+            admissible=bool(all_stick is not None and all_stick.admissible),
+            impulses={f: p.tolist() for f, p in impact.impulses.items()},
+            modes=dict(impact.modes),
+            all_stick_impulses=({f: p.tolist() for f, p in all_stick.impulses.items()}
                                 if all_stick is not None else None))
-        # Relabel: the arriving foot becomes the stance foot, at the origin.
-        q_plus = robot.swap_legs(q_minus)
-        q_plus[0] -= report.step_length
-        v_plus = robot.swap_legs(impact.v_plus)
-        ground = ground_after_impact(robot, q_plus, v_plus, tuple(other_leg(f) for f in feet))
-        when = report.t_start + report.ss_duration
-        for foot in FEET:
-            before = state.mode(foot)
-            after = ground[other_leg(foot)].mode if other_leg(foot) in ground else AIR
-            if before != after:
-                report.contact_events.append(ContactEventRecord(
-                    when, physical_foot(foot, stance), before, after))
-        return PlantState(q_plus, v_plus, ground)
 
-    def _double_support(self, log, report, state: PlantState, t, foot_x):
-        period = self.settings.control_period
-        self.ds_controller.start(state.q, state.v)
-        stats = self.ds_controller.stats
-        first = (len(stats.step_us), len(stats.fallbacks)) if stats is not None else None
-        minimum = {CANONICAL_STANCE: math.inf, CANONICAL_SWING: math.inf}
-        ratio = {CANONICAL_STANCE: 0.0, CANONICAL_SWING: 0.0}
-        contact_x: dict[str, float] = {}
-        ds_stance = other_leg(report.stance)  # the arriving leg, canonical stance now
-        for k in range(self.ds_samples):
-            u, thrust = self.ds_controller.control(k * period, state.q, state.v)
-            try:
-                result = self.plant.period(state, u, thrust, period)
-            except ContactError as failure:
-                raise FallError(f"contact: {failure}", "contact failure") from None
-            self._log(log, t, PHASE_DS, report, foot_x, state, u, thrust, result, math.nan)
-            for foot in minimum:
-                if foot in state.ground:
-                    minimum[foot] = min(minimum[foot], float(result.forces[foot][1]))
-                    ratio[foot] = max(ratio[foot], friction_ratio(result.forces[foot]))
-            report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
-            report.peak_thrust = max(report.peak_thrust, abs(thrust))
-            state = result.state
-            self._record_contacts(report, t, result, ds_stance, contact_x, state)
-            t += period
-            self._check_state(report, t, state, ds_stance)
-        if stats is not None:
-            times = stats.step_us[first[0]:]
-            report.mpc_step_us_median = float(np.median(times)) if times else math.nan
-            report.mpc_step_us_max = float(np.max(times)) if times else math.nan
-            report.mpc_fallbacks = len(stats.fallbacks) - first[1]
-        names = {CANONICAL_STANCE: ds_stance, CANONICAL_SWING: other_leg(ds_stance)}
-        report.ds_min_normal_force = {names[f]: value for f, value in minimum.items()}
-        report.ds_max_friction_ratio = {names[f]: value for f, value in ratio.items()}
-        return state, t
+    # ----------------------------------------------------------------- the walk
+    def run(self, steps: int, q0: np.ndarray | None = None, v0: np.ndarray | None = None,
+            progress: Callable[[int, int], None] | None = None,
+            stop: Callable[[], bool] | None = None) -> WalkLog:
+        """Walk ``steps`` steps from the SS start (canonical, default the gait's x_s0): the
+        stance foot put at the origin at rest, the swing foot on the ground or above it.
+        ``progress(done, steps)`` is called after each step; ``stop()`` before each sample:
+        once true, the walk ends there, its fall cause "stopped"."""
+        q_e = np.array(self.gait.q0 if q0 is None else q0, dtype=float)
+        v_e = np.array(self.gait.v0 if v0 is None else v0, dtype=float)
+        # The SS start: the stance foot at the origin and at rest, the joints as given.
+        q_e, v_e = self.robot.single_support(CANONICAL_STANCE).embed(q_e[2:], v_e[2:])
+        log = WalkLog()
+        log.section_states.append((q_e.copy(), v_e.copy()))
+        measurement = self.plant.reset(q_e, v_e)
+        self.supervisor.reset(0.0, measurement)
+        self._walk(log, measurement, steps, progress, stop)
+        return log
 
     def double_support_phase(self, q: np.ndarray, v: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray, StepReport, WalkLog]:
         """One DS phase alone from a relabelled post-impact state (canonical, stance foot at
-        the origin, both feet down): the end state, its report and the samples."""
+        the origin, both feet down): the end state, its report and the samples. A fall in
+        it raises its FallError."""
         log = WalkLog()
-        report = StepReport(index=0, stance=CANONICAL_SWING, t_start=0.0)
-        report.post_impact_error = state_distance(q, v, self.gait.q0, self.gait.v0,
-                                                  self.mpc_settings)
-        state = PlantState(np.array(q, dtype=float), np.array(v, dtype=float),
-                           initial_ground(self.robot, q, FEET))
-        state, _ = self._double_support(log, report, state, 0.0, 0.0)
-        report.invariance_error = state_distance(state.q, state.v, self.gait.q0,
-                                                 self.gait.v0, self.mpc_settings)
-        return state.q, state.v, report, log
+        measurement = self.plant.reset(q, v)
+        self.supervisor.reset(0.0, measurement, phase=PHASE_DS)
+        self._walk(log, measurement, 1)
+        if log.fell:
+            raise FallError(log.fall_reason, log.fall_cause)
+        report = log.steps[0]
+        state = self.plant.state
+        return state.q.copy(), state.v.copy(), report, log
 
-    # ----------------------------------------------------------------- walk
-    def run(self, steps: int, q0: np.ndarray | None = None, v0: np.ndarray | None = None,
-            progress=None) -> WalkLog:
-        """Walk ``steps`` steps from the SS start (canonical, default the gait's x_s0): the
-        stance foot put at the origin at rest, the swing foot on the ground or above it."""
-        log = WalkLog()
-        q_e = np.array(self.gait.q0 if q0 is None else q0, dtype=float)
-        v_e = np.array(self.gait.v0 if v0 is None else v0, dtype=float)
-        # The SS start: the stance foot at the origin and at rest, the joints as given.
-        q_e, v_e = self.ss.embed(q_e[2:], v_e[2:])
-        state = PlantState(q_e, v_e, initial_ground(self.robot, q_e, FEET))
-        stance, foot_x, t = CANONICAL_STANCE, 0.0, 0.0
-        log.section_states.append((q_e.copy(), v_e.copy()))
-        for index in range(steps):
-            report = StepReport(index=index, stance=stance, t_start=t)
-            log.steps.append(report)
-            try:
-                state, t = self._single_support(log, report, state, t, foot_x)
-                state = self._touchdown(report, state)
-                foot_x += report.step_length
-                stance = other_leg(stance)
-                report.post_impact_error = state_distance(state.q, state.v, self.gait.q0,
-                                                          self.gait.v0, self.mpc_settings)
-                state, t = self._double_support(log, report, state, t, foot_x)
-            except FallError as fall:
-                log.fell, log.fall_reason, log.fall_step = True, str(fall), index
-                log.fall_cause = fall.cause
-                break
-            except (np.linalg.LinAlgError, SolverError) as failure:
-                # A controller that cannot compute (a singular decoupling matrix, a solver
-                # error) ends the walk as a result too.
-                log.fell, log.fall_step = True, index
-                log.fall_reason = f"controller failure: {failure}"
-                log.fall_cause = "controller failure"
-                break
-            report.speed = report.step_length / (report.ss_duration + self.gait.ds_duration)
-            report.invariance_error = state_distance(state.q, state.v, self.gait.q0,
-                                                     self.gait.v0, self.mpc_settings)
-            terms = self.ss_controller.output_terms(state.q[2:], state.v[2:])
-            report.invariance_y = float(np.abs(terms.y).max())
-            report.invariance_dy = float(np.abs(terms.dy).max())
-            report.completed = True
-            log.section_states.append((state.q.copy(), state.v.copy()))
-            if progress is not None:
-                progress(index + 1, steps)
-        return log
+    def _walk(self, log: WalkLog, measurement: Measurement, steps: int,
+              progress: Callable[[int, int], None] | None = None,
+              stop: Callable[[], bool] | None = None) -> None:
+        supervisor, settings = self.supervisor, self.settings
+        period = settings.control_period
+        t = 0.0
+        # A step is reported by its SS stance leg; a walk that starts in DS, by the leg the
+        # arriving one relieves.
+        current = _Step(log, 0, supervisor.stance if supervisor.phase == PHASE_SS
+                        else other_leg(supervisor.stance), t)
+        try:
+            while True:
+                if stop is not None and stop():
+                    raise FallError("stopped by the user", "stopped")
+                upcoming, step_index = supervisor.upcoming(measurement)
+                push = None
+                if upcoming == PHASE_SS and self.disturbance is not None:
+                    # World (x, z) vectors: relabelling the legs leaves them as they are.
+                    push, impulse = self.disturbance.at(t, step_index,
+                                                        supervisor.phase_of(measurement))
+                    if impulse is not None:
+                        measurement, events = self.plant.push(impulse)
+                        self._record_contacts(current, t, events, measurement.q,
+                                              self.plant.state.ground)
+                    if push is not None or impulse is not None:
+                        current.report.pushed = True
+                command = supervisor.control(t, measurement)
+                sample = command.diagnostics
+                if sample.started:
+                    current.contact_x.clear()  # slips count from the phase's start
+                    if sample.phase == PHASE_DS:
+                        current.report.post_impact_error = supervisor.invariance(
+                            measurement).error
+                if sample.phase == PHASE_SS:
+                    self._check_state(current.report, t, measurement.q, measurement.v)
+                q, v, ground = measurement.q, measurement.v, self.plant.state.ground
+                try:
+                    result = self.plant.advance(command, period, push)
+                except ContactError as failure:
+                    raise FallError(f"contact: {failure}", "contact failure") from None
+                self._log(log, t, sample, q, v, command.u, command.thrust, result)
+                self._record_sample(current, log, sample, command, result, ground)
+                measurement = result.measurement
+                self._record_contacts(current, t, result.events, measurement.q,
+                                      self.plant.state.ground)
+                for impact in result.impacts:
+                    if result.touchdown and impact.landing == other_leg(sample.stance):
+                        self._touchdown(current, impact)
+                t += result.duration
+                report = current.report
+                if sample.phase == PHASE_SS:
+                    if result.touchdown:
+                        report.ss_duration = t - report.t_start
+                        vlip = log.vlip[current.vlip_first:]
+                        if vlip:
+                            report.erg_active_fraction = float(np.mean(
+                                [record.sample.active for record in vlip]))
+                    elif sample.phase_time + result.duration > (
+                            settings.max_ss_factor * sample.gait.ss_duration):
+                        raise FallError(f"no touchdown within {settings.max_ss_factor} x the"
+                                        " nominal SS", "no touchdown")
+                    continue
+                self._check_state(report, t, measurement.q, measurement.v)
+                if not sample.ends:
+                    continue
+                self._end_step(current, sample, measurement)
+                end = supervisor.canonical(measurement)
+                log.section_states.append((end.q, end.v.copy()))
+                if progress is not None:
+                    progress(report.index + 1, steps)
+                if report.index + 1 == steps:
+                    return
+                current = _Step(log, report.index + 1, sample.stance, t)
+        except FallError as fall:
+            log.fell, log.fall_reason, log.fall_step = True, str(fall), current.report.index
+            log.fall_cause = fall.cause
+        except (np.linalg.LinAlgError, SolverError) as failure:
+            # A controller that cannot compute (a singular decoupling matrix, a solver
+            # error) ends the walk as a result too.
+            log.fell, log.fall_step = True, current.report.index
+            log.fall_reason = f"controller failure: {failure}"
+            log.fall_cause = "controller failure"
+
+    def _record_sample(self, current: _Step, log: WalkLog, sample: SupervisorSample,
+                       command, result: PlantStep, ground) -> None:
+        """The sample's part of its step's report."""
+        report, u = current.report, command.u
+        if SLIDE in result.modes.values():
+            report.slid = True
+        if sample.phase == PHASE_SS:
+            output = sample.controller.output
+            if sample.controller.vlip is not None:
+                log.vlip.append(VlipRecord(log.t[-1], sample.controller.vlip, output.u))
+            report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))
+            report.peak_requested_torque = max(report.peak_requested_torque,
+                                               *map(abs, output.u_requested.tolist()))
+            report.saturated_samples += int(output.saturated)
+            if sample.stance in ground:
+                force = result.forces[sample.stance]
+                report.ss_min_normal_force = min(report.ss_min_normal_force, float(force[1]))
+                report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
+                                                   friction_ratio(force))
+            height = float(self.robot.foot_position(log.q[-1], other_leg(sample.stance))[1])
+            report.max_swing_height = max(report.max_swing_height, height)
+            if 0.1 < sample.s < 0.9:
+                report.min_swing_height = min(report.min_swing_height, height)
+            return
+        for foot in FEET:
+            if foot in ground:
+                current.ds_minimum[foot] = min(current.ds_minimum[foot],
+                                               float(result.forces[foot][1]))
+                current.ds_ratio[foot] = max(current.ds_ratio[foot],
+                                             friction_ratio(result.forces[foot]))
+        report.peak_torque = max(report.peak_torque, float(np.abs(u).max()))
+        report.peak_thrust = max(report.peak_thrust, abs(command.thrust))
+        step_us = sample.controller.step_us
+        if not math.isnan(step_us):
+            current.ds_step_us.append(step_us)
+        report.mpc_fallbacks += sample.controller.fallback is not None
+
+    def _end_step(self, current: _Step, sample: SupervisorSample,
+                  measurement: Measurement) -> None:
+        """The step's last numbers at the end of its DS: hybrid invariance."""
+        report, times = current.report, current.ds_step_us
+        report.mpc_step_us_median = float(np.median(times)) if times else math.nan
+        report.mpc_step_us_max = float(np.max(times)) if times else math.nan
+        report.ds_min_normal_force = dict(current.ds_minimum)
+        report.ds_max_friction_ratio = dict(current.ds_ratio)
+        report.speed = report.step_length / (report.ss_duration + sample.gait.ds_duration)
+        invariance = self.supervisor.invariance(measurement)
+        report.invariance_error = invariance.error
+        report.invariance_y, report.invariance_dy = invariance.y, invariance.dy
+        report.completed = True
+

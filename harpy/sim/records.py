@@ -9,10 +9,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from harpy.control.supervisor import PHASE_DS, PHASE_SS
 from harpy.control.vlip_erg import VlipSample
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, FEET
 
-PHASE_SS, PHASE_DS = 0, 1
+__all__ = ["PHASE_DS", "PHASE_SS"]  # the phases' codes in the trajectory
 
 
 class VlipRecord(NamedTuple):

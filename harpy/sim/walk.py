@@ -23,7 +23,7 @@ from harpy.control.gait import Gait, check_gait_fits
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
 from harpy.sim import storage
-from harpy.sim.hybrid import FallError, HybridSimulator, StepReport, WalkLog
+from harpy.sim.hybrid import HybridSimulator, StepReport, WalkLog
 
 # Summary fields that measure the computer, not the walk (left out of determinism checks).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
@@ -169,6 +169,7 @@ class WalkOptions:
     push: Push | None = None
     seed: int = 0
     initial_noise: float = 0.0  # random x_s0 perturbation, in MPC tracking scales
+    phase_from_legs: bool = False  # the SS phase by leg odometry, not the measured hip
 
     def validate(self, gait: Gait | None = None) -> None:
         """InputError for an option no walk can have; with ``gait``, also for a push that
@@ -176,7 +177,7 @@ class WalkOptions:
         check_step_count(self.steps)
         if self.mpc not in ("qp", "nmpc"):
             raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
-        for name in ("erg", "thrust"):
+        for name in ("erg", "thrust", "phase_from_legs"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} = {getattr(self, name)!r}: give True or False")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -257,7 +258,8 @@ def build_simulator(robot, gait: Gait, options: WalkOptions, plant_robot=None
                     ) -> HybridSimulator:
     """The walk's simulator; ``plant_robot`` is the true body and floor if they differ
     from the controllers' model ``robot``."""
-    ss_controller = VlipErgController(robot, gait, use_erg=options.erg)
+    ss_controller = VlipErgController(robot, gait, use_erg=options.erg,
+                                      phase_from_legs=options.phase_from_legs)
     if options.mpc == "nmpc":
         from harpy.control.ds_nmpc import NonlinearMpc
 
@@ -283,28 +285,6 @@ def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, 
     return section_state(robot, z)
 
 
-class WalkStoppedError(FallError):
-    """Ends the walk at a controller sample when the user asks it to stop (not a fall)."""
-
-
-class _Stoppable:
-    """A controller that ends the walk, before it computes, once ``stop()`` is true: at a
-    sample boundary, so the log holds whole samples. Everything else is the controller's."""
-
-    def __init__(self, controller, stop: Callable[[], bool]):
-        self._controller, self._stop = controller, stop
-        self.stopped = False
-
-    def control(self, *args):
-        if self._stop():
-            self.stopped = True
-            raise WalkStoppedError("stopped by the user", "stopped")
-        return self._controller.control(*args)
-
-    def __getattr__(self, name: str):
-        return getattr(self._controller, name)
-
-
 # Units of the summary's numbers whose names do not carry them.
 LEGEND = {
     "post_impact_error": "distance of the post-impact state to x_s0, in MPC tracking scales:"
@@ -327,16 +307,11 @@ def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=Non
     options.validate(gait)
     check_gait_fits(robot, gait)
     simulator = build_simulator(robot, gait, options, plant_robot)
-    stoppable = []
-    if stop is not None:
-        stoppable = [_Stoppable(simulator.ss_controller, stop),
-                     _Stoppable(simulator.ds_controller, stop)]
-        simulator.ss_controller, simulator.ds_controller = stoppable
     q0, v0 = initial_state(robot, gait, options)
     started = time.perf_counter()
-    log = simulator.run(options.steps, q0, v0, progress=progress)
+    log = simulator.run(options.steps, q0, v0, progress=progress, stop=stop)
     wall = time.perf_counter() - started
-    interrupted = any(controller.stopped for controller in stoppable)
+    interrupted = log.fall_cause == "stopped"
     if interrupted:
         log.fell, log.fall_reason, log.fall_cause, log.fall_step = False, "", "", None
     summary = summarise(simulator.plant.robot, gait, options, log, wall, gait_source)
