@@ -249,7 +249,7 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
         return _WalkSetup(robot, gait, options, None,
                           args.gait or "the packaged default gait", None)
     from harpy.campaign.campaign import replay_setup
-    from harpy.campaign.sample import nominal_model
+    from harpy.campaign.sample import nominal_robot, variant_gait
 
     fixed = [flag for name, flag in _SAMPLE_FIXES.items() if getattr(args, name) not in
              (None, False)] + (["--mpc"] if args.mpc != "qp" else [])
@@ -259,11 +259,11 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
     if args.sample is None:
         raise InputError("--campaign DIR needs --sample K, the sample to replay")
     setup, variant, row = replay_setup(args.campaign, args.sample, args.variant)
-    robot, gait = nominal_model()
+    robot, gait = nominal_robot(), variant_gait(variant.gait)
     options = setup.options(variant)
     return _WalkSetup(robot, gait, options, setup.plant_robot(robot.params),
-                      f"the packaged default gait, campaign {args.campaign} sample"
-                      f" {args.sample} ({variant.name})", (args.campaign, row))
+                      f"{variant.gait}, campaign {args.campaign} sample {args.sample}"
+                      f" ({variant.name})", (args.campaign, row))
 
 
 def _walk(args: argparse.Namespace) -> int:

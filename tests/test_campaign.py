@@ -30,7 +30,14 @@ from harpy.campaign.results import (
     error_samples,
     read_rows,
 )
-from harpy.campaign.sample import CampaignRow, Outcome, SampleSetup, nominal_model, run_sample
+from harpy.campaign.sample import (
+    CampaignRow,
+    Outcome,
+    SampleSetup,
+    nominal_robot,
+    run_sample,
+    variant_gait,
+)
 from harpy.campaign.spec import FIELDS, load_spec, parse_spec
 from harpy.cli import main
 from harpy.errors import InputError
@@ -184,7 +191,7 @@ def test_a_comparison_that_is_not_a_table_is_named():
 
 # ----------------------------------------------------------------- the plant of a sample
 def test_the_plant_carries_the_sample_body_and_floor_with_the_same_kinematics():
-    robot, _ = nominal_model()
+    robot = nominal_robot()
     setup = SampleSetup.draw(tiny_spec(), 1)
     inputs = {**setup.inputs, "torso_mass_error": 0.1, "hip_mass_error": -0.05,
               "leg_mass_error": 0.02, "torso_com_x": 0.004, "torso_com_z": -0.006}
@@ -209,7 +216,7 @@ def test_the_plant_carries_the_sample_body_and_floor_with_the_same_kinematics():
 
 
 def test_a_sample_without_errors_walks_as_the_nominal_walk():
-    robot, gait = nominal_model()
+    robot = nominal_robot()
     setup = SampleSetup.draw(tiny_spec(), 0)
     limits = robot.params.limits
     exact = {**setup.inputs, "torso_mass_error": 0.0, "hip_mass_error": 0.0,
@@ -217,7 +224,7 @@ def test_a_sample_without_errors_walks_as_the_nominal_walk():
              "mu_s": limits.mu_s, "mu_k": limits.mu_k}
     variant = tiny_spec().variants[0]
     replayed = replace(setup, inputs=exact).walk(variant)
-    plain = run_walk(robot, gait, setup.options(variant))
+    plain = run_walk(robot, variant_gait(variant.gait), setup.options(variant))
     for key in ("q", "v", "u", "forces"):
         np.testing.assert_allclose(replayed.trajectory[key], plain.trajectory[key],
                                    rtol=0, atol=1e-12)

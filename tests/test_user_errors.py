@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-from importlib.resources import files
 
 import numpy as np
 import pytest
@@ -19,12 +18,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from harpy.cli import main
-from harpy.control.gait import GaitFileError
+from harpy.control.gait import DEFAULT_GAIT as PACKAGED_DEFAULT
+from harpy.control.gait import GAITS, GaitFileError
 from harpy.errors import InputError, ParameterError
 from harpy.params import Parameters
 from harpy.sim.outputs import INCOMPLETE, MARKER, OutputFolder
 
-DEFAULT_GAIT = json.loads(files("harpy.control").joinpath("default_gait.json").read_text())
+DEFAULT_GAIT = json.loads((GAITS / f"{PACKAGED_DEFAULT}.json").read_text())
 
 
 def run(argv):

@@ -253,7 +253,7 @@ def summarise(results: CampaignTable) -> dict:
     for variant in spec.variants:
         causes = results.column(variant.name, "fall_cause")
         variants[variant.name] = {
-            "thrust": variant.thrust, "erg": variant.erg,
+            "gait": variant.gait, "options": dict(variant.options),
             "success": results.success(variant.name).to_dict(),
             "fall_causes": {str(c): int((causes == c).sum()) for c in sorted(set(causes))
                             if c},

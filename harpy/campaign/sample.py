@@ -16,6 +16,7 @@ from functools import cache
 import numpy as np
 
 from harpy.campaign.spec import FIELDS, CampaignSpec, Variant
+from harpy.control.gait import Gait, load_gait
 from harpy.dynamics.robot import Robot, robot_from_urdf_text
 from harpy.dynamics.urdf import urdf_text
 from harpy.params import Parameters
@@ -142,9 +143,9 @@ class SampleSetup:
                     step=x["push_step"], phase=x["push_phase"])
 
     def options(self, variant: Variant) -> WalkOptions:
-        return WalkOptions(steps=self.steps, thrust=variant.thrust, erg=variant.erg,
-                           push=self.push(), seed=self.inputs["noise_seed"],
-                           initial_noise=self.inputs["initial_noise"])
+        return variant.walk_options(steps=self.steps, push=self.push(),
+                                    seed=self.inputs["noise_seed"],
+                                    initial_noise=self.inputs["initial_noise"])
 
     def plant_robot(self, params: Parameters) -> Robot:
         """The true body and floor of this sample: ``params`` with its masses scaled by
@@ -162,18 +163,23 @@ class SampleSetup:
 
     def walk(self, variant: Variant) -> WalkResult:
         """The walk of ``variant`` on this sample (what ``harpy walk --campaign`` replays)."""
-        robot, gait = nominal_model()
-        return run_walk(robot, gait, self.options(variant),
-                        plant_robot=self.plant_robot(robot.params))
+        robot = nominal_robot()
+        return run_walk(robot, variant_gait(variant.gait), self.options(variant),
+                        gait_source=variant.gait, plant_robot=self.plant_robot(robot.params))
 
 
 @cache
-def nominal_model():
-    """The controllers' robot and gait, loaded once per process."""
+def nominal_robot() -> Robot:
+    """The controllers' robot, loaded once per process."""
     import harpy
-    from harpy.control.gait import load_gait
 
-    return harpy.load(), load_gait()
+    return harpy.load()
+
+
+@cache
+def variant_gait(gait: str) -> Gait:
+    """A variant's gait (a packaged name or a file), loaded once per process."""
+    return load_gait(gait)
 
 
 def run_sample(spec: CampaignSpec, index: int) -> list[CampaignRow]:

@@ -11,15 +11,16 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from harpy.control.gait import DEFAULT_GAIT, packaged_gaits
 from harpy.errors import InputError, read_user_file
-from harpy.sim.walk import MAX_INITIAL_NOISE, check_step_count
+from harpy.sim.walk import MAX_INITIAL_NOISE, WalkOptions, check_step_count
 
 DEFAULT_SPEC = files("harpy.campaign") / "default_campaign.toml"
 MAX_SAMPLES = 1_000_000
@@ -76,13 +77,33 @@ class Distribution:
         return f"{self.a:g}"
 
 
+# The walk options a [[variant]] may set: WalkOptions' fields other than those a sample
+# draws or the campaign fixes (steps, the push, the initial noise and its seed).
+VARIANT_OPTIONS = tuple(f.name for f in fields(WalkOptions)
+                        if f.name not in ("steps", "push", "seed", "initial_noise"))
+
+
 @dataclass(frozen=True)
 class Variant:
-    """A controller variant: thrust in DS on or off, the ERG in SS on or off."""
+    """A controller variant: the gait it walks (``harpy.control.gait.load_gait``'s name of a
+    packaged gait, or a file) and the walk options it sets (``VARIANT_OPTIONS``: thrust in
+    DS, the ERG in SS, ...); the others keep WalkOptions' defaults."""
 
     name: str
-    thrust: bool = True
-    erg: bool = True
+    gait: str = DEFAULT_GAIT
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def walk_options(self, **sample: Any) -> WalkOptions:
+        """The options of a walk of this variant, with the ``sample``'s own fields."""
+        return WalkOptions(**self.options, **sample)
+
+    @property
+    def thrust(self) -> bool:
+        return self.walk_options().thrust
+
+    @property
+    def erg(self) -> bool:
+        return self.walk_options().erg
 
 
 @dataclass(frozen=True)
@@ -181,8 +202,8 @@ class CampaignSpec:
                                  f"{_distribution_toml(self.distributions[name])}")
         for variant in self.variants:
             lines += ["", "[[variant]]", f"name = {_toml_string(variant.name)}",
-                      f"thrust = {str(variant.thrust).lower()}",
-                      f"erg = {str(variant.erg).lower()}"]
+                      f"gait = {_toml_string(variant.gait)}"]
+            lines += [f"{name} = {_toml_value(value)}" for name, value in variant.options.items()]
         for comparison in self.comparisons:
             lines += ["", "[[comparison]]", f"better = {_toml_string(comparison.better)}",
                       f"baseline = {_toml_string(comparison.baseline)}"]
@@ -202,6 +223,13 @@ class CampaignSpec:
 def _toml_string(text: str) -> str:
     """A TOML basic string: JSON's escapes are TOML's, for every character left as it is."""
     return json.dumps(text, ensure_ascii=False)
+
+
+def _toml_value(value: Any) -> str:
+    """A variant option as TOML: a boolean, a string or a number."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return _toml_string(value) if isinstance(value, str) else repr(value)
 
 
 def _distribution_toml(dist: Distribution) -> str:
@@ -259,23 +287,32 @@ def _table(values: dict, name: str, allowed: set[str], where: str) -> dict:
     return given
 
 
-def _variants(values: dict, where: str) -> tuple[Variant, ...]:
+def _variants(values: dict, where: str, folder: Path) -> tuple[Variant, ...]:
+    """The [[variant]] tables; a gait file is resolved against the spec's ``folder``."""
     entries = values.get("variant", [])
+    valid = ", ".join(("name", "gait", *VARIANT_OPTIONS))
     if not isinstance(entries, list) or not entries:
-        raise InputError(f"{where}: give at least one [[variant]] with a name (and thrust,"
-                         " erg = true or false)")
+        raise InputError(f"{where}: give at least one [[variant]] with a name (and any of"
+                         f" {valid})")
     variants = []
     for entry in entries:
-        if not isinstance(entry, dict) or set(entry) - {"name", "thrust", "erg"}:
-            raise InputError(f"{where}: a [[variant]] has name, thrust and erg, got {entry!r}")
+        if not isinstance(entry, dict) or set(entry) - {"name", "gait", *VARIANT_OPTIONS}:
+            raise InputError(f"{where}: a [[variant]] has {valid}; got {entry!r}")
         name = entry.get("name")
         if not isinstance(name, str) or not name.strip():
             raise InputError(f"{where}: every [[variant]] needs a name, got {entry!r}")
-        for flag in ("thrust", "erg"):
-            if not isinstance(entry.get(flag, True), bool):
-                raise InputError(f"{where}: variant {name!r}: {flag} = {entry[flag]!r}; give"
-                                 " true or false")
-        variants.append(Variant(name, entry.get("thrust", True), entry.get("erg", True)))
+        options = {key: value for key, value in entry.items() if key in VARIANT_OPTIONS}
+        try:
+            WalkOptions(**options).validate()
+        except (InputError, TypeError) as error:
+            raise InputError(f"{where}: variant {name!r}: {error}") from None
+        gait = entry.get("gait", DEFAULT_GAIT)
+        if not isinstance(gait, str) or not gait:
+            raise InputError(f"{where}: variant {name!r}: gait = {gait!r}; give a packaged"
+                             f" gait's name ({', '.join(packaged_gaits())}) or a gait file")
+        if gait not in packaged_gaits():
+            gait = str((folder / gait).resolve())
+        variants.append(Variant(name, gait, options))
     names = [v.name for v in variants]
     if len(set(names)) != len(names):
         raise InputError(f"{where}: variant names repeat: {names}")
@@ -304,8 +341,9 @@ def _comparisons(values: dict, variants: tuple[Variant, ...], where: str
     return tuple(comparisons)
 
 
-def parse_spec(text: str, source: str) -> CampaignSpec:
-    """The spec of TOML ``text`` (from ``source``, for messages); InputError on a mistake."""
+def parse_spec(text: str, source: str, folder: Path | None = None) -> CampaignSpec:
+    """The spec of TOML ``text`` (from ``source``, for messages; gait files are relative to
+    ``folder``, default the folder of ``source``); InputError on a mistake."""
     where = f"campaign spec {source}"
     try:
         values = tomllib.loads(text)
@@ -336,7 +374,7 @@ def parse_spec(text: str, source: str) -> CampaignSpec:
     bins = campaign.get("impulse_bins", 10)
     if isinstance(bins, bool) or not isinstance(bins, int) or not 1 <= bins <= 100:
         raise InputError(f"{where}: campaign.impulse_bins = {bins!r}; give 1 to 100")
-    variants = _variants(values, where)
+    variants = _variants(values, where, Path(source).parent if folder is None else folder)
     spec = CampaignSpec(samples=campaign["samples"], seed=campaign["seed"],
                         steps=campaign["steps"], distributions=distributions,
                         variants=variants,
@@ -352,5 +390,6 @@ def parse_spec(text: str, source: str) -> CampaignSpec:
 def load_spec(path: str | Path | None = None) -> CampaignSpec:
     """The spec in ``path``, or the packaged default campaign."""
     if path is None:
-        return parse_spec(DEFAULT_SPEC.read_text(), "the packaged default campaign")
+        return parse_spec(DEFAULT_SPEC.read_text(), "the packaged default campaign",
+                          Path.cwd())
     return parse_spec(read_user_file(path, "campaign spec", InputError), str(path))

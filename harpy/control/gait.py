@@ -241,12 +241,26 @@ def check_gait_fits(robot, gait: Gait) -> None:
                                 " with `harpy gait design`")
 
 
+# The packaged gaits, by name: harpy/control/gaits/NAME.json.
+GAITS = files("harpy.control") / "gaits"
+DEFAULT_GAIT = "paper"
+
+
+def packaged_gaits() -> tuple[str, ...]:
+    """The names of the packaged gaits."""
+    return tuple(sorted(entry.name.removesuffix(".json") for entry in GAITS.iterdir()
+                        if entry.name.endswith(".json")))
+
+
 def load_gait(path: str | Path | None = None, params: Parameters | None = None) -> Gait:
-    """Load a gait (the packaged default when ``path`` is None); warn if it was designed for
-    other parameters than ``params`` (default: the default parameters)."""
-    if path is None:
-        text = files("harpy.control").joinpath("default_gait.json").read_text()
-        source = "the packaged default gait"
+    """Load a gait: a file, a packaged gait by name (``packaged_gaits()``), or the packaged
+    default when ``path`` is None; warn if it was designed for other parameters than
+    ``params`` (default: the default parameters)."""
+    name = DEFAULT_GAIT if path is None else str(path)
+    if name in packaged_gaits():
+        text = (GAITS / f"{name}.json").read_text()
+        source = ("the packaged default gait" if name == DEFAULT_GAIT
+                  else f"the packaged gait {name!r}")
     else:
         source = str(path)
         from harpy.errors import read_user_file
