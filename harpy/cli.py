@@ -22,6 +22,7 @@ from harpy.errors import HarpyError, InputError
 if TYPE_CHECKING:  # the commands import what they use when they run
     from harpy.campaign.sample import CampaignRow
     from harpy.control.gait import Gait
+    from harpy.control.gait_library import GaitLibrary
     from harpy.dynamics.robot import Robot
     from harpy.sim.walk import WalkOptions
 
@@ -215,12 +216,13 @@ def _walk_table(summary: dict) -> str:
 # The walk options a campaign sample fixes (``harpy walk --campaign``), by their flags.
 _SAMPLE_FIXES = {"steps": "--steps", "gait": "--gait", "params": "--params", "push": "--push",
                  "seed": "--seed", "initial_noise": "--initial-noise", "no_erg": "--no-erg",
-                 "no_thrust": "--no-thrust"}
+                 "no_thrust": "--no-thrust", "ss_thrust": "--ss-thrust",
+                 "no_step_to_step": "--no-step-to-step"}
 
 
 class _WalkSetup(NamedTuple):
     robot: Robot
-    gait: Gait
+    gait: Gait | GaitLibrary
     options: WalkOptions
     plant_robot: Robot | None  # the true body and floor, if not ``robot``
     gait_source: str
@@ -229,7 +231,7 @@ class _WalkSetup(NamedTuple):
 
 def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
     import harpy
-    from harpy.control.gait import load_gait
+    from harpy.control.gait_library import load_walking_gait, nominal_gait
     from harpy.sim.walk import Push, WalkOptions
 
     if args.campaign is None:
@@ -241,11 +243,12 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
                  if getattr(args, name) is not None}
         params = _load_params(args.params)
         robot = harpy.load(params=params)
-        gait = load_gait(args.gait, params)
+        gait = load_walking_gait(args.gait, params)
         options = WalkOptions(mpc=args.mpc, erg=not args.no_erg, thrust=not args.no_thrust,
                               push=Push.parse(args.push) if args.push is not None else None,
-                              **given)
-        options.validate(gait)
+                              ss_thrust=args.ss_thrust,
+                              step_to_step=not args.no_step_to_step, **given)
+        options.validate(nominal_gait(gait))
         return _WalkSetup(robot, gait, options, None,
                           args.gait or "the packaged default gait", None)
     from harpy.campaign.campaign import replay_setup
@@ -432,7 +435,11 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument("--mpc", choices=("qp", "nmpc"), default="qp",
                       help="DS controller: linearised MPC on ProxSuite (qp) or CasADi NMPC")
     walk.add_argument("--no-erg", action="store_true", help="standard SS control (no ERG)")
-    walk.add_argument("--no-thrust", action="store_true", help="thrust forced to zero")
+    walk.add_argument("--no-thrust", action="store_true", help="thrust forced to zero in DS")
+    walk.add_argument("--ss-thrust", action="store_true",
+                      help="thrust in SS for push recovery (beyond the paper)")
+    walk.add_argument("--no-step-to-step", action="store_true",
+                      help="walk a gait library's nominal gait only")
     walk.add_argument("--push", help="push on the torso during SS, e.g. 'impulse=0.15,step=2,"
                       "phase=0.3' (N s) or 'force=2,duration=0.1,at=1.0,angle=0' (N, s, deg)")
     walk.add_argument("--seed", type=int,

@@ -260,6 +260,93 @@ class MpcSettings:
 
 
 @dataclass(frozen=True)
+class RecoverySettings:
+    """Thrust in single support for push recovery (``WalkOptions.ss_thrust``; beyond the
+    paper, whose thrusters are off in SS): the thrust holds the zero dynamics' momentum,
+    the angular momentum sigma about the stance foot, on the gait's at the same phase."""
+
+    rate: float = _param(
+        20.0, "1/s", "rate at which the thrust removes a momentum error",
+        "A 50 ms time constant, a tenth of SS: a push early in SS is undone before the"
+        " body reaches the top of its arc over the stance foot.")
+    arm_floor: float = _param(
+        0.02, "m", "moment arm below which the thrust's effect on sigma counts as this",
+        "Near the end of SS the thrust line passes close to the stance foot and thrust"
+        " barely turns the body; 2 cm keeps the command bounded there.")
+    friction_fraction: float = _param(
+        0.8, "-", "the stance force stays inside mu_s times this",
+        "A vertical thrust unloads the stance foot: a fifth of the cone is kept for the"
+        " errors of the pinned model's force prediction.",
+        at_most=(1.0, "a fraction above 1 thrusts the foot out of its cone"))
+    min_normal_force: float = _param(
+        1.0, "N", "least stance normal force the thrust leaves",
+        "15% of the weight: the stance foot stays loaded while the thrust lifts the body.")
+
+    def _validate(self) -> None:
+        _require_all_positive(self, "recovery")
+
+
+@dataclass(frozen=True)
+class StepToStepSettings:
+    """The event-based update of the next step over a gait library
+    (``harpy.control.step_to_step``)."""
+
+    gain: float = _param(
+        0.5, "-", "share of the momentum's deviation from the nominal that the next gait takes",
+        "Half: the next step walks halfway between the nominal gait and the library's gait"
+        " for the momentum the touchdown left, so that the speed returns to the nominal"
+        " in a few steps while the DS MPC corrects only the other half.",
+        at_most=(1.0, "above 1 the next gait would overshoot the momentum measured"))
+
+    def _validate(self) -> None:
+        _require_all_positive(self, "step_to_step")
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Reserved authority and margins of the offline gait design (``harpy gait design``):
+    the nominal cycle keeps away from the plant's limits so that feedback has authority left
+    for the errors it meets (a push, a heavier body, a slippery floor)."""
+
+    thrust_fraction: float = _param(
+        0.5, "-", "DS thrust of the nominal cycle at most this fraction of its bounds",
+        "Half the thruster is left to the DS MPC for an impact that brings more or less"
+        " momentum than the nominal one; designed at the full bound, every DS sample of the"
+        " walk sat at 6.8-7.0 N of 7 N and a 0.016 N s push felled it.",
+        at_most=(1.0, "a fraction above 1 designs beyond the thruster's bounds"))
+    ss_torque_fraction: float = _param(
+        0.8, "-", "SS joint torques of the nominal cycle at most this fraction of the limit",
+        "The I/O linearisation's PD terms correct errors with the remaining fifth (0.4 N m),"
+        " what a 5 cm/s speed error or 0.05 rad of posture asks of them at 40 rad/s.",
+        at_most=(1.0, "a fraction above 1 designs beyond the torque limit"))
+    ds_torque_fraction: float = _param(
+        0.8, "-", "DS joint torques of the nominal cycle at most this fraction of the limit",
+        "See ss_torque_fraction: the DS MPC corrects the impact's errors with the rest;"
+        " the rear knee sat at its limit in every DS sample of the full-bound design.",
+        at_most=(1.0, "a fraction above 1 designs beyond the torque limit"))
+    friction_fraction: float = _param(
+        0.8, "-", "friction ratio of the nominal cycle at most this fraction of mu_s",
+        "A fifth of the cone is left for the corrections of the DS MPC and for a floor a"
+        " little more slippery than planned (0.48 of mu_s = 0.6).",
+        at_most=(1.0, "a fraction above 1 designs outside the friction cone"))
+    joint_margin: float = _param(
+        0.05, "-", "fraction of each joint's range the nominal cycle keeps free at each end",
+        "0.18 rad at the hips and 0.13 rad at the knees: a swing hip that touched down"
+        " 0.05 rad from its stop met it at the first disturbance.",
+        at_most=(0.4, "a margin of 0.4 at each end leaves a fifth of the range"))
+    stall_margin: float = _param(
+        0.15, "-", "least fraction of the SS start's zero-dynamics energy left on the way",
+        "The zero dynamics keep sigma^2 / 2 (sigma, the angular momentum about the stance"
+        " foot) above this fraction of its start value: a step then survives losing"
+        " 1 - sqrt(1 - 0.15) = 8% of its starting sigma, about a 0.05 N s backward push"
+        " early in SS; the full-bound design kept 7% (0.02 N s).",
+        at_most=(0.9, "the walk has to pass over the stance foot, which costs energy"))
+
+    def _validate(self) -> None:
+        _require_all_positive(self, "design")
+
+
+@dataclass(frozen=True)
 class Parameters:
     """All parameters: ``Parameters()`` is the default set, ``Parameters.from_toml`` overrides."""
 
@@ -269,6 +356,9 @@ class Parameters:
     erg: ErgSettings = field(default_factory=ErgSettings)
     mpc: MpcSettings = field(default_factory=MpcSettings)
     control: ControlSettings = field(default_factory=ControlSettings)
+    design: DesignSettings = field(default_factory=DesignSettings)
+    recovery: RecoverySettings = field(default_factory=RecoverySettings)
+    step_to_step: StepToStepSettings = field(default_factory=StepToStepSettings)
 
     def __post_init__(self) -> None:
         for section_field in dataclasses.fields(self):

@@ -18,7 +18,7 @@ from harpy.sim.gait_check import check_gait, design_impact
 INADMISSIBLE = Path(__file__).parents[1] / "examples" / "gait_020_inadmissible.json"
 # The NLP meets its bounds to within IPOPT's tolerance (tol = 1e-8; 1e-8 N s measured).
 SOLVER_SLACK = 1e-7  # N s
-NORMAL = "impact min normal impulse, both feet (N s)"
+NORMAL = "impact min normal impulse, both feet"
 RATIO = "impact max friction ratio, both feet"
 
 
@@ -43,8 +43,8 @@ def test_check_fails_a_gait_whose_impact_pulls_the_rear_foot(robot):
     rear, _ = design_impact(robot, gait)
     assert rear[1] < 0  # what the fixture is for
     check = check_gait(robot, gait, steps=1, stability=False)
-    value, limit, ok = check.margins[NORMAL]
-    assert value < limit and not ok
+    margin = check.margins[NORMAL]
+    assert margin.value < margin.limit and not margin.ok and margin.headroom < 0
     assert not check.passed
     text = check.format()
     assert "two-point impact impulses" in text and "verdict: FAIL" in text
@@ -58,7 +58,7 @@ def test_check_passes_the_impact_of_an_admissible_gait(robot):
     check = check_gait(robot, gait, steps=2, stability=False)
     assert not check.fell
     for name in (NORMAL, RATIO):
-        assert check.margins[name][2], name
+        assert check.margins[name].ok, name
     # The simulated touchdowns keep both feet pushed, as designed.
     for _, rear, arriving in check.impacts:
         assert rear[1] > 0 and arriving[1] > 0

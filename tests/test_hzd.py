@@ -254,7 +254,7 @@ def test_check_fails_a_gait_beyond_its_torque_limit(robot, gait):
                             robot.source)
     with pytest.warns(UserWarning, match="limits.torque_limit"):  # the point of the test
         check = check_gait(tight, gait, steps=1, stability=False)
-    assert not check.margins["peak joint torque requested (N m)"][2]
+    assert not check.margins["peak SS joint torque requested"].ok
     assert not check.passed
 
 

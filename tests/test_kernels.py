@@ -41,11 +41,11 @@ def test_pinned_steps_are_pinocchios_pinned_dynamics_stepped_by_rk4(robot, gait,
     steps, h = 3, 4e-4
     run = pinned.steps_kernel(steps)
     for q_s0, v_s0 in near_gait(gait, rng):
-        u, push = rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2)
-        q_s, v_s, forces, heights, q_e, v_e = run(q_s0, v_s0, u, push, h)
+        u, push, thrust = rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2), rng.normal(0, 2.0)
+        q_s, v_s, forces, heights, q_e, v_e = run(q_s0, v_s0, u, push, thrust, h, robot.inertia)
 
-        def held(q, v, u=u, push=push):
-            return pinned.forward_dynamics(q, v, u, push)
+        def held(q, v, u=u, push=push, thrust=thrust):
+            return pinned.forward_dynamics(q, v, u, push, thrust=thrust)
 
         q, v = q_s0, v_s0
         assert heights[0] == pytest.approx(pinned.swing_foot_position(q)[1], abs=1e-14)
@@ -152,12 +152,13 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, mo
         q, v = gait.q0 + rng.normal(0, 0.02, 7), gait.v0 + rng.normal(0, 0.2, 7)
         q_e, v_e = robot.single_support(CANONICAL_STANCE).embed(q_s, v_s)
         inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
-                                   5e-4),
-                  "ss_controller": (q_e, v_e, gait_inputs["ss_controller"]),
-                  "vlip_controller": (q_e, v_e, gait_inputs["vlip_controller"]),
-                  "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5),
+                                   rng.normal(0, 2.0), 5e-4, robot.inertia),
+                  "ss_controller": (q_e, v_e, gait_inputs["ss_controller"], robot.inertia),
+                  "vlip_controller": (q_e, v_e, gait_inputs["vlip_controller"],
+                                      robot.inertia),
+                  "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5, robot.inertia),
                   "double_support_step": (q, v, rng.normal(0, 0.5, 4), 1.5,
-                                          rng.normal(0, 0.1, 4), 1e-3)}
+                                          rng.normal(0, 0.1, 4), 1e-3, robot.inertia)}
         for name, values in inputs.items():
             for fast, slow in zip(compiled[name], interpreted[name], strict=True):
                 assert fast.compiled and not slow.compiled
@@ -215,7 +216,8 @@ def test_a_kernel_runs_on_the_virtual_machine_until_its_compile_ends(gait, monke
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
     assert not made.compiled
-    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.full(4, 0.3), np.zeros(2), 5e-4)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.full(4, 0.3), np.zeros(2), 0.0, 5e-4,
+              harpy.load().inertia)
     before = made(*inputs)
     assert made.wait().compiled
     for a, b in zip(before, made(*inputs), strict=True):
@@ -232,7 +234,8 @@ def test_a_compile_that_raises_leaves_the_kernel_on_the_virtual_machine(gait, mo
 
     monkeypatch.setattr(kernel, "_build", broken)
     made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(1)
-    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 5e-4)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 0.0, 5e-4,
+              harpy.load().inertia)
     with pytest.warns(RuntimeWarning, match="a bug in the compile thread"):
         made.wait()
     assert not made.compiled
@@ -268,27 +271,37 @@ def test_a_failed_compile_warns_and_falls_back_to_the_virtual_machine(monkeypatc
     assert not list((tmp_path / "harpy" / "kernels").glob("*.so"))
 
 
-def test_a_cached_kernel_is_loaded_without_building_and_another_model_is_built(
+def test_a_cached_kernel_is_loaded_without_building_and_serves_every_body(
         gait, rng, monkeypatch, tmp_path):
+    """A new process loads a compiled kernel from the disk cache without building its
+    symbols; a body of other masses takes the same kernel (its inertias are an input) and
+    moves differently; other kinematics are another kernel, built."""
+    from harpy.dynamics import robot as robot_module
     from harpy.dynamics.single_support import SingleSupportModel
     from harpy.params import Parameters
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], rng.normal(0, 0.5, 4), np.zeros(2), 5e-4)
-    made = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2).wait()
+    nominal = harpy.load()
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], rng.normal(0, 0.5, 4), np.zeros(2), 0.0,
+              5e-4)
+    made = nominal.single_support(CANONICAL_STANCE).steps_kernel(2).wait()
     built = []
     symbols = SingleSupportModel._steps_symbols
     monkeypatch.setattr(SingleSupportModel, "_steps_symbols",
                         lambda self, steps: built.append(steps) or symbols(self, steps))
+    monkeypatch.setattr(robot_module, "_PROCESS_KERNELS", {})  # as a new process
     loaded = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
-    assert built == [] and loaded.compiled
-    for a, b in zip(made(*inputs), loaded(*inputs), strict=True):
+    assert built == [] and loaded.compiled and loaded is not made
+    for a, b in zip(made(*inputs, nominal.inertia), loaded(*inputs, nominal.inertia),
+                    strict=True):
         np.testing.assert_array_equal(a, b)
-    # A heavier torso is another model: its kernel is built, and moves differently.
-    params = Parameters.from_dict({"body": {"m_T": 0.33}})
-    other = harpy.load(params=params).single_support(CANONICAL_STANCE).steps_kernel(2)
+    heavy = harpy.load(params=Parameters.from_dict({"body": {"m_T": 0.33}}))
+    assert heavy.single_support(CANONICAL_STANCE).steps_kernel(2) is loaded and built == []
+    assert not np.array_equal(loaded(*inputs, heavy.inertia)[1],
+                              loaded(*inputs, nominal.inertia)[1])
+    longer = harpy.load(params=Parameters.from_dict({"body": {"l_1": 0.19}}))
+    longer.single_support(CANONICAL_STANCE).steps_kernel(2)
     assert built == [2]
-    assert not np.array_equal(other(*inputs)[1], made(*inputs)[1])
 
 
 def test_the_mpcs_linearisation_is_pinocchios_double_support_derivatives(robot, gait, rng):
@@ -323,7 +336,8 @@ def test_the_double_support_step_is_pinocchios(robot, gait, rng):
         here = contacts.positions(q)
         for anchors in (here, {foot: p + rng.normal(0, 1e-7, 2) for foot, p in here.items()}):
             forces, q_next, v_next, delassus = step(
-                q, v, u, thrust, np.concatenate([anchors[f] for f in FEET]), 1e-3)
+                q, v, u, thrust, np.concatenate([anchors[f] for f in FEET]), 1e-3,
+                robot.inertia)
             problem = contacts.contact_problem(q, v, robot.generalized_force(q, u, thrust))
             np.testing.assert_allclose(delassus, problem.G, rtol=0,
                                        atol=1e-13 * np.abs(problem.G).max())
@@ -358,7 +372,8 @@ def test_a_damaged_cache_entry_is_compiled_again(gait, monkeypatch, tmp_path):
     assert again.compiled and library.stat().st_size > 100
     monkeypatch.setenv("HARPY_KERNELS", "vm")
     interpreted = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)
-    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 5e-4)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.zeros(4), np.zeros(2), 0.0, 5e-4,
+              harpy.load().inertia)
     for a, b in zip(again(*inputs), interpreted(*inputs), strict=True):
         np.testing.assert_array_equal(a, b)
 

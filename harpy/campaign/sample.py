@@ -16,7 +16,8 @@ from functools import cache
 import numpy as np
 
 from harpy.campaign.spec import FIELDS, CampaignSpec, Variant
-from harpy.control.gait import Gait, load_gait
+from harpy.control.gait import Gait
+from harpy.control.gait_library import GaitLibrary, load_walking_gait
 from harpy.dynamics.robot import Robot, robot_from_urdf_text
 from harpy.dynamics.urdf import urdf_text
 from harpy.params import Parameters
@@ -158,8 +159,7 @@ class SampleSetup:
                          m_k=body.m_k * (1 + x["leg_mass_error"])),
             limits=replace(params.limits, mu_s=x["mu_s"], mu_k=x["mu_k"]))
         text = urdf_text(plant, torso_com_offset=(x["torso_com_x"], x["torso_com_z"]))
-        return robot_from_urdf_text(text, plant, f"the plant of campaign sample {self.index}",
-                                    compile_kernels=False)
+        return robot_from_urdf_text(text, plant, f"the plant of campaign sample {self.index}")
 
     def walk(self, variant: Variant) -> WalkResult:
         """The walk of ``variant`` on this sample (what ``harpy walk --campaign`` replays)."""
@@ -177,9 +177,10 @@ def nominal_robot() -> Robot:
 
 
 @cache
-def variant_gait(gait: str) -> Gait:
-    """A variant's gait (a packaged name or a file), loaded once per process."""
-    return load_gait(gait)
+def variant_gait(gait: str) -> Gait | GaitLibrary:
+    """A variant's gait or gait library (a packaged name or a file), loaded once per
+    process."""
+    return load_walking_gait(gait)
 
 
 def run_sample(spec: CampaignSpec, index: int) -> list[CampaignRow]:

@@ -69,7 +69,7 @@ class DoubleSupportModel:
         # The same DAE as a residual in given accelerations (zero at the ddp above), cheaper
         # to differentiate than the solve: J^T lambda = rnea(q, v, Phi ddp + Phi' p') - B u - ...
         given = ca.SX.sym("ddp", 3)
-        generalized = (sym.model.rnea(q, v, phi @ given + drift) - B @ u
+        generalized = (sym.rnea(q, v, phi @ given + drift) - B @ u
                        - sym.thrust_map(q) * thrust)
         self.implicit = ca.Function(
             "ds_implicit", [p, dp, given, u, thrust, rear_x],

@@ -177,6 +177,7 @@ class DsLinearisation:
 
     def __init__(self, robot):
         damping = robot.params.double_support.damping
+        self.inertia = robot.inertia
         self.kernel = robot.kernel(("ds_linearisation", damping),
                                    lambda: self._symbols(robot, damping))
 
@@ -194,12 +195,12 @@ class DsLinearisation:
         d_residual = ca.substitute(ca.jacobian(residual, x), unknowns, solution)
         jacobian = ca.vertcat(*solve_kkt(sym.mass_matrix(q), sym.foot_rows(q),
                                          -d_residual[:7, :], -d_residual[7:, :]))
-        return KernelSymbols([q, v, u, thrust], [solution, jacobian],
-                             ["q", "v", "u", "thrust"], ["z", "jacobian"])
+        return KernelSymbols([q, v, u, thrust, sym.inertia], [solution, jacobian],
+                             ["q", "v", "u", "thrust", "inertia"], ["z", "jacobian"])
 
     def __call__(self, q: np.ndarray, v: np.ndarray, eta: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        return self.kernel(q, v, eta[:4], eta[4])
+        return self.kernel(q, v, eta[:4], eta[4], self.inertia)
 
 
 class DsProblem:
@@ -274,6 +275,9 @@ class NominalDsController:
     def __init__(self, gait: Gait):
         self.gait = gait
 
+    def use_gait(self, gait: Gait) -> None:
+        self.gait = gait
+
     def start(self, t: float, measurement: Measurement) -> None:
         pass
 
@@ -295,6 +299,11 @@ class DsPredictiveController:
         self.stats = MpcStats()
         self.start_state: np.ndarray | None = None
         self.previous_input: np.ndarray | None = None
+
+    def use_gait(self, gait: Gait) -> None:
+        """Steer to ``gait``'s x_s0 from the next DS phase on (a gait of the same DS)."""
+        self.gait = gait
+        self.problem.x_s0 = np.concatenate([gait.q0, gait.v0])[TRACKED]
 
     def start(self, t: float, measurement: Measurement) -> None:
         self.start_state = np.concatenate([measurement.q, measurement.v])[TRACKED]

@@ -28,6 +28,7 @@ from harpy.params import Parameters
 
 GAIT_FORMAT = "harpy-gait"
 GAIT_VERSION = 1
+LIBRARY_FORMAT = "harpy-gait-library"  # a library of gaits (harpy.control.gait_library)
 # The parameter sections a gait depends on (the controllers' own settings are not part of it).
 GAIT_SECTIONS = ("body", "limits", "double_support")
 
@@ -252,10 +253,10 @@ def packaged_gaits() -> tuple[str, ...]:
                         if entry.name.endswith(".json")))
 
 
-def load_gait(path: str | Path | None = None, params: Parameters | None = None) -> Gait:
-    """Load a gait: a file, a packaged gait by name (``packaged_gaits()``), or the packaged
-    default when ``path`` is None; warn if it was designed for other parameters than
-    ``params`` (default: the default parameters)."""
+def read_gait_file(path: str | Path | None = None) -> tuple[Any, str]:
+    """The parsed JSON of a gait or gait library file (a packaged one by name,
+    ``packaged_gaits()``; the packaged default when ``path`` is None), and its source for
+    messages."""
     name = DEFAULT_GAIT if path is None else str(path)
     if name in packaged_gaits():
         text = (GAITS / f"{name}.json").read_text()
@@ -268,10 +269,23 @@ def load_gait(path: str | Path | None = None, params: Parameters | None = None) 
         text = read_user_file(path, "gait file", GaitFileError,
                               "; design one with `harpy gait design --out FILE`")
     try:
-        data = json.loads(text)
+        return json.loads(text), source
     except json.JSONDecodeError as error:
         raise GaitFileError(f"{source} is not valid JSON: {error}") from None
-    gait = Gait.from_json(data, source)
+
+
+def load_gait(path: str | Path | None = None, params: Parameters | None = None) -> Gait:
+    """Load a gait: a file, a packaged gait by name (``packaged_gaits()``), or the packaged
+    default when ``path`` is None; warn if it was designed for other parameters than
+    ``params`` (default: the default parameters). A gait library's nominal gait is its
+    gait (``harpy.control.gait_library.load_walking_gait`` loads the whole library)."""
+    data, source = read_gait_file(path)
+    if isinstance(data, dict) and data.get("format") == LIBRARY_FORMAT:
+        from harpy.control.gait_library import GaitLibrary
+
+        gait = GaitLibrary.from_json(data, source).nominal_gait
+    else:
+        gait = Gait.from_json(data, source)
     warn_if_made_for_other_parameters(gait, params or Parameters())
     return gait
 

@@ -55,6 +55,7 @@ STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
 NODE_OPTIONS = {"cse": True, "enable_forward": False,
                 "reverse_options": {"enable_forward": False}}
 IMPULSE_SCALE = 1e-3  # N s, impact impulses and momenta: the NLP sees them in mN s
+MOMENTUM_SCALE = 0.1  # kg m^2/s, the angular momentum about the stance foot (~0.25)
 
 
 @dataclass(frozen=True)
@@ -68,15 +69,10 @@ class GaitTargets:
     clearance: float = 0.02     # m, swing-foot height at mid-step (at least)
     touchdown_speed: float = 0.05  # m/s, least downward foot speed at touchdown
     torso_pitch_bound: float = 0.2  # rad, |torso pitch| during the step: an upright torso
-    knee_margin: float = 0.1    # rad, least knee bend: keeps the legs off full extension
-    hip_margin: float = 0.05    # rad, least distance of the hips from their stops: a gait
-    #                             that grazes a stop meets it at the first disturbance
     joint_speed_bound: float = 8.0  # rad/s: a swing without a whip at touchdown
     bezier_degree: int = 5
     ss_intervals: int = 80
     ds_intervals: int | None = None  # default: one per control period (control.rate)
-    friction_margin: float = 0.9  # design inside mu_s * this: the simulated, sampled
-    #                               inputs differ slightly from the optimiser's
     thrust_weight: float = 0.05  # cost of 1 N^2 of thrust relative to 1 (N m)^2 of torque
     impulse_margin: float = 1e-4  # N s, least normal impulse of each foot at the two-point
     #                               impact: > 0 so that the rear foot is pushed, small because
@@ -142,14 +138,15 @@ class _Model:
         a_node = ca.vertcat(a_torso, a_b)
         v_e = phi_node @ v_node
         a_e = phi_node @ a_node + drift
-        tau = sym.model.rnea(q_e_node, v_e, a_e)
+        tau = sym.rnea(q_e_node, v_e, a_e)
         residual = phi_node.T @ (tau - B @ u)
         phase_residual = q_e_node[0] - (theta_start + s * width)
         swing = sym.foot_position[SWING](q_e_node)
         swing_velocity = sym.foot_jacobian[SWING](q_e_node) @ v_e
         self.ss = _Node(
             "ss", [s, ds, dds, torso, u, alpha, theta_start, theta_end],
-            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity])
+            [residual, phase_residual, tau[:2], q_e_node, v_e, swing, swing_velocity,
+             sym.foot_momentum(q_e_node, v_e, STANCE)])
 
         # --- impact at q_e^-.
         q_minus, v_minus, v_plus, impulse = (ca.SX.sym(n, k) for n, k in (
@@ -278,6 +275,12 @@ class _Problem:
                        [least_normal, -np.inf, -np.inf], CONE_UPPER, scale)
 
 
+def _inside(low: float, high: float, margin: float) -> tuple[float, float]:
+    """[low, high] shrunk at both ends by ``margin`` of its width."""
+    width = high - low
+    return low + margin * width, high - margin * width
+
+
 def _rows(value, shape) -> np.ndarray:
     """``value`` broadcast to ``shape``; a 1-D sequence holds one value per row."""
     value = np.asarray(value, dtype=float)
@@ -293,7 +296,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     """Solve the gait NLP; raise SolverError if IPOPT does not converge."""
     targets = targets or GaitTargets()
     params = robot.params
-    limits, ds_duration = params.limits, params.double_support.duration
+    limits, ds_duration, reserve = params.limits, params.double_support.duration, params.design
     targets.validate(ds_duration)
     started = time.perf_counter()
     step = targets.step_length
@@ -302,16 +305,17 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     m = targets.ds_intervals or round(ds_duration * params.control.rate)
     h_ss, h_ds = ss_duration / n, ds_duration / m
     model = _Model(robot, step, degree, h_ds)
-    mu = limits.mu_s * targets.friction_margin
-    f_min, u_max = limits.min_normal_force, limits.torque_limit
+    mu = limits.mu_s * reserve.friction_fraction
+    f_min = limits.min_normal_force
+    torque_ss, torque_ds = (limits.torque_limit * fraction for fraction in (
+        reserve.ss_torque_fraction, reserve.ds_torque_fraction))
     nlp = _Problem()
 
     # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
-    knee_min = limits.knee_min + targets.knee_margin
-    hip_min, hip_max = limits.hip_min + targets.hip_margin, limits.hip_max - targets.hip_margin
+    hip_min, hip_max = _inside(limits.hip_min, limits.hip_max, reserve.joint_margin)
+    knee_min, knee_max = _inside(limits.knee_min, limits.knee_max, reserve.joint_margin)
     q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min, knee_min])
-    q_high = np.array([targets.torso_pitch_bound, hip_max, limits.knee_max, hip_max,
-                       limits.knee_max])
+    q_high = np.array([targets.torso_pitch_bound, hip_max, knee_max, hip_max, knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
 
     q_guess = _initial_guess(robot, targets, n + 1)
@@ -328,11 +332,15 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     ds = nlp.variable("ds", (1, n + 1), 0.05, np.inf, 1.0 / ss_duration)
     dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
     torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
-    u = nlp.variable("u", (4, n + 1), -u_max, u_max, 0.0)
-    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity = model.ss(
+    u = nlp.variable("u", (4, n + 1), -torque_ss, torque_ss, 0.0)
+    residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity, sigma = model.ss(
         s, ds, dds, torso, u, alpha, theta_start, theta_end)
     nlp.constrain(residual)
     nlp.constrain(phase_residual)
+    # The stall margin: sigma^2 / 2 (the zero dynamics' energy) stays above the margin's
+    # fraction of its start value, sigma > 0 the angular momentum about the stance foot.
+    nlp.constrain(sigma - np.sqrt(reserve.stall_margin) * sigma[:, 0], 0.0, np.inf,
+                  MOMENTUM_SCALE)
     nlp.friction(stance_force[0, :], stance_force[1, :], mu, f_min)
     nlp.constrain(q_e[3:, :], q_low[1:], q_high[1:])
     nlp.constrain(v_e[2:, :], -v_bound, v_bound)
@@ -353,8 +361,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         nlp.constrain(np.sin(angle) * touchdown[0] - np.cos(angle) * touchdown[1], low, high)
     # The impact's pre-impact state from a call of its own: through the mapped outputs the
     # Hessian would differentiate all nodes' q_e, v_e in all directions.
-    _, _, _, q_minus, v_minus, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
-                                                u[:, n], alpha, theta_start, theta_end)
+    _, _, _, q_minus, v_minus, _, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
+                                                   u[:, n], alpha, theta_start, theta_end)
     q_start, v_start = q_e[:, 0], v_e[:, 0]
     hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
     v_guess = np.zeros(7)
@@ -382,8 +390,9 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     p = nlp.variable("p", (3, m + 1), [-step, 0.2, q_low[0]], [step, 0.49, q_high[0]],
                      p_guess)
     dp = nlp.variable("dp", (3, m + 1), -v_bound, v_bound, v_guess[:3])
-    u_ds = nlp.variable("u_ds", (4, m), -u_max, u_max, 0.0)
-    thrust = nlp.variable("thrust", (1, m), limits.thrust_min, limits.thrust_max, 0.0)
+    u_ds = nlp.variable("u_ds", (4, m), -torque_ds, torque_ds, 0.0)
+    thrust = nlp.variable("thrust", (1, m), limits.thrust_min * reserve.thrust_fraction,
+                          limits.thrust_max * reserve.thrust_fraction, 0.0)
     stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
     stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
     # One RK4 step an interval: stage j of every interval in the columns j, j + 4, ...
@@ -409,7 +418,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     q_ds = model.ds_configuration.map(m + 1)(p)
     knees = [robot.index("left_knee"), robot.index("right_knee")]
     hips = [robot.index("left_hip"), robot.index("right_hip")]
-    nlp.constrain(q_ds[knees, :], knee_min, limits.knee_max)
+    nlp.constrain(q_ds[knees, :], knee_min, knee_max)
     nlp.constrain(q_ds[hips, :], hip_min, hip_max)
     cost += h_ds * (ca.sumsqr(u_ds) + targets.thrust_weight * ca.sumsqr(thrust))
     nlp.constrain(p[:, 0] - ca.vertcat(q_minus[0] - step, q_minus[1], q_minus[2]))

@@ -166,7 +166,8 @@ class HzdController:
             flat = ca.SX.sym("gait", size + extra)
             constraints = ConstraintSymbols.of(flat, degree)
             arguments = (q, v, constraints) + ((flat[size:],) if extra else ())
-            return KernelSymbols([q, v, flat], outputs(*arguments), ["q", "v", "gait"], names)
+            return KernelSymbols([q, v, flat, self.robot.symbolic().inertia],
+                                 outputs(*arguments), ["q", "v", "gait", "inertia"], names)
 
         kind = type(self)
         # A class of harpy's own builds its symbols with harpy's code, which the disk cache
@@ -187,8 +188,9 @@ class HzdController:
         return float(q[0])
 
     def _symbolic_outputs(self, q: ca.SX, v: ca.SX, gait: ConstraintSymbols
-                          ) -> tuple[OutputTerms, SingleSupportTerms]:
-        """``OutputTerms`` in CasADi symbols, and the SS terms they are made of."""
+                          ) -> tuple[OutputTerms, SingleSupportTerms, ca.SX]:
+        """``OutputTerms`` in CasADi symbols, the SS terms they are made of, and the outputs'
+        rows Jh (4, 5): y'' = Jh q_s'' + (terms of the state)."""
         q_s, v_s = q[2:], v[2:]
         ss = self.ss.symbolic_terms(q_s, v_s)
         width = gait.theta_end - gait.theta_start
@@ -206,11 +208,11 @@ class HzdController:
             LgLfh=jh @ inverse_d[:, :4],
             Lf2h=-jh @ inverse_d[:, 4] + dh * ss.drift[0] / width - ddh * ds**2,
             inverse_d=inverse_d, theta_row=ss.Phi[0, :].T, theta_drift=ss.drift[0])
-        return outputs, ss
+        return outputs, ss, jh
 
     def output_terms(self, q: np.ndarray, v: np.ndarray) -> OutputTerms:
         """The virtual constraints and their Lie derivatives at a canonical state."""
-        return OutputTerms(*self._kernel(q, v, self._gait_values))
+        return OutputTerms(*self._kernel(q, v, self._gait_values, self.robot.inertia))
 
     def control(self, t: float, measurement: Measurement) -> Command:
         """u = (LgLf h)^-1 (-Lf^2 h + v), v = -Kp y - Kd y', no thrust (the paper's SS)."""

@@ -36,6 +36,8 @@ class SsController(Protocol):
 
     gait: Gait
 
+    def use_gait(self, gait: Gait) -> None: ...
+
     def start(self, t: float, measurement: Measurement) -> None: ...
 
     def control(self, t: float, measurement: Measurement) -> Command: ...
@@ -47,6 +49,8 @@ class DsController(Protocol):
     """What the supervisor asks of a DS controller: canonical measurements, ``t`` from the
     impact, diagnostics a ``DsSample``."""
 
+    def use_gait(self, gait: Gait) -> None: ...
+
     def start(self, t: float, measurement: Measurement) -> None: ...
 
     def control(self, t: float, measurement: Measurement) -> Command: ...
@@ -56,6 +60,14 @@ class DsController(Protocol):
 class SupervisorSettings:
     touchdown_guard: float = 0.5  # phase s before which a closing swing switch is not the
     #                               touchdown (a scuff early in the swing)
+
+
+class StepToStep(Protocol):
+    """The event-based update of the next step (``harpy.control.step_to_step``)."""
+
+    def next_gait(self, measurement: Measurement) -> Gait:
+        """The gait of the step that starts with this relabelled post-impact measurement."""
+        ...
 
 
 class SupervisorSample(NamedTuple):
@@ -83,17 +95,21 @@ class Invariance(NamedTuple):
 
 class Supervisor:
     """SS, touchdown, DS, relabel, and again, for ``gait`` with the phase controllers
-    ``ss_controller`` and ``ds_controller`` at the control ``period`` (s)."""
+    ``ss_controller`` and ``ds_controller`` at the control ``period`` (s); with
+    ``step_to_step``, each touchdown chooses the gait of the coming step (its DS target and
+    its SS)."""
 
     def __init__(self, robot, gait: Gait, ss_controller: SsController,
                  ds_controller: DsController, period: float,
-                 settings: SupervisorSettings | None = None):
+                 settings: SupervisorSettings | None = None,
+                 step_to_step: StepToStep | None = None):
         self.robot = robot
         self.gait = gait
         self.ss_controller = ss_controller
         self.ds_controller = ds_controller
         self.period = period
         self.settings = settings or SupervisorSettings()
+        self.step_to_step = step_to_step
         samples = gait.ds_duration / period
         self.ds_samples = round(samples)
         if not math.isclose(samples, self.ds_samples, rel_tol=1e-9):
@@ -157,6 +173,11 @@ class Supervisor:
         self.stance_x = self._contact_point(measurement, stance)
         self._start(t, measurement)
 
+    def _use_gait(self, gait: Gait) -> None:
+        self.gait = gait
+        self.ss_controller.use_gait(gait)
+        self.ds_controller.use_gait(gait)
+
     def _start(self, t: float, measurement: Measurement) -> None:
         self._phase_start, self._ds_sample = t, 0
         self._fresh, self._armed = True, False
@@ -170,6 +191,8 @@ class Supervisor:
             if measurement.contact[FEET.index(swing)] and self._armed:
                 self.phase, self.stance = PHASE_DS, swing
                 self.stance_x = self._contact_point(measurement, swing)
+                if self.step_to_step is not None:
+                    self._use_gait(self.step_to_step.next_gait(self.canonical(measurement)))
                 self._start(t, measurement)
         elif self._ds_sample == self.ds_samples:
             self.phase, self.step = PHASE_SS, self.step + 1

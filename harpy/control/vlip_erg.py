@@ -67,7 +67,14 @@ from harpy.control.hzd import (
     constraint_values,
 )
 from harpy.control.interface import Command, Measurement
+from harpy.control.recovery import (
+    RECOVERY_FIELDS,
+    RecoveryTerms,
+    ThrustRecovery,
+    symbolic_recovery_terms,
+)
 from harpy.dynamics.robot import CANONICAL_STANCE
+from harpy.dynamics.single_support import SingleSupportTerms
 from harpy.dynamics.symbolic import solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
@@ -200,8 +207,11 @@ class VlipErgController(HzdController):
     """
 
     def __init__(self, robot, gait: Gait, gains: Gains | None = None, use_erg: bool = True,
-                 control_period: float | None = None, phase_from_legs: bool = False):
+                 control_period: float | None = None, phase_from_legs: bool = False,
+                 recovery: bool = False):
         self.use_erg = use_erg
+        # Thrust in SS to hold the zero dynamics' momentum (beyond the paper), or none.
+        self.recovery = ThrustRecovery(robot) if recovery else None
         self.settings = robot.params.erg
         self.mass = robot.total_mass()
         self.gravity = robot.params.body.gravity
@@ -221,6 +231,12 @@ class VlipErgController(HzdController):
             lambda q, v, constraints, r: self._symbolic_vlip_terms(q, v, constraints,
                                                                    r).flat(),
             self.length_row, self.gravity, extra=_FIT_DEGREE + 1)
+        if self.recovery is not None:
+            self._recovery_kernel = self._controller_kernel(
+                "ss_recovery", RECOVERY_FIELDS,
+                lambda q, v, constraints, r: tuple(self._symbolic_recovery(q, v, constraints,
+                                                                           r)),
+                self.length_row, self.gravity, extra=_FIT_DEGREE + 1)
 
     def use_gait(self, gait: Gait) -> None:
         super().use_gait(gait)
@@ -228,6 +244,8 @@ class VlipErgController(HzdController):
         self._vlip_values = np.concatenate([constraint_values(gait),
                                             self.nominal_length.coefficients[0]])
         self.ahead = self._free_force_ahead()
+        if self.recovery is not None:
+            self.recovery.use_gait(gait)
 
     def _fit_nominal_length(self) -> Bezier:
         """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]."""
@@ -280,7 +298,13 @@ class VlipErgController(HzdController):
                              nominal_length: ca.SX) -> _VlipTerms:
         """``_VlipTerms`` in CasADi symbols, its ``outputs`` with the stance-knee row replaced
         by l - r(s) (r's coefficients ``nominal_length``)."""
-        terms, ss = self._symbolic_outputs(q, v, constraints)
+        return self._symbolic_vlip(q, v, constraints, nominal_length)[0]
+
+    def _symbolic_vlip(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
+                       nominal_length: ca.SX) -> tuple[_VlipTerms, ca.SX, SingleSupportTerms]:
+        """``_VlipTerms``, the rows (4, 5) of its outputs' second derivatives in q_s'', and
+        the SS terms they are made of."""
+        terms, ss, jh = self._symbolic_outputs(q, v, constraints)
         q_e, v_e, Phi, drift = ss.q_e, ss.v_e, ss.Phi, ss.drift
         vlip = symbolic_vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
@@ -302,6 +326,8 @@ class VlipErgController(HzdController):
         y, dy, LgLfh, Lf2h = (ca.SX(value) for value in (terms.y, terms.dy, terms.LgLfh,
                                                           terms.Lf2h))
         y[i], dy[i] = x[0], x[1]
+        output_rows = ca.SX(jh)
+        output_rows[i, :] = row
         LgLfh[i, :] = row @ inverse_d[:, :4]
         Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * drift[0] / width
                    - r_ss * ds**2)
@@ -319,18 +345,25 @@ class VlipErgController(HzdController):
         effect_offsets = -rows @ inverse_d[:, 4] + ca.vertcat(length_drift, -drift[0] / width)
         effect_rows[0, :] *= self.mass
         effect_offsets[0] = gravity_force + self.mass * effect_offsets[0]
-        return _VlipTerms(
+        vlip_terms = _VlipTerms(
             terms._replace(y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
             nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
             gravity_force=gravity_force,
             known_force=gravity_force + self.mass * r_ss * ds**2, r_s=r_s,
             dl_dq_b=vlip.dl_dq_b, u_standard=torques[:, 0], u_per_offset=torques[:, 1],
             effect_rows=effect_rows, effect_offsets=effect_offsets, decoupling_pivots=pivots)
+        return vlip_terms, output_rows, ss
+
+    def _symbolic_recovery(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
+                           nominal_length: ca.SX) -> RecoveryTerms:
+        terms, output_rows, ss = self._symbolic_vlip(q, v, constraints, nominal_length)
+        return symbolic_recovery_terms(self.robot, q, v, ss, output_rows,
+                                       terms.outputs.LgLfh)
 
     def vlip_terms(self, q: np.ndarray, v: np.ndarray) -> _VlipTerms:
         """The VLIP quantities at a canonical state (q, v) and the standard control's
         outputs: the stance-knee row replaced by l - r(s)."""
-        values = self._vlip_kernel(q, v, self._vlip_values)
+        values = self._vlip_kernel(q, v, self._vlip_values, self.robot.inertia)
         return _VlipTerms(OutputTerms(*values[:len(OUTPUT_FIELDS)]),
                           *values[len(OUTPUT_FIELDS):])
 
@@ -378,6 +411,14 @@ class VlipErgController(HzdController):
             step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0, bounds))
             offset = step.w
         output = self._control_at(terms, offset)
+        thrust = 0.0
+        if self.recovery is not None:
+            recovery = RecoveryTerms(*self._recovery_kernel(
+                measurement.q, measurement.v, self._vlip_values, self.robot.inertia))
+            requested = output.u_requested
+            thrust = self.recovery.thrust(recovery, terms.outputs.theta, requested)
+            output = self._output(requested + thrust * recovery.thrust_torques,
+                                  terms.outputs)
         force, self._phase_acceleration = self._effect(terms, output.u)
         kp, kd = self.gains.kp, self.gains.kd
         standard = f_0 + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
@@ -387,7 +428,7 @@ class VlipErgController(HzdController):
             force=float(force), standard_force=float(standard),
             dl_dq_b=terms.dl_dq_b,
             force_bounds=bounds, erg=step)
-        return Command(output.u, 0.0, SsSample(output, vlip))
+        return Command(output.u, thrust, SsSample(output, vlip))
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,8 @@ from harpy.dynamics.contact import (
 )
 from harpy.dynamics.coulomb import Friction
 from harpy.dynamics.integration import rk4_step
-from harpy.dynamics.kernel import Kernel, KernelSymbols, make_kernel
+from harpy.dynamics.kernel import Kernel, KernelSymbols, cache_folder, compiler, make_kernel
+from harpy.dynamics.symbolic import inertia_parameters
 from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_text
 from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
 from harpy.errors import InputError, ModelError, unknown_name
@@ -139,8 +140,7 @@ class DoubleSupportDerivatives:
 class Robot:
     """Harpy's dynamics: mass matrix, bias, feet, COM, energy, impact and double support."""
 
-    def __init__(self, model: pin.Model, params: Parameters, source: str,
-                 compile_kernels: bool = True):
+    def __init__(self, model: pin.Model, params: Parameters, source: str):
         self.model = model
         self.data = model.createData()
         self.params = params
@@ -180,10 +180,10 @@ class Robot:
         self._contacts: dict[tuple[str, ...], PointContacts] = {}
         self._symbolic = None
         self._kernels: dict[tuple, Kernel] = {}
-        self._model_text: str | None = None  # the model, serialised: part of kernel keys
-        # A model made for one walk (a campaign sample's body) is not worth compiling its
-        # kernels for: seconds of compiling, and a cache entry never used again.
-        self.compile_kernels = compile_kernels
+        self._kinematics_text: str | None = None  # the model without its inertias, serialised
+        # The bodies' dynamic parameters, the kernels' last input (read-only).
+        self.inertia = inertia_parameters(model)
+        self.inertia.flags.writeable = False
         self.double_support_contacts = self.contacts(FEET, params.double_support.damping)
 
     # ----------------------------------------------------------------- names and helpers
@@ -383,6 +383,16 @@ class Robot:
         pin.centerOfMass(self.model, self.data, q, v, self._zero_v, False)
         return self.data.acom[0][PLANE_ROWS].copy()
 
+    def foot_momentum(self, q: np.ndarray, v: np.ndarray, foot: str) -> float:
+        """The angular momentum (kg m^2/s, about +y) of the whole robot about ``foot``'s
+        point, positive for a forward rotation over it: in single support, the zero
+        dynamics' momentum coordinate, which only gravity (and thrust, and pushes) change."""
+        q, v = self._state(q, v)
+        hip = self._base_indices
+        momentum = self.mass_matrix(q) @ v
+        arm = q[hip[:2]] - self.foot_position(q, foot)
+        return float(momentum[hip[2]] + arm[1] * momentum[hip[0]] - arm[0] * momentum[hip[1]])
+
     def energy(self, q: np.ndarray, v: np.ndarray) -> Energy:
         """Kinetic and potential energy (J)."""
         q, v = self._state(q, v)
@@ -508,10 +518,11 @@ class Robot:
 
     def double_support_step_kernel(self) -> Kernel:
         """``double_support_step`` as one CasADi evaluation (``harpy.dynamics.kernel``):
-        ``(q, v, u, thrust, anchors, dt) -> (forces, q, v, delassus)``, with ``anchors`` (4,)
-        the feet's (x, z) in m, left then right, ``forces`` (4,) theirs at the start of the
-        step (tangential and normal, N), (q, v) after it, and the Delassus matrix J M^-1 J^T
-        (4, 4) at the start, whose conditioning says whether the forces mean anything.
+        ``(q, v, u, thrust, anchors, dt, inertia) -> (forces, q, v, delassus)``, with
+        ``anchors`` (4,) the feet's (x, z) in m, left then right, ``inertia`` the bodies'
+        (``Robot.inertia``), ``forces`` (4,) theirs at the start of the step (tangential
+        and normal, N), (q, v) after it, and the Delassus matrix J M^-1 J^T (4, 4) at the
+        start, whose conditioning says whether the forces mean anything.
         Eq. (6) is solved exactly where Pinocchio's solver stops at its accuracy (1e-12 on
         the constraints); the projection takes ``PROJECTION_STEPS`` Gauss-Newton steps."""
         damping = self.params.double_support.damping
@@ -544,10 +555,10 @@ class Robot:
         # The impact map: [M -J^T; J 0] [v+; impulses] = [M v; 0].
         M = sym.mass_matrix(q_next)
         v_next = solve_kkt(M, sym.foot_rows(q_next), M @ v_next, ca.SX.zeros(anchors.shape[0]))[0]
-        return KernelSymbols([q, v, u, thrust, anchors, dt],
+        return KernelSymbols([q, v, u, thrust, anchors, dt, sym.inertia],
                              [start[self.nq:], q_next, v_next,
                               delassus(sym.mass_matrix(q), sym.foot_rows(q))],
-                             ["q", "v", "u", "thrust", "anchors", "dt"],
+                             ["q", "v", "u", "thrust", "anchors", "dt", "inertia"],
                              ["forces", "q", "v", "delassus"])
 
     # ----------------------------------------------------------------- legs
@@ -567,28 +578,39 @@ class Robot:
         return np.kron(np.eye(2), permutation)
 
     def symbolic(self):
-        """The CasADi transcription of this model (``HarpySymbolic``), built once."""
+        """The CasADi transcription of this model with its inertias a symbol (``HarpySymbolic``
+        of ``parametric``), built once: what the kernels are made of, their last input
+        ``self.inertia``."""
         if self._symbolic is None:
             from harpy.dynamics.symbolic import HarpySymbolic
 
-            self._symbolic = HarpySymbolic(self)
+            self._symbolic = HarpySymbolic(self, parametric=True)
         return self._symbolic
 
     def kernel(self, key: tuple, symbols: Callable[[], KernelSymbols],
                cached: bool = True) -> Kernel:
         """The kernel of ``symbols()`` (``harpy.dynamics.kernel``), made once per ``key`` and
-        shared by every simulator and controller of this robot. The key's first entry is
-        the kernel's name; with this model, the whole key is what the symbols depend on
-        besides harpy's code, which names a compiled kernel in the disk cache (``cached``:
-        False where that does not hold, e.g. a user's subclass builds the symbols)."""
+        shared by every simulator and controller of this robot. The symbols are those of
+        ``symbolic()``, their last input the inertia parameters (a call passes
+        ``self.inertia``, or another body's), so a kernel depends on the model's kinematics
+        only: the key's first entry is the kernel's name; with the kinematics, the whole
+        key is what the symbols depend on besides harpy's code, which names a compiled
+        kernel in the disk cache, shared by every body (``cached``: False where that does
+        not hold, e.g. a user's subclass builds the symbols)."""
         if key not in self._kernels:
-            if not self.compile_kernels:
-                self._kernels[key] = make_kernel(key[0], symbols, compile=False)
+            if self._kinematics_text is None:
+                self._kinematics_text = _kinematics_text(self.model)
+            content = f"{key!r} {self._kinematics_text}" if cached else None
+            if content is None:
+                self._kernels[key] = make_kernel(key[0], symbols)
             else:
-                if self._model_text is None:
-                    self._model_text = self.model.saveToString()
-                content = f"{key!r} {self._model_text}" if cached else None
-                self._kernels[key] = make_kernel(key[0], symbols, content=content)
+                # One kernel a process for every robot of these kinematics (a campaign's
+                # bodies), compiler and cache: made once, its buffers shared (calls are
+                # sequential).
+                shared = (content, tuple(compiler() or ()), cache_folder())
+                if shared not in _PROCESS_KERNELS:
+                    _PROCESS_KERNELS[shared] = make_kernel(key[0], symbols, content=content)
+                self._kernels[key] = _PROCESS_KERNELS[shared]
         return self._kernels[key]
 
     def single_support(self, stance: str):
@@ -622,16 +644,25 @@ class Robot:
         return "\n".join(lines)
 
 
-def robot_from_urdf_text(text: str, params: Parameters, source: str,
-                         compile_kernels: bool = True) -> Robot:
-    """The Robot of a URDF ``text`` of urdf_text's form, whose body is ``params.body``;
-    ``compile_kernels``: False for a model made for one walk (``Robot.compile_kernels``)."""
+_PROCESS_KERNELS: dict[tuple, Kernel] = {}
+
+
+def _kinematics_text(model: pin.Model) -> str:
+    """``model`` serialised with every inertia zero: what its kernels depend on."""
+    kinematics = pin.Model(model)
+    for i in range(kinematics.njoints):
+        kinematics.inertias[i] = pin.Inertia.Zero()
+    return kinematics.saveToString()
+
+
+def robot_from_urdf_text(text: str, params: Parameters, source: str) -> Robot:
+    """The Robot of a URDF ``text`` of urdf_text's form, whose body is ``params.body``."""
     try:
         model = pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as error:
         raise ModelError(f"could not build the model from the {source}: {error}") from None
     model.gravity.linear = np.array([0.0, 0.0, -params.body.gravity])
-    return Robot(model, params, source, compile_kernels)
+    return Robot(model, params, source)
 
 
 def load(urdf: str | Path | None = None, params: Parameters | None = None) -> Robot:

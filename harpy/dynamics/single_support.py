@@ -106,10 +106,11 @@ class SingleSupportModel:
 
     def forward_dynamics(self, q_s: np.ndarray, v_s: np.ndarray, u: np.ndarray,
                          torso_force: np.ndarray | None = None,
-                         stance_position: tuple[float, float] = (0.0, 0.0)
-                         ) -> tuple[np.ndarray, np.ndarray]:
+                         stance_position: tuple[float, float] = (0.0, 0.0),
+                         thrust: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """q_s'' of eq. (1) and the stance force (tangential, normal) in N; ``torso_force``
-        is an optional world force (x, z) in N at the torso COM (a push).
+        is an optional world force (x, z) in N at the torso COM (a push), ``thrust`` (N)
+        along the torso axis.
 
         Computed as the 7-DOF dynamics with the stance foot held (one Pinocchio call),
         which equals D_s^-1 (B_s u - H_s) (a test checks it) at a fraction of the cost.
@@ -119,6 +120,8 @@ class SingleSupportModel:
         tau[self.robot.actuated_indices] = vector(u, 4, "u")
         if torso_force is not None:
             tau += self.robot.torso_force_map(q_e) @ vector(torso_force, 2, "torso_force")
+        if thrust != 0.0:
+            tau += self.robot.thrust_map(q_e) * thrust
         result = self._contact.dynamics(q_e, v_e, tau)
         return result.a[2:], result.forces[self.stance]
 
@@ -179,11 +182,13 @@ class SingleSupportModel:
 
     def steps_kernel(self, steps: int) -> Kernel:
         """``steps`` RK4 steps of eq. (1) with the inputs held, as one CasADi evaluation:
-        ``(q_s, v_s, u, push, h) -> (q_s, v_s after each step of h s (steps, 5), the stance
+        ``(q_s, v_s, u, push, thrust, h, inertia) -> (q_s, v_s after each step of h s
+        (steps, 5), the stance
         force at each step's start (steps, 2; N, tangential and normal), the swing-foot
         height above the stance foot at the start and after each step (steps + 1,; m),
         q_e and v_e after the last step with the stance foot at the origin)``; ``push`` is
-        a world force (x, z) in N at the torso COM. Made once per robot."""
+        a world force (x, z) in N at the torso COM, ``thrust`` (N) along the torso axis.
+        Made once per robot."""
         return self.robot.kernel(("pinned_steps", self.stance, steps),
                                  lambda: self._steps_symbols(steps))
 
@@ -191,11 +196,13 @@ class SingleSupportModel:
         sym = self.robot.symbolic()
         q_s, v_s = ca.SX.sym("q_s", self.nq), ca.SX.sym("v_s", self.nq)
         u, push, h = ca.SX.sym("u", 4), ca.SX.sym("push", 2), ca.SX.sym("h")
+        thrust = ca.SX.sym("thrust")
         B_e = ca.DM(self.robot.actuation_matrix())
 
         def dynamics(q_s, v_s):
             terms = self.symbolic_terms(q_s, v_s)
-            tau = B_e @ u + sym.torso_force_map(terms.q_e) @ push
+            tau = (B_e @ u + sym.torso_force_map(terms.q_e) @ push
+                   + sym.thrust_map(terms.q_e) * thrust)
             a_s = solve_spd(terms.D_s, terms.Phi.T @ tau - terms.H_s)
             a_e = terms.Phi @ a_s - ca.vertcat(terms.drift, ca.SX.zeros(self.nq))
             # The hip rows of eq. (2), where the foot Jacobian's hip block is the identity.
@@ -215,9 +222,9 @@ class SingleSupportModel:
             velocities.append(v)
         q_e = self._symbolic_configuration(q)
         # Steps along the rows: a matrix even for one step.
-        return KernelSymbols([q_s, v_s, u, push, h],
+        return KernelSymbols([q_s, v_s, u, push, thrust, h, sym.inertia],
                              [ca.horzcat(*positions).T, ca.horzcat(*velocities).T,
                               ca.horzcat(*forces).T, ca.vertcat(*heights), q_e,
                               self._symbolic_basis(q_e) @ v],
-                             ["q_s", "v_s", "u", "push", "h"],
+                             ["q_s", "v_s", "u", "push", "thrust", "h", "inertia"],
                              ["q_s", "v_s", "force", "swing_height", "q_e", "v_e"])

@@ -9,6 +9,11 @@ differentiation of the frame positions, and dJ v = d(J v)/dq v.
 
 Supported joints are the 1-DOF revolute and prismatic joints with an axis along x, y or z,
 which is what Harpy's URDF builds (prismatic x -> prismatic z -> revolute y -> legs).
+
+The bodies' inertias enter as Pinocchio's dynamic parameters (``Inertia.toDynamicParameters``:
+mass, first moment m c, rotational inertia about the joint's origin), in which the
+dynamics are linear. A ``parametric`` model takes them as an input, so that one compiled
+function serves every body of the same kinematics (``inertia_parameters`` of a model).
 """
 
 from __future__ import annotations
@@ -59,12 +64,25 @@ def _se3(placement: pin.SE3) -> _SE3:
     return _SE3(placement.rotation, placement.translation.reshape(3, 1))
 
 
+PARAMETERS_PER_BODY = 10  # Pinocchio's dynamic parameters of one body
+
+
+def inertia_parameters(model: pin.Model) -> np.ndarray:
+    """The dynamic parameters of every joint's body, stacked (10 each, joint 1 first)."""
+    return np.concatenate([model.inertias[i].toDynamicParameters()
+                           for i in range(1, model.njoints)])
+
+
 class SymbolicModel:
     """CasADi ``Function``s of a Pinocchio model: ``rnea``, ``mass_matrix``, ``bias``,
     ``frame_position``/``frame_jacobian``/``frame_drift`` (world, per named frame), ``com``,
-    and ``frame_force_map`` (generalized force of a unit force fixed in a frame)."""
+    and ``frame_force_map`` (generalized force of a unit force fixed in a frame).
 
-    def __init__(self, model: pin.Model, frames: Sequence[str] = ()):
+    With ``parametric``, ``rnea``, ``mass_matrix``, ``bias`` and ``com`` take the bodies'
+    dynamic parameters (``inertia_parameters``) as their last input; else the model's own
+    are constants of them."""
+
+    def __init__(self, model: pin.Model, frames: Sequence[str] = (), parametric: bool = False):
         if model.nq != model.nv:
             raise ModelError("the symbolic model handles 1-DOF joints only (nq == nv); this"
                              f" model has nq = {model.nq}, nv = {model.nv}")
@@ -79,15 +97,25 @@ class SymbolicModel:
         self.q = ca.SX.sym("q", model.nq)
         self.v = ca.SX.sym("v", model.nv)
         self.a = ca.SX.sym("a", model.nv)
+        self.parametric = parametric
+        count = PARAMETERS_PER_BODY * (model.njoints - 1)
+        self.inertia = (ca.SX.sym("inertia", count) if parametric
+                        else ca.SX(inertia_parameters(model)))
         self._placements = self._forward_kinematics(self.q)
+        # The inertia parameters are the functions' last input when parametric.
+        extra, extra_name = ([self.inertia], ["inertia"]) if parametric else ([], [])
+
+        def function(name, inputs, names, output, output_name):
+            return ca.Function(name, inputs + extra, [output], names + extra_name,
+                               [output_name])
 
         tau = self._rnea(self.q, self.v, self.a)
-        self.rnea = ca.Function("rnea", [self.q, self.v, self.a], [tau], ["q", "v", "a"], ["tau"])
+        self.rnea = function("rnea", [self.q, self.v, self.a], ["q", "v", "a"], tau, "tau")
         mass = ca.jacobian(tau, self.a)
-        self.mass_matrix = ca.Function("mass_matrix", [self.q], [mass], ["q"], ["M"])
+        self.mass_matrix = function("mass_matrix", [self.q], ["q"], mass, "M")
         bias = ca.substitute(tau, self.a, ca.SX.zeros(model.nv))
-        self.bias = ca.Function("bias", [self.q, self.v], [bias], ["q", "v"], ["h"])
-        self.com = ca.Function("com", [self.q], [self._com()], ["q"], ["com"])
+        self.bias = function("bias", [self.q, self.v], ["q", "v"], bias, "h")
+        self.com = function("com", [self.q], ["q"], self._com(), "com")
 
         self.frame_position: dict[str, ca.Function] = {}
         self.frame_jacobian: dict[str, ca.Function] = {}
@@ -143,13 +171,23 @@ class SymbolicModel:
             world.append(world[self.model.parents[i]] * local[i])
         return world
 
+    def _body(self, i: int) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """Joint i's body: mass, first moment m c (3, 1) and rotational inertia about the
+        joint's origin (3, 3), from the dynamic parameters."""
+        p = self.inertia[PARAMETERS_PER_BODY * (i - 1):PARAMETERS_PER_BODY * i]
+        xx, xy, yy, xz, yz, zz = (p[k] for k in range(4, 10))
+        rotational = ca.vertcat(ca.horzcat(xx, xy, xz), ca.horzcat(xy, yy, yz),
+                                ca.horzcat(xz, yz, zz))
+        return p[0], p[1:4], rotational
+
     def _com(self) -> ca.SX:
         total = ca.SX.zeros(3, 1)
         mass = 0.0
         for i in range(1, self.model.njoints):
-            inertia = self.model.inertias[i]
-            total += inertia.mass * self._placements[i].point(inertia.lever.reshape(3, 1))
-            mass += inertia.mass
+            m, first_moment, _ = self._body(i)
+            placement = self._placements[i]
+            total += m * placement.p + placement.R @ first_moment
+            mass += m
         return total / mass
 
     def _rnea(self, q: ca.SX, v: ca.SX, a: ca.SX) -> ca.SX:
@@ -172,13 +210,11 @@ class SymbolicModel:
             a_lin = a_lin + s_lin * a[index] + ca.cross(v_ang, j_lin) + ca.cross(v_lin, j_ang)
             a_ang = a_ang + s_ang * a[index] + ca.cross(v_ang, j_ang)
             velocity[i], acceleration[i] = (v_lin, v_ang), (a_lin, a_ang)
-            inertia = model.inertias[i]
-            mass, lever = inertia.mass, ca.SX(inertia.lever.reshape(3, 1))
-            rotational = ca.SX(inertia.inertia)
+            mass, first_moment, rotational = self._body(i)
 
-            def spatial_inertia(lin, ang, mass=mass, lever=lever, rotational=rotational):
-                linear = mass * (lin - ca.cross(lever, ang))
-                return linear, rotational @ ang + ca.cross(lever, linear)
+            def spatial_inertia(lin, ang, mass=mass, h=first_moment, rotational=rotational):
+                # About the joint's origin: (m lin - h x ang, I ang + h x lin), h = m c.
+                return mass * lin - ca.cross(h, ang), rotational @ ang + ca.cross(h, lin)
 
             m_lin, m_ang = spatial_inertia(v_lin, v_ang)
             f_lin, f_ang = spatial_inertia(a_lin, a_ang)
@@ -202,25 +238,34 @@ class HarpySymbolic:
     the COM (x, z) with its Jacobian and drift, and the map of a world force at the torso COM.
 
     Built from ``robot.model``; every function takes and returns CasADi or numpy values.
+    With ``parametric``, the bodies' inertias are the symbol ``inertia`` (the dynamic
+    parameters, ``inertia_parameters``), free in every expression of the dynamics: a
+    function of them lists it as an input. Else they are ``robot.model``'s, constants.
     """
 
-    def __init__(self, robot):
+    def __init__(self, robot, parametric: bool = False):
         from harpy.dynamics.robot import PLANE_ROWS, THRUSTER_FRAME, TORSO_COM_FRAME
 
         self.robot = robot
         frames = list(robot.foot_frames.values())
-        self.model = SymbolicModel(robot.model, [*frames, TORSO_COM_FRAME])
+        self.model = SymbolicModel(robot.model, [*frames, TORSO_COM_FRAME], parametric)
+        self.inertia = self.model.inertia if parametric else None
+        extra = [self.model.inertia] if parametric else []
         q, v = self.model.q, self.model.v
-        self.mass_matrix = self.model.mass_matrix
-        self.bias = self.model.bias
+        # The dynamics with the inertia symbol put in, as functions of the state alone.
+        self.rnea = lambda q, v, a: self.model.rnea(q, v, a, *extra)
+        self.mass_matrix = lambda q: self.model.mass_matrix(q, *extra)
+        self.bias = lambda q, v: self.model.bias(q, v, *extra)
         self.actuation_matrix = robot.actuation_matrix().copy()
         self.thrust_map = self.model.frame_force_map(THRUSTER_FRAME, (0.0, 0.0, 1.0))
-        com = self.model.com(q)[PLANE_ROWS]
+        com = self.model.com(q, *extra)[PLANE_ROWS]
         com_jacobian = ca.jacobian(com, q)
-        self.com = ca.Function("com_xz", [q], [com])
-        self.com_jacobian = ca.Function("com_jacobian", [q], [com_jacobian])
-        self.com_drift = ca.Function("com_drift", [q, v],
-                                     [ca.jacobian(com_jacobian @ v, q) @ v])
+        com_functions = [ca.Function(name, inputs + extra, [output]) for name, inputs, output in (
+            ("com_xz", [q], com), ("com_jacobian", [q], com_jacobian),
+            ("com_drift", [q, v], ca.jacobian(com_jacobian @ v, q) @ v))]
+        self.com = lambda q: com_functions[0](q, *extra)
+        self.com_jacobian = lambda q: com_functions[1](q, *extra)
+        self.com_drift = lambda q, v: com_functions[2](q, v, *extra)
         torso = self.model.frame_jacobian[TORSO_COM_FRAME](q)[PLANE_ROWS, :]
         self.torso_force_map = ca.Function("torso_force_map", [q], [torso.T])
         self.foot_position, self.foot_jacobian, self.foot_drift = {}, {}, {}
@@ -231,6 +276,19 @@ class HarpySymbolic:
             self.foot_position[foot] = ca.Function(f"{foot}_foot_xz", [q], [position])
             self.foot_jacobian[foot] = ca.Function(f"{foot}_foot_jacobian", [q], [jacobian])
             self.foot_drift[foot] = ca.Function(f"{foot}_foot_drift", [q, v], [drift])
+
+    def foot_momentum(self, q, v, foot: str):
+        """The angular momentum (kg m^2/s, about +y) of the whole robot about ``foot``'s
+        point: positive for a forward rotation over it. The torso pitch's generalized
+        momentum is the angular momentum about the hip (the pitch turns the whole robot
+        about it), moved to the foot with the linear momentum, the hip's generalized ones."""
+        from harpy.dynamics.robot import COORDINATE_NAMES
+
+        x, z, pitch = (COORDINATE_NAMES.index(name) for name in ("hip_x", "hip_z",
+                                                                  "torso_pitch"))
+        momentum = self.mass_matrix(q) @ v
+        arm = q[[x, z]] - self.foot_position[foot](q)
+        return momentum[pitch] + arm[1] * momentum[x] - arm[0] * momentum[z]
 
     def foot_rows(self, q, v=None):
         """Both feet stacked, left then right (x, z): the contact Jacobian J (4, nv) at q
@@ -248,7 +306,7 @@ class HarpySymbolic:
         then right, tangential and normal, N):
         ``[M a + h - tau - J^T forces;  J a + dJ v + damping J v]``."""
         J, drift = self.foot_rows(q, v)
-        return ca.vertcat(self.model.rnea(q, v, a) - tau - J.T @ forces,
+        return ca.vertcat(self.rnea(q, v, a) - tau - J.T @ forces,
                           J @ a + drift + damping * (J @ v))
 
     def double_support(self, q, v, tau, damping: float) -> ca.SX:

@@ -28,6 +28,7 @@ from harpy.control.supervisor import (
     PHASE_SS,
     DsController,
     SsController,
+    StepToStep,
     Supervisor,
     SupervisorSample,
     SupervisorSettings,
@@ -141,7 +142,7 @@ class HybridSimulator:
                  ds_controller: DsController | None = None,
                  settings: SimulationSettings | None = None,
                  disturbance: Disturbance | None = None, plant_robot=None,
-                 plant: Plant | None = None):
+                 plant: Plant | None = None, step_to_step: StepToStep | None = None):
         warn_if_made_for_other_parameters(gait, robot.params)
         self.robot = robot
         self.gait = gait
@@ -158,7 +159,8 @@ class HybridSimulator:
         self.plant = plant
         self.supervisor = Supervisor(robot, gait, ss_controller, self.ds_controller,
                                      self.settings.control_period,
-                                     SupervisorSettings(self.settings.touchdown_guard))
+                                     SupervisorSettings(self.settings.touchdown_guard),
+                                     step_to_step)
         self.ds_samples = self.supervisor.ds_samples
         self._joints = _JointTable.of(robot)
 
@@ -380,6 +382,7 @@ class HybridSimulator:
             report.peak_requested_torque = max(report.peak_requested_torque,
                                                *map(abs, output.u_requested.tolist()))
             report.saturated_samples += int(output.saturated)
+            report.peak_ss_thrust = max(report.peak_ss_thrust, abs(command.thrust))
             if sample.stance in ground:
                 force = result.forces[sample.stance]
                 report.ss_min_normal_force = min(report.ss_min_normal_force, float(force[1]))

@@ -10,11 +10,11 @@ At the start of every integration step the modes of the feet on the ground are d
 complementarity (stick, slide or separate) and held over the step, whatever phase the gait
 expects:
 
-- one foot sticking, the other in the air, no thrust: the pinned SS model of eq. (1) in its
-  minimal coordinates, RK4 in ``substeps`` steps per period;
+- one foot sticking, the other in the air: the pinned SS model of eq. (1) in its minimal
+  coordinates, RK4 in ``substeps`` steps per period;
 - both feet sticking at the start of a period, no push: eq. (6) with its damping, one RK4
   step of the period, projected back on the contacts (the DS model of the paper);
-- anything else (a foot sliding, leaving, thrust with one foot down): the 7-DOF dynamics with
+- anything else (a foot sliding, leaving, both feet down with a push): the 7-DOF dynamics with
   the modes held, sliding friction -mu_k lambda_N against the slip, RK4 in ``substeps``
   steps, projected back on the rows each contact holds.
 
@@ -143,6 +143,7 @@ class ContactPlant:
         # Robot.double_support_step with the forces at its start, one evaluation.
         self._double_support_step = robot.double_support_step_kernel()
         self._no_push = np.zeros(2)
+        self._inertia = robot.inertia
         self._integrate = partial(pin.integrate, robot.model)
         self.state: PlantState | None = None
 
@@ -210,9 +211,9 @@ class ContactPlant:
             if stance is None or needs_decision:
                 decision = self._decision(state, u, thrust, push, t, result)
                 stance = self._single_stick(state)
-            if decision is not False and stance is not None and thrust == 0.0:
-                advanced = self._single_support_span(state, stance, u, push, dt - t, t,
-                                                     result, stop_foot)
+            if decision is not False and stance is not None:
+                advanced = self._single_support_span(state, stance, u, thrust, push, dt - t,
+                                                     t, result, stop_foot)
                 if advanced > 0.0:
                     needs_decision = advanced < (dt - t) * (1.0 - 1e-12)
                     t += advanced
@@ -267,7 +268,7 @@ class ContactPlant:
             return False
         anchors = np.concatenate([state.ground[foot].anchor for foot in FEET])
         forces, q, v, delassus = self._double_support_step(state.q, state.v, u, thrust,
-                                                           anchors, dt)
+                                                           anchors, dt, self._inertia)
         check_rank(delassus, FEET)
         if not (self.contact.in_cone(forces[:2]) and self.contact.in_cone(forces[2:])):
             return False
@@ -276,7 +277,7 @@ class ContactPlant:
         result.duration = dt
         return True
 
-    def _single_support_span(self, state, stance, u, push, span, t0, result,
+    def _single_support_span(self, state, stance, u, thrust, push, span, t0, result,
                              stop_foot) -> float:
         """The pinned SS model over ``span`` in ``substeps`` RK4 steps, while the stance
         force stays in the cone at each step's start; returns the time advanced (up to the
@@ -286,7 +287,9 @@ class ContactPlant:
         anchor = state.ground[stance].anchor
         push = self._no_push if push is None else push
         q_s0, v_s0 = state.q[2:], state.v[2:]
-        q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, span / self.substeps)
+        inertia = self._inertia
+        q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, thrust,
+                                                    span / self.substeps, inertia)
         done = 0  # the steps whose stance force at their start is in the cone
         while done < self.substeps and self.contact.in_cone(forces[done]):
             done += 1
@@ -298,9 +301,10 @@ class ContactPlant:
         landed = heights[done] <= level
         if landed:
             # Each try integrates ``done`` steps of tau / done, as the span did.
-            advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, tau / done)[3][done]
-                              - level, 1e-9, advanced, xtol=1e-12)
-            q_s, v_s = steps(q_s0, v_s0, u, push, advanced / done)[:2]
+            advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, thrust, tau / done,
+                                                inertia)[3][done] - level,
+                              1e-9, advanced, xtol=1e-12)
+            q_s, v_s = steps(q_s0, v_s0, u, push, thrust, advanced / done, inertia)[:2]
         if done == self.substeps and not landed:
             state.q, state.v = q_e, v_e
             state.q[:2] += anchor

@@ -124,7 +124,8 @@ class StepReport:
     peak_torque: float = 0.0           # N m, applied
     peak_requested_torque: float = 0.0
     saturated_samples: int = 0
-    peak_thrust: float = 0.0
+    peak_thrust: float = 0.0           # N, in DS
+    peak_ss_thrust: float = 0.0        # N, in SS (push recovery)
     min_swing_height: float = math.inf  # m, over 0.1 < s < 0.9
     max_swing_height: float = 0.0       # m
     ss_min_normal_force: float = math.inf

@@ -20,6 +20,8 @@ import numpy as np
 
 from harpy.control.ds_mpc import LinearizedMpc
 from harpy.control.gait import Gait, check_gait_fits
+from harpy.control.gait_library import GaitLibrary, nominal_gait
+from harpy.control.step_to_step import SpeedRegulator
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
 from harpy.sim import storage
@@ -170,6 +172,8 @@ class WalkOptions:
     seed: int = 0
     initial_noise: float = 0.0  # random x_s0 perturbation, in MPC tracking scales
     phase_from_legs: bool = False  # the SS phase by leg odometry, not the measured hip
+    ss_thrust: bool = False  # thrust in SS for push recovery (beyond the paper)
+    step_to_step: bool = True  # over a gait library: each touchdown chooses the next gait
 
     def validate(self, gait: Gait | None = None) -> None:
         """InputError for an option no walk can have; with ``gait``, also for a push that
@@ -177,7 +181,7 @@ class WalkOptions:
         check_step_count(self.steps)
         if self.mpc not in ("qp", "nmpc"):
             raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
-        for name in ("erg", "thrust", "phase_from_legs"):
+        for name in ("erg", "thrust", "phase_from_legs", "ss_thrust", "step_to_step"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} = {getattr(self, name)!r}: give True or False")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -246,6 +250,7 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
         "peak_requested_torque_nm": _finite(report.peak_requested_torque),
         "saturated_samples": report.saturated_samples,
         "peak_thrust_n": _finite(report.peak_thrust),
+        "peak_ss_thrust_n": _finite(report.peak_ss_thrust),
         "mpc_step_us_median": _finite(report.mpc_step_us_median),
         "mpc_step_us_max": _finite(report.mpc_step_us_max),
         "mpc_fallbacks": report.mpc_fallbacks,
@@ -254,12 +259,19 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
     }
 
 
-def build_simulator(robot, gait: Gait, options: WalkOptions, plant_robot=None
+def build_simulator(robot, walking: Gait | GaitLibrary, options: WalkOptions, plant_robot=None
                     ) -> HybridSimulator:
-    """The walk's simulator; ``plant_robot`` is the true body and floor if they differ
-    from the controllers' model ``robot``."""
+    """The walk's simulator of a gait or a gait library (from its nominal gait, with
+    step-to-step control if ``options.step_to_step``); ``plant_robot`` is the true body and
+    floor if they differ from the controllers' model ``robot``."""
+    gait, step_to_step = walking, None
+    if isinstance(walking, GaitLibrary):
+        gait = walking.nominal_gait
+        if options.step_to_step:
+            step_to_step = SpeedRegulator(robot, walking, robot.params.step_to_step.gain)
     ss_controller = VlipErgController(robot, gait, use_erg=options.erg,
-                                      phase_from_legs=options.phase_from_legs)
+                                      phase_from_legs=options.phase_from_legs,
+                                      recovery=options.ss_thrust)
     if options.mpc == "nmpc":
         from harpy.control.ds_nmpc import NonlinearMpc
 
@@ -268,7 +280,7 @@ def build_simulator(robot, gait: Gait, options: WalkOptions, plant_robot=None
         ds_controller = LinearizedMpc(robot, gait, use_thrust=options.thrust)
     disturbance = PushDisturbance(options.push) if options.push else None
     return HybridSimulator(robot, gait, ss_controller, ds_controller, disturbance=disturbance,
-                           plant_robot=plant_robot)
+                           plant_robot=plant_robot, step_to_step=step_to_step)
 
 
 def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -297,16 +309,18 @@ LEGEND = {
 }
 
 
-def run_walk(robot, gait: Gait, options: WalkOptions | None = None, progress=None,
+def run_walk(robot, walking: Gait | GaitLibrary, options: WalkOptions | None = None,
+             progress=None,
              gait_source: str = "the packaged default gait",
              stop: Callable[[], bool] | None = None, plant_robot=None) -> WalkResult:
     """Walk ``options.steps`` steps. ``stop`` (e.g. set by a Ctrl-C handler) is asked at every
     controller sample; once true, the walk ends there and the result says ``interrupted``.
     ``plant_robot``: the true body and floor, if not the controllers' ``robot``."""
     options = options or WalkOptions()
+    gait = nominal_gait(walking)
     options.validate(gait)
     check_gait_fits(robot, gait)
-    simulator = build_simulator(robot, gait, options, plant_robot)
+    simulator = build_simulator(robot, walking, options, plant_robot)
     q0, v0 = initial_state(robot, gait, options)
     started = time.perf_counter()
     log = simulator.run(options.steps, q0, v0, progress=progress, stop=stop)
