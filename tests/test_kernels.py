@@ -348,8 +348,10 @@ def test_a_damaged_cache_entry_is_compiled_again(gait, monkeypatch, tmp_path):
     import sys
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    # .wait(): a process does not wait for its compiles when it ends.
     subprocess.run([sys.executable, "-c", "import harpy; harpy.load().single_support("
-                    f"{CANONICAL_STANCE!r}).steps_kernel(2)"], check=True, env=os.environ)
+                    f"{CANONICAL_STANCE!r}).steps_kernel(2).wait()"], check=True,
+                   env=os.environ)
     (library,) = (tmp_path / "harpy" / "kernels").glob("pinned_steps_*.so")
     damaged = library.with_suffix(".damaged")
     damaged.write_bytes(b"not a shared library")

@@ -10,7 +10,10 @@ ways that give the same numbers to the last bit:
   (``$CC``, else ``cc`` on the PATH) and cached under ``$XDG_CACHE_HOME/harpy/kernels``
   (default ``~/.cache``): about six times faster. Floating-point contraction is off, so the
   compiled code rounds every operation as the virtual machine does. A kernel runs on the
-  virtual machine while it is being compiled, in a thread of its own.
+  virtual machine while a compile job of its own (``kernel_cache``) compiles it, within
+  ``$HARPY_COMPILE_TIMEOUT`` seconds; the job finishes the cache entry by itself, so a
+  process that ends does not wait for it. A cached library is loaded only where its record
+  (its size, SHA-256 and layout) matches it; any other entry is compiled anew.
 
 ``HARPY_KERNELS=vm`` keeps the virtual machine even where a compiler exists.
 """
@@ -20,14 +23,17 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from operator import itemgetter
 from pathlib import Path
 from typing import NamedTuple
@@ -35,12 +41,17 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from harpy.dynamics import kernel_cache
 from harpy.errors import InputError
 
 COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 # Derivatives are long straight-line code: -O1 runs it as fast as -O2 and compiles it seven
 # times faster (a second derivative of 55k operations: 5 s instead of 37 s).
 DERIVATIVE_FLAGS = ("-O1", *COMPILE_FLAGS[1:])
+# Seconds a compile may take unless HARPY_COMPILE_TIMEOUT says otherwise: over a hundred
+# times the slowest one (the gait design's second derivatives, 5 s; a DS step kernel, 2 s),
+# room for a machine busy with other work; a compiler that takes longer is stuck.
+COMPILE_TIMEOUT = 600.0
 
 
 class KernelSymbols(NamedTuple):
@@ -65,6 +76,30 @@ def compiler() -> list[str] | None:
     return command
 
 
+def compile_timeout() -> float:
+    """The seconds a kernel's compile may take: ``$HARPY_COMPILE_TIMEOUT``, else
+    ``COMPILE_TIMEOUT``. A compiler still running then is killed, and the kernel stays on
+    the virtual machine."""
+    text = os.environ.get("HARPY_COMPILE_TIMEOUT", "")
+    if not text:
+        return COMPILE_TIMEOUT
+    try:
+        limit = float(text)
+    except ValueError:
+        limit = math.nan
+    if not (math.isfinite(limit) and limit > 0.0):
+        raise InputError(f"HARPY_COMPILE_TIMEOUT={text!r}: give the seconds a kernel compile"
+                         f" may take (above 0), or leave it unset ({COMPILE_TIMEOUT:g} s)")
+    return limit
+
+
+def check_settings() -> None:
+    """InputError unless HARPY_KERNELS and HARPY_COMPILE_TIMEOUT are valid (every command
+    checks them before any work)."""
+    compiler()
+    compile_timeout()
+
+
 def cache_folder() -> Path:
     root = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(root) / "harpy" / "kernels"
@@ -81,10 +116,43 @@ def _builders() -> str:
     return digest.hexdigest()
 
 
-class _Built(NamedTuple):
-    """What a compile gave: the function loaded from its library, or None and why not."""
+class Layout(NamedTuple):
+    """What a kernel's function computes: inputs of these names, and one flat result that
+    holds outputs of these shapes and names, matrices row by row."""
 
-    function: ca.Function | None
+    shapes: tuple[tuple[int, int], ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    @classmethod
+    def of(cls, shapes: Sequence[Sequence[int]], input_names: Sequence[str],
+           output_names: Sequence[str]) -> Layout:
+        """ValueError or TypeError where ``shapes`` are not pairs of whole numbers."""
+        pairs = []
+        for shape in shapes:
+            rows, columns = shape
+            if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
+                       for n in (rows, columns)):
+                raise ValueError(f"a shape of {shape!r}")
+            pairs.append((rows, columns))
+        return cls(tuple(pairs), tuple(input_names), tuple(output_names))
+
+    def as_dict(self) -> dict:
+        return {"shapes": [list(shape) for shape in self.shapes],
+                "input_names": list(self.input_names), "output_names": list(self.output_names)}
+
+    def fits(self, function: ca.Function) -> bool:
+        """Whether ``function`` computes this layout: its inputs so named, and one output
+        of the outputs' total size."""
+        return (function.name_in() == list(self.input_names) and function.n_out() == 1
+                and len(self.shapes) == len(self.output_names)
+                and sum(rows * columns for rows, columns in self.shapes) == function.nnz_out(0))
+
+
+class _Built(NamedTuple):
+    """What a compile job gave: ``library`` written, or why not."""
+
+    library: Path
     failure: str | None
 
 
@@ -94,39 +162,50 @@ def _library(function: ca.Function, flags: Sequence[str], derivatives: bool) -> 
     return cache_folder() / f"{function.name()}_{key.hexdigest()[:20]}.so"
 
 
-def _build(function: ca.Function, cc: list[str], library: Path, derivatives: bool = False,
-           reuse: bool = True) -> _Built:
-    """``function`` compiled by ``cc`` to ``library`` (kept where it exists and ``reuse``)
-    and loaded from it.
+def _source(function: ca.Function, derivatives: bool) -> str:
+    """The C of ``function``. ``derivatives``: also its Jacobian, its reverse-mode
+    derivative and that one's Jacobian, which CasADi finds in the library by their names:
+    the Jacobian and Hessian of an NLP made of the loaded function evaluate compiled code
+    too (multiplying seeds by these Jacobians, the way CasADi does for a function without
+    forward mode)."""
+    generator = ca.CodeGenerator(f"{function.name()}.c")
+    generator.add(function)
+    if derivatives:
+        reverse = function.reverse(1)
+        for member in (function.jacobian(), reverse, reverse.jacobian()):
+            generator.add(member)
+    return generator.dump()
 
-    ``derivatives``: the library also holds the function's Jacobian, its reverse-mode
-    derivative and that one's Jacobian, which CasADi finds by their names: the Jacobian and
-    Hessian of an NLP made of the loaded function evaluate compiled code too (multiplying
-    seeds by these Jacobians, the way CasADi does for a function without forward mode)."""
-    name = function.name()
-    flags = DERIVATIVE_FLAGS if derivatives else COMPILE_FLAGS
+
+def _start_job(name: str, source: str, cc: list[str], flags: Sequence[str], library: Path,
+               layout: dict | None) -> subprocess.Popen:
+    """The compile job (``kernel_cache.main``) of the ``name`` kernel's C ``source``, in a
+    session of its own: Ctrl-C in the terminal stops the walk, not the compile, which
+    finishes its cache entry whether or not this process is still there."""
+    folder = cache_folder()
+    folder.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(dir=folder, prefix=".compile-"))
     try:
-        if not (reuse and library.exists()):
-            library.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=library.parent) as work:
-                generator = ca.CodeGenerator(f"{name}.c")
-                generator.add(function)
-                if derivatives:
-                    reverse = function.reverse(1)
-                    for member in (function.jacobian(), reverse, reverse.jacobian()):
-                        generator.add(member)
-                generator.generate(f"{work}/")
-                built = Path(work) / library.name
-                subprocess.run([*cc, *flags, f"{work}/{name}.c", "-o", str(built)],
-                               check=True, capture_output=True, text=True)
-                # Atomic: parallel walks (a campaign's workers) may compile the same kernel,
-                # and a process that has loaded the old file keeps it.
-                os.replace(built, library)
-        return _Built(ca.external(name, str(library)), None)
-    except (OSError, subprocess.CalledProcessError, RuntimeError) as failure:
-        detail = getattr(failure, "stderr", "") or failure
-        return _Built(None, f"could not compile the {name} kernel with {' '.join(cc)}"
-                            f" ({detail})")
+        c_file = work / f"{name}.c"
+        c_file.write_text(source)
+        job = {"source": str(c_file), "command": [*cc, *flags], "library": str(library),
+               "layout": layout, "time_limit": compile_timeout(), "slots": _cores()}
+        return subprocess.Popen([sys.executable, "-I", kernel_cache.__file__, json.dumps(job)],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, start_new_session=True)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _build(name: str, cc: list[str], library: Path, job: subprocess.Popen) -> _Built:
+    """What the compile ``job`` of the ``name`` kernel gave, once it has ended."""
+    _, error = job.communicate()
+    if job.returncode == 0:
+        return _Built(library, None)
+    detail = error.decode(errors="replace").strip() or f"exit status {job.returncode}"
+    return _Built(library, f"could not compile the {name} kernel with {' '.join(cc)}"
+                           f" ({detail})")
 
 
 def _warn(failure: str, stacklevel: int) -> None:
@@ -146,19 +225,19 @@ def compiled_all(functions: Sequence[ca.Function], derivatives: bool = False
     """Each function compiled to a library of ``cache_folder()`` named by its hash (made
     once, then loaded), the C compilers running side by side, one per core; None for each
     where there is no compiler (``compiler()``), and with a warning where compiling fails.
-    ``derivatives``: see ``_build``."""
+    ``derivatives``: see ``_source``."""
     cc = compiler()
     if cc is None:
         return [None] * len(functions)
     flags = DERIVATIVE_FLAGS if derivatives else COMPILE_FLAGS
-    with ThreadPoolExecutor(max_workers=max(1, min(len(functions), _cores()))) as pool:
-        built = list(pool.map(
-            lambda function: _build(function, cc, _library(function, flags, derivatives),
-                                    derivatives), functions))
-    for outcome in built:
-        if outcome.failure is not None:
-            _warn(outcome.failure, stacklevel=2)
-    return [outcome.function for outcome in built]
+    libraries = [_library(function, flags, derivatives) for function in functions]
+    loaded = [_loaded(function.name(), library, None)
+              for function, library in zip(functions, libraries, strict=True)]
+    pending = {k: _compile(function, cc, flags, derivatives, libraries[k], None)
+               for k, function in enumerate(functions) if loaded[k] is None}
+    for k, future in pending.items():
+        loaded[k] = _adopted(functions[k].name(), future, None, stacklevel=2)
+    return loaded
 
 
 def compiled(function: ca.Function, derivatives: bool = False) -> ca.Function | None:
@@ -171,25 +250,24 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     """The kernel of ``symbols()``, compiled where a compiler exists unless ``compile`` is
     False. ``content`` describes everything the symbols depend on but harpy's code (the
     model, the gait, ...): a compiled kernel of the same content and code is then loaded
-    from the cache without building the symbols. A cache entry that cannot be read is made
-    anew.
+    from the cache without building the symbols. A cache entry that does not match its
+    record is made anew.
 
     A kernel not in the cache is compiled in the background (``_compile``): until its
     library is ready it evaluates on CasADi's virtual machine, with the same numbers, so a
     walk's first run on a machine overlaps its compiles with each other and with the walk.
     ``Kernel.wait`` waits for it."""
     cc = compiler() if compile else None
-    library = layout = None
+    library = None
     if cc is not None and content is not None:
         key = hashlib.sha256(f"{name} {content} {_builders()}".encode()).hexdigest()[:20]
         library = cache_folder() / f"{name}_{key}.so"
-        layout = library.with_suffix(".json")
-        loaded = _load(name, library, layout)
+        loaded = _load(name, library)
         if loaded is not None:
             return loaded
     inputs, outputs, input_names, output_names = symbols()
     dense = [ca.densify(output) for output in outputs]
-    shapes = [output.shape for output in dense]
+    layout = Layout.of([output.shape for output in dense], input_names, output_names)
     # One flat result, copied once a call; the outputs are views of that copy, matrices
     # row by row (numpy's order, so that a view of one is a plain reshape). The kinematics
     # each term recomputes are merged into one evaluation (ca.cse), in the function that is
@@ -197,38 +275,27 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
     flat = ca.cse(ca.vertcat(*(ca.vec(output.T) for output in dense)))
     function = ca.Function(name, list(inputs), [flat], list(input_names), ["flat"])
     if cc is None:
-        return Kernel(function, shapes, input_names, output_names)
+        return Kernel(function, *layout)
     if library is None:
         library = _library(function, COMPILE_FLAGS, False)
-    names = {"shapes": shapes, "input_names": list(input_names),
-             "output_names": list(output_names)}
-    return Kernel(function, shapes, input_names, output_names,
-                  pending=_compile(function, cc, library, layout, names))
+    return Kernel(function, *layout, pending=_compile(function, cc, COMPILE_FLAGS, False,
+                                                      library, layout.as_dict()))
 
 
-# Compiles submitted and not yet ended, by library: a second robot of the same model waits
+# Compiles started and not yet ended, by library: a second robot of the same model waits
 # for the first one's (and does not start another into the same file).
 _in_progress: dict[Path, Future] = {}
 
 
-@functools.cache
-def _compilers() -> ThreadPoolExecutor:
-    """The threads kernels are compiled in, one per core. Python waits at exit for every
-    compile submitted: each ends in the cache (an interrupted first walk on a machine exits
-    when its compilers are done)."""
-    return ThreadPoolExecutor(max_workers=_cores(), thread_name_prefix="harpy-kernel-compiler")
-
-
 def wait_for_compiles() -> None:
-    """Wait for every compile this process has submitted (before a fork, e.g.: a thread
-    that holds a lock at the fork leaves it held in the child for ever)."""
+    """Wait for every compile this process has started (for a script that wants them in
+    the cache before it goes on: nothing waits for them at exit)."""
     for future in list(_in_progress.values()):
         future.exception()
 
 
 def _forget_compiles() -> None:
-    """In a forked child: the compile threads stayed in the parent."""
-    _compilers.cache_clear()
+    """In a forked child: the compiles are the parent's."""
     _in_progress.clear()
 
 
@@ -236,50 +303,89 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_compiles)
 
 
-def _compile(function: ca.Function, cc: list[str], library: Path, layout: Path | None,
-             names: dict) -> Future:
-    """The future ``_Built`` of ``function``'s compile to ``library`` (and its ``layout``,
-    which lets the next process load it without building it), in a compile thread. The
-    thread works on a copy of the function: no CasADi object is shared between threads."""
+def _compile(function: ca.Function, cc: list[str], flags: Sequence[str], derivatives: bool,
+             library: Path, layout: dict | None) -> Future:
+    """The future ``_Built`` of ``function``'s compile to ``library``, recorded with
+    ``layout``: the C is generated and its job started here, and the job waited for in a
+    daemon thread (no CasADi object is used outside this thread, and nothing waits for the
+    job at exit)."""
     running = _in_progress.get(library)
     if running is not None and not running.done():
         return running
-    copy = ca.Function.deserialize(function.serialize())
+    name = function.name()
+    future: Future = Future()
+    try:
+        job = _start_job(name, _source(function, derivatives), cc, flags, library, layout)
+    except OSError as error:  # a cache folder that cannot be written, say
+        future.set_result(_Built(library, f"could not start the compile of the {name}"
+                                          f" kernel ({error})"))
+        return future
 
-    def job() -> _Built:
-        built = _build(copy, cc, library, reuse=False)
-        if built.function is not None and layout is not None:
-            _save_layout(layout, names)
-        return built
+    def wait_for_job() -> None:
+        try:
+            future.set_result(_build(name, cc, library, job))
+        except Exception as error:  # a bug: the kernel warns and stays on the virtual machine
+            future.set_exception(error)
 
-    _in_progress[library] = future = _compilers().submit(job)
+    threading.Thread(target=wait_for_job, name=f"harpy-compile-{name}", daemon=True).start()
+    _in_progress[library] = future
     return future
 
 
-def _load(name: str, library: Path, layout: Path) -> Kernel | None:
-    """The cached kernel, or None where it is missing or cannot be read (written on another
-    machine, damaged, or half-written by a process that was killed)."""
-    if not (library.exists() and layout.exists()):
+def _load_library(name: str, library: Path) -> tuple[ca.Function, dict | None] | None:
+    """The function of a cached ``library`` and its recorded layout, or None where the
+    library does not match its record (missing, damaged, cut short by a killed compile)
+    or does not load (made on another machine; its record is then dropped, so that it is
+    compiled anew)."""
+    record = kernel_cache.read_record(library)
+    if record is None:
         return None
     try:
-        saved = json.loads(layout.read_text())
-        return Kernel(ca.external(name, str(library)),
-                      [tuple(shape) for shape in saved["shapes"]], saved["input_names"],
-                      saved["output_names"])
-    except (OSError, RuntimeError, ValueError, KeyError, TypeError):
+        return ca.external(name, str(library)), record["layout"]
+    except RuntimeError:
+        kernel_cache.record_path(library).unlink(missing_ok=True)
         return None
 
 
-def _save_layout(layout: Path, values: dict) -> None:
-    """Written whole and renamed, as the library: a parallel walk may be reading it. A cache
-    that cannot be written costs the next walk a compile, nothing else."""
+def _loaded(name: str, library: Path, layout: dict | None) -> ca.Function | None:
+    """The function of ``library`` where it is recorded with ``layout`` and fits it."""
+    found = _load_library(name, library)
+    if found is None or found[1] != layout:
+        return None
+    function = found[0]
+    return function if layout is None or Layout.of(**layout).fits(function) else None
+
+
+def _load(name: str, library: Path) -> Kernel | None:
+    """The cached kernel, or None where it is missing, does not match its record, or its
+    layout is not its function's."""
+    found = _load_library(name, library)
+    if found is None:
+        return None
+    function, saved = found
     try:
-        with tempfile.NamedTemporaryFile("w", dir=layout.parent, suffix=".partial",
-                                         delete=False) as partial:
-            json.dump(values, partial)
-        os.replace(partial.name, layout)
-    except OSError:
-        pass
+        layout = Layout.of(**saved)
+    except (TypeError, ValueError):
+        return None
+    return Kernel(function, *layout) if layout.fits(function) else None
+
+
+def _adopted(name: str, pending: Future, layout: dict | None, stacklevel: int
+             ) -> ca.Function | None:
+    """The function ``pending`` compiled, loaded from its library (waits for it); None,
+    with a warning, where the compile failed."""
+    try:
+        built = pending.result()
+    except Exception as error:  # whatever failed, the virtual machine gives the same numbers
+        built = _Built(Path(), f"compiling the {name} kernel failed: {error!r}")
+    failure = built.failure
+    if failure is None:
+        function = _loaded(name, built.library, layout)
+        if function is not None:
+            return function
+        failure = f"the {name} kernel's library {built.library} does not match its record"
+    _warn(failure, stacklevel + 1)
+    return None
 
 
 class Kernel:
@@ -289,13 +395,14 @@ class Kernel:
     evaluation writes the kernel's buffers.
 
     ``pending``: the compile on its way (a future ``_Built``); the kernel evaluates
-    ``function`` until it has ended, and for good where it failed or runs in the parent of a
-    forked process."""
+    ``function`` until it has ended, and for good where it failed or runs in a forked child
+    of the process that started it."""
 
     def __init__(self, function: ca.Function, shapes: Sequence[tuple[int, int]],
                  input_names: Sequence[str], output_names: Sequence[str],
                  pending: Future | None = None):
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        self._shapes = tuple(shapes)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
@@ -340,17 +447,12 @@ class Kernel:
         """The pending compile's function in place of the virtual machine (waits for it);
         the virtual machine stays where the compile failed, with a warning."""
         pending, self._pending = self._pending, None
-        if os.getpid() != self._owner:  # a forked child: the compile runs in the parent
+        if os.getpid() != self._owner:  # a forked child: the compile is the parent's
             return
-        try:
-            built = pending.result()
-        except Exception as error:  # whatever failed, the virtual machine gives the same numbers
-            built = _Built(None, f"compiling the {self.function.name()} kernel failed:"
-                                 f" {error!r}")
-        if built.failure is not None:
-            _warn(built.failure, stacklevel=3)
-        if built.function is not None:
-            self._bind(built.function)
+        layout = Layout.of(self._shapes, self.input_names, self.output_names)
+        function = _adopted(self.function.name(), pending, layout.as_dict(), stacklevel=3)
+        if function is not None:
+            self._bind(function)
 
     def __call__(self, *inputs) -> tuple:
         if self._pending is not None and self._pending.done():
