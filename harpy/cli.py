@@ -1,11 +1,12 @@
 """The harpy command line.
 
-User mistakes (a bad file, a bad parameter, an unknown name, a bad option) print one line
-saying what is wrong and what to do, and exit with status 2; they never show a traceback.
-Output paths are checked before any work starts (``harpy.sim.outputs``). Ctrl-C stops a
-walk at its next sample and writes what it simulated; every command interrupted prints one
-line and exits with status 130. Output piped to a reader that stops early
-(``harpy info | head``) ends the command quietly, as in Unix tools.
+User mistakes (a bad file, a bad parameter, an unknown name, a bad option, a bad
+``HARPY_KERNELS``) print one line saying what is wrong and what to do, and exit with status
+2; they never show a traceback. Output paths are checked before any work starts
+(``harpy.sim.outputs``); a disk that fills up while a command writes is one line too, and
+status 1. Ctrl-C or SIGTERM stops a walk at its next sample and writes what it simulated;
+every command interrupted prints one line and exits with status 130. Output piped to a
+reader that stops early (``harpy info | head``) ends the command quietly, as in Unix tools.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import signal
 import sys
 from typing import TYPE_CHECKING, NamedTuple
 
-from harpy.errors import HarpyError, InputError
+from harpy.errors import HarpyError, InputError, OutputError
 
 if TYPE_CHECKING:  # the commands import what they use when they run
     from harpy.campaign.sample import CampaignRow
@@ -57,15 +58,20 @@ def _load_params(path: str | None):
     return Parameters.from_toml(path) if path is not None else Parameters()
 
 
+# The signals that stop a command: Ctrl-C, and SIGTERM (``kill``, a batch system's end of
+# a job), which does what Ctrl-C does.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 class _StopOnInterrupt:
-    """While active, the first Ctrl-C asks the walk to stop at its next sample; a second one
-    interrupts at once."""
+    """While active, the first Ctrl-C (or SIGTERM) asks the walk to stop at its next
+    sample; a second one interrupts at once."""
 
     def __init__(self):
         self.requested = False
 
     def __enter__(self) -> _StopOnInterrupt:
-        self._previous = signal.signal(signal.SIGINT, self._handle)
+        self._previous = [signal.signal(stop, self._handle) for stop in STOP_SIGNALS]
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -74,7 +80,8 @@ class _StopOnInterrupt:
         self.requested = True
 
     def __exit__(self, *exc) -> None:
-        signal.signal(signal.SIGINT, self._previous)
+        for stop, previous in zip(STOP_SIGNALS, self._previous, strict=True):
+            signal.signal(stop, previous)
 
     def __call__(self) -> bool:
         return self.requested
@@ -520,8 +527,16 @@ def main(argv: list[str] | None = None) -> int:
     plain = warnings.formatwarning
     warnings.formatwarning = lambda message, category, *_: (
         f"harpy {args.command}: warning: {message}\n")
+    # SIGTERM interrupts as Ctrl-C does (KeyboardInterrupt), where no command answers it.
+    terminate = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
+        from harpy.dynamics.kernel import check_settings
+
+        check_settings()
         return args.run(args)
+    except OutputError as error:  # the machine's fault, not the command's: status 1
+        print(f"harpy {args.command}: error: {error}", file=sys.stderr)
+        return 1
     except HarpyError as error:
         print(f"harpy {args.command}: error: {error}", file=sys.stderr)
         return 2
@@ -538,6 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         warnings.formatwarning = plain
+        signal.signal(signal.SIGTERM, terminate)
 
 
 if __name__ == "__main__":

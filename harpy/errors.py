@@ -26,6 +26,11 @@ class InputError(HarpyError, ValueError):
     """A state or input array of the wrong size, or containing NaN or inf."""
 
 
+class OutputError(HarpyError):
+    """An output that the machine stopped taking while it was written: a full disk, a
+    quota, a file system gone read-only. What was written so far is kept."""
+
+
 class SolverError(HarpyError):
     """A numerical solve (KKT system, QP, NLP) failed."""
 

@@ -1,17 +1,18 @@
 """The walk's figures drawn in a process of their own: it imports matplotlib while
 the walk runs, and draws while the main process writes the data and the replay.
 
-The process ignores Ctrl-C, which the walk in the main process answers; leaving the
-``with`` block waits for the figures it was asked for. It starts the platform's way (a fork
-on Linux, so a script that calls the walk needs no ``if __name__ == "__main__"`` guard).
+The process leaves Ctrl-C and SIGTERM to the walk in the main process, and ends when that
+process does, however it ends (``harpy.children``); leaving the ``with`` block waits for
+the figures it was asked for. It starts the platform's way (a fork on Linux, so a script
+that calls the walk needs no ``if __name__ == "__main__"`` guard).
 """
 
 from __future__ import annotations
 
-import signal
+import os
 from concurrent.futures import Future, ProcessPoolExecutor
 
-from harpy.dynamics.kernel import wait_for_compiles
+from harpy.children import start_child
 
 
 def _import_figures() -> None:
@@ -29,9 +30,7 @@ class FigureProcess:
     the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
 
     def __enter__(self) -> FigureProcess:
-        wait_for_compiles()  # no kernel compile thread may be inside CasADi at the fork
-        self._pool = ProcessPoolExecutor(1, initializer=signal.signal,
-                                         initargs=(signal.SIGINT, signal.SIG_IGN))
+        self._pool = ProcessPoolExecutor(1, initializer=start_child, initargs=(os.getpid(),))
         self._pool.submit(_import_figures)
         return self
 

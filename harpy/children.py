@@ -1,0 +1,29 @@
+"""The processes harpy starts for itself (the walk's figure process, a campaign's local
+workers) leave Ctrl-C and SIGTERM to the process that started them, which answers them and
+ends its children, and end by themselves once it is gone: a parent killed with SIGKILL
+leaves no child waiting on its pipes for ever."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+# How often a child looks whether its parent is still there (s).
+PARENT_POLL = 0.5
+
+
+def start_child(parent: int) -> None:
+    """The initializer of a child process of ``parent`` (its pid, taken in the parent)."""
+    for stop in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(stop, signal.SIG_IGN)
+    threading.Thread(target=_end_with, args=(parent,), name="harpy-parent-watch",
+                     daemon=True).start()
+
+
+def _end_with(parent: int) -> None:
+    # An orphan is given another parent (init, or a subreaper): never the same pid again.
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL)
+    os._exit(1)
