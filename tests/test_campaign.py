@@ -17,6 +17,8 @@ import numpy as np
 import pinocchio as pin
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from harpy.campaign.campaign import run_campaign
 from harpy.campaign.engine import run_samples
@@ -38,7 +40,7 @@ from harpy.campaign.sample import (
     run_sample,
     variant_gait,
 )
-from harpy.campaign.spec import FIELDS, load_spec, parse_spec
+from harpy.campaign.spec import FIELDS, Comparison, Variant, load_spec, parse_spec
 from harpy.cli import main
 from harpy.errors import InputError
 from harpy.sim.walk import run_walk
@@ -422,3 +424,15 @@ def test_replay_mistakes_are_one_line(one_worker, tmp_path, argv, match):
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         status = main(["walk", *argv, "--out", str(tmp_path / "w")])
     assert status == 2 and match in err.getvalue() and len(err.getvalue().splitlines()) == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(names=st.lists(st.text(min_size=1).filter(str.strip), min_size=2, max_size=3,
+                      unique=True))
+def test_any_variant_names_read_back(names):
+    """Every string TOML can hold (control characters, quotes, backslashes, any plane)."""
+    spec = tiny_spec()
+    spec = replace(spec, variants=tuple(Variant(name, options={"thrust": k % 2 == 0})
+                                        for k, name in enumerate(names)),
+                   comparisons=(Comparison(names[0], names[1]),))
+    assert parse_spec(spec.to_toml(), "round trip") == spec

@@ -1,10 +1,10 @@
 """A robustness campaign end to end: the folder, the samples still to do, the engine, and
 the table, summary and figures of whatever finished.
 
-The folder holds ``campaign.toml`` (the spec, written first), the journal of finished rows,
-``results.parquet``, ``summary.json`` and the figures. A campaign that stops (Ctrl-C, a
-worker that dies) leaves all of them valid for the samples finished; run it again with
-``resume`` and it does only the rest.
+The folder holds ``campaign.toml`` (the spec, written once the run can start), the journal
+of finished rows, ``results.parquet``, ``summary.json`` and the figures, each written whole.
+A campaign that stops (Ctrl-C, SIGTERM, a worker that dies, a full disk) leaves all of them
+valid for the samples finished; run it again with ``resume`` and it does only the rest.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from harpy.campaign.engine import RunEnd, make_engine, run_samples
+from harpy.campaign.engine import RunEnd, check_scheduler, make_engine, run_samples
 from harpy.campaign.figures import write_campaign_figures
 from harpy.campaign.results import (
     RESULTS_FILE,
@@ -32,8 +32,9 @@ from harpy.campaign.results import (
 )
 from harpy.campaign.sample import CampaignRow, Outcome, SampleSetup
 from harpy.campaign.spec import CampaignSpec, Variant, parse_spec
-from harpy.errors import InputError, unknown_name
-from harpy.sim.outputs import GrowingFolder
+from harpy.dynamics.kernel import check_settings
+from harpy.errors import InputError, read_user_file, unknown_name
+from harpy.sim.outputs import GrowingFolder, replaced
 
 SPEC_FILE = "campaign.toml"
 SUMMARY_FILE = "summary.json"
@@ -57,7 +58,7 @@ def folder_spec(folder: Path) -> CampaignSpec | None:
     path = folder / SPEC_FILE
     if not path.is_file():
         return None
-    return parse_spec(path.read_text(), str(path))
+    return parse_spec(read_user_file(path, "campaign spec", InputError), str(path))
 
 
 def check_folder(folder: Path, spec: CampaignSpec, resume: bool, option: str = "--out"
@@ -88,21 +89,39 @@ def run_campaign(spec: CampaignSpec, out: str | Path, workers: int = 1,
                  stop: Callable[[], bool] = lambda: False) -> CampaignResult:
     """Run (or with ``resume``, complete) ``spec`` into ``out`` on ``workers`` local
     processes or the Dask ``scheduler``. ``progress(done, total)`` returns the function to
-    call as each sample finishes; ``stop()`` true stops the run, keeping what finished."""
+    call as each sample finishes; ``stop()`` true stops the run, keeping what finished.
+
+    Whatever is refused (the spec, the folder, the kernel settings, a scheduler that cannot
+    be reached) is refused before anything is written."""
     spec.validate()
+    text = _readable_toml(spec)
+    check_settings()  # a bad HARPY_KERNELS would walk every sample into an error row
+    check_scheduler(scheduler)
     with GrowingFolder(out, "campaign") as folder:
         done = check_folder(folder.path, spec, resume)
-        (folder.path / SPEC_FILE).write_text(spec.to_toml())
         todo = [index for index in range(spec.samples) if index not in done]
-        advance = progress(len(done), spec.samples) if progress else (lambda: None)
-        end = RunEnd(finished=0, stopped=False, failure=None)
-        if todo:
-            engine = make_engine(workers, scheduler)
-            try:
+        engine = make_engine(workers, scheduler) if todo else None
+        try:
+            with replaced(folder.path / SPEC_FILE) as file:
+                file.write(text.encode())
+            advance = progress(len(done), spec.samples) if progress else (lambda: None)
+            end = RunEnd(finished=0, stopped=False, failure=None)
+            if engine is not None:
                 end = run_samples(engine, spec, todo, Journal(folder.path), advance, stop)
-            finally:
+        finally:
+            if engine is not None:
                 engine.close()
         return _write_results(folder.path, spec, end)
+
+
+def _readable_toml(spec: CampaignSpec) -> str:
+    """``campaign.toml`` of ``spec``; InputError where it would not read back as ``spec``
+    (a variant name the reader refuses, say): a campaign that starts can be resumed."""
+    text = spec.to_toml()
+    if parse_spec(text, spec.source or "given") != spec:
+        raise InputError(f"campaign spec {spec.source or 'given'}: it would not read back"
+                         f" from its {SPEC_FILE} as it is")
+    return text
 
 
 def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignResult:
@@ -110,7 +129,8 @@ def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignRes
     results = CampaignTable(table, spec)
     summary = summarise(results)
     summary.update(stopped=end.stopped, failure=end.failure)
-    (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
+    with replaced(folder / SUMMARY_FILE) as file:
+        file.write(json.dumps(summary, indent=1).encode())
     figures = write_campaign_figures(results, folder) if len(results.samples) else []
     return CampaignResult(folder=folder, table=table, summary=summary, figures=figures,
                           finished_now=end.finished, stopped=end.stopped, failure=end.failure)

@@ -9,7 +9,6 @@ workers or the order in which samples finish.
 from __future__ import annotations
 
 import os
-import signal
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -17,10 +16,13 @@ from typing import Any, Protocol
 from harpy.campaign.results import Journal
 from harpy.campaign.sample import run_sample
 from harpy.campaign.spec import CampaignSpec
+from harpy.children import start_child
 from harpy.errors import InputError
 
 # How long the loop waits for a sample before it looks at the stop flag again (s).
 POLL_INTERVAL = 0.5
+# How long a scheduler may take to answer before the run is refused (s).
+SCHEDULER_TIMEOUT = 10.0
 # Samples submitted ahead of the workers: enough to keep each busy, few enough that a stop
 # leaves little to cancel.
 QUEUE_PER_WORKER = 2
@@ -52,10 +54,10 @@ class LocalPool:
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = workers
-        # Ctrl-C is the main process's: it stops submitting and keeps what finished.
+        # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
+        # finished. A worker whose main process is gone (killed) ends (harpy.children).
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=signal.signal,
-                                         initargs=(signal.SIGINT, signal.SIG_IGN))
+                                         initializer=start_child, initargs=(os.getpid(),))
 
     def submit(self, spec: CampaignSpec, index: int):
         return self._pool.submit(run_sample, spec, index)
@@ -78,11 +80,9 @@ class DaskCluster:
     thread each."""
 
     def __init__(self, address: str, workers: int):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise InputError("--scheduler needs Dask distributed: install the cluster extra"
-                             " (pip install -e \".[cluster]\")") from None
+        check_scheduler(address)
+        from distributed import Client, LocalCluster
+
         self._cluster = None
         # A LocalCluster's nannies write their workers' environment (OMP_NUM_THREADS=1, ...)
         # into this process's os.environ; libraries loaded later here would read it.
@@ -94,7 +94,7 @@ class DaskCluster:
                 self._restore_environ()
                 self._client = Client(self._cluster)
             else:
-                self._client = Client(address, timeout=10)
+                self._client = Client(address, timeout=SCHEDULER_TIMEOUT)
         except (OSError, TimeoutError) as error:
             if self._cluster is not None:
                 self._cluster.close()
@@ -129,6 +129,28 @@ class DaskCluster:
         if self._cluster is not None:
             self._cluster.close()
         self._restore_environ()
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """InputError unless ``scheduler`` is None (the local pool), ``local`` or a scheduler's
+    address, with Dask distributed installed: checked before any work, without connecting."""
+    if scheduler is None:
+        return
+    try:
+        from distributed.comm.addressing import get_address_host_port, normalize_address
+    except ImportError:
+        raise InputError("--scheduler needs Dask distributed: install the cluster extra"
+                         " (pip install -e \".[cluster]\")") from None
+    if scheduler == "local":
+        return
+    try:
+        host, port = get_address_host_port(normalize_address(scheduler))
+        if not host or not 0 < port < 2**16:
+            raise ValueError("no host, or a port outside 1 to 65535")
+    except (ValueError, TypeError) as error:
+        raise InputError(f"--scheduler {scheduler!r} is not a scheduler's address ({error});"
+                         " give tcp://HOST:PORT (a Dask scheduler, port 8786 by default) or"
+                         " local") from None
 
 
 def make_engine(workers: int, scheduler: str | None) -> Engine:

@@ -1,17 +1,21 @@
 """The campaign's table (``results.parquet``, one row per sample and variant), the journal
 that keeps finished samples safe while a campaign runs, and the summary statistics.
 
-Rows reach the journal (``parts/``, a Parquet file per sample, each written whole and renamed
-into place) as samples finish; ``results.parquet`` is the journal's rows sorted by sample
-and variant order, rewritten whole the same way. Whatever stops a campaign, both are valid
-tables of the samples finished so far, and ``done_samples`` tells a resumed run where to go on.
+Rows reach the journal (``parts/``, a Parquet file per sample, each written whole, synced to
+the disk and renamed into place) as samples finish; ``results.parquet`` is the journal's rows
+sorted by sample and variant order, rewritten whole the same way. Whatever stops a campaign,
+both are valid tables of the samples finished so far, and ``done_samples`` tells a resumed
+run where to go on. A part that cannot be read all the same (a disk that failed) is set
+aside with a warning naming its sample, which a resumed run walks again; a
+``results.parquet`` that cannot be read is refused, naming it.
 """
 
 from __future__ import annotations
 
-import os
+import contextlib
 import shutil
 import time
+import warnings
 from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
@@ -22,9 +26,12 @@ import pyarrow.parquet as pq
 
 from harpy.campaign.sample import ERROR_CAUSE, INPUT_COLUMNS, CampaignRow, Outcome
 from harpy.campaign.spec import CampaignSpec
+from harpy.errors import InputError
+from harpy.sim.outputs import replaced
 
 RESULTS_FILE = "results.parquet"
 PARTS_FOLDER = "parts"
+PART_PREFIX = "part-"  # part-SAMPLE-TIME.parquet
 # Columns that measure the computer, not the walk: left out when tables are compared.
 TIMING_COLUMNS = ("wall_time_s",)
 CONFIDENCE = 0.95
@@ -45,10 +52,9 @@ def rows_table(rows: list[CampaignRow]) -> pa.Table:
 
 
 def _write_whole(table: pa.Table, path: Path) -> None:
-    """Write ``path`` through a temporary file renamed over it: never half a table."""
-    partial = path.with_name(f".{path.name}.partial")
-    pq.write_table(table, partial)
-    os.replace(partial, path)
+    """Write ``path`` whole (``replaced``): never half a table."""
+    with replaced(path) as file:
+        pq.write_table(table, file)
 
 
 class Journal:
@@ -61,8 +67,38 @@ class Journal:
 
     def add(self, rows: list[CampaignRow]) -> None:
         if rows:
-            name = f"part-{rows[0].sample:08d}-{time.time_ns()}.parquet"
+            name = f"{PART_PREFIX}{rows[0].sample:08d}-{time.time_ns()}.parquet"
             _write_whole(rows_table(rows), self.parts / name)
+
+
+def _damage(error: Exception) -> str:
+    """What pyarrow found wrong with a file, on one line."""
+    return " ".join(str(error).split()) or type(error).__name__
+
+
+def _read_part(path: Path) -> pa.Table | None:
+    """The rows of a journal part, or None where it cannot be read: it is then set aside
+    (``NAME.damaged``) with a warning that names its sample."""
+    try:
+        return pq.read_table(path, schema=SCHEMA)
+    except (pa.ArrowException, OSError) as error:
+        damaged = path.with_name(f"{path.name}.damaged")
+        with contextlib.suppress(OSError):  # a folder read only: the warning says it all
+            path.rename(damaged)
+        sample = path.name.removeprefix(PART_PREFIX).split("-")[0]
+        warnings.warn(f"{path} is damaged ({_damage(error)}); set aside as {damaged.name}:"
+                      f" sample {int(sample) if sample.isdigit() else '?'} is walked again"
+                      " by --resume", RuntimeWarning, stacklevel=3)
+        return None
+
+
+def _read_results(path: Path) -> pa.Table:
+    try:
+        return pq.read_table(path, schema=SCHEMA)
+    except (pa.ArrowException, OSError) as error:
+        raise InputError(f"{path} cannot be read ({_damage(error)}): restore it from a"
+                         " copy, or move it away and run with --resume to walk its samples"
+                         " again") from None
 
 
 def read_rows(folder: Path) -> pa.Table:
@@ -71,10 +107,11 @@ def read_rows(folder: Path) -> pa.Table:
     tables = []
     results = folder / RESULTS_FILE
     if results.exists():
-        tables.append(pq.read_table(results, schema=SCHEMA))
+        tables.append(_read_results(results))
     parts = folder / PARTS_FOLDER
     if parts.is_dir():
-        tables += [pq.read_table(path, schema=SCHEMA) for path in sorted(parts.glob("*.parquet"))]
+        tables += [table for path in sorted(parts.glob(f"{PART_PREFIX}*.parquet"))
+                   if (table := _read_part(path)) is not None]
     if not tables:
         return SCHEMA.empty_table()
     table = pa.concat_tables(tables)

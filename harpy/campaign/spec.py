@@ -8,7 +8,6 @@ drawn again alone, in whatever order the samples run. Every controller variant w
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -17,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from harpy.control.gait import DEFAULT_GAIT, packaged_gaits
 from harpy.errors import InputError, read_user_file
@@ -192,22 +192,18 @@ class CampaignSpec:
 
     def to_toml(self) -> str:
         """The spec as TOML that ``parse_spec`` reads back to an equal spec."""
-        lines = ["[campaign]", f"samples = {self.samples}", f"seed = {self.seed}",
-                 f"steps = {self.steps}", f"impulse_bins = {self.impulse_bins}"]
-        for section in SECTION_NAMES:
-            lines += ["", f"[{section}]"]
-            for name, (field_section, _, _) in FIELDS.items():
-                if field_section == section:
-                    lines.append(f"{_key(name).split('.')[1]} = "
-                                 f"{_distribution_toml(self.distributions[name])}")
-        for variant in self.variants:
-            lines += ["", "[[variant]]", f"name = {_toml_string(variant.name)}",
-                      f"gait = {_toml_string(variant.gait)}"]
-            lines += [f"{name} = {_toml_value(value)}" for name, value in variant.options.items()]
-        for comparison in self.comparisons:
-            lines += ["", "[[comparison]]", f"better = {_toml_string(comparison.better)}",
-                      f"baseline = {_toml_string(comparison.baseline)}"]
-        return "\n".join(lines) + "\n"
+        sections: dict[str, dict] = {section: {} for section in SECTION_NAMES}
+        for name in FIELDS:
+            section, short = _key(name).split(".")
+            sections[section][short] = _distribution_value(self.distributions[name])
+        return tomli_w.dumps({
+            "campaign": {"samples": self.samples, "seed": self.seed, "steps": self.steps,
+                         "impulse_bins": self.impulse_bins},
+            **sections,
+            "variant": [{"name": variant.name, "gait": variant.gait, **variant.options}
+                        for variant in self.variants],
+            "comparison": [{"better": comparison.better, "baseline": comparison.baseline}
+                           for comparison in self.comparisons]})
 
     def draw(self, index: int) -> dict[str, float]:
         """The disturbances of sample ``index``, the same whenever it is drawn: each field
@@ -220,24 +216,13 @@ class CampaignSpec:
         return draws
 
 
-def _toml_string(text: str) -> str:
-    """A TOML basic string: JSON's escapes are TOML's, for every character left as it is."""
-    return json.dumps(text, ensure_ascii=False)
-
-
-def _toml_value(value: Any) -> str:
-    """A variant option as TOML: a boolean, a string or a number."""
-    if isinstance(value, bool):
-        return str(value).lower()
-    return _toml_string(value) if isinstance(value, str) else repr(value)
-
-
-def _distribution_toml(dist: Distribution) -> str:
+def _distribution_value(dist: Distribution) -> float | dict[str, list[float]]:
+    """``dist`` as the spec writes it: a number, or a table of one distribution."""
     if dist.kind == "fixed":
-        return repr(dist.a)
+        return dist.a
     if dist.kind == "choice":
-        return f"{{ choice = {list(dist.values)} }}"
-    return f"{{ {dist.kind} = [{dist.a!r}, {dist.b!r}] }}"
+        return {"choice": list(dist.values)}
+    return {dist.kind: [dist.a, dist.b]}
 
 
 def _distribution(key: str, value: Any) -> Distribution:
