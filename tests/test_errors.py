@@ -129,6 +129,46 @@ def test_absurd_speeds_are_refused_not_answered_with_nan(robot, speed, as_list):
         robot.bias(robot.neutral(), list(v) if as_list else v)
 
 
+U = np.zeros(4)
+# Every call that takes a velocity v, with the rest of what it takes.
+VELOCITY_CALLS = {
+    "contact_dynamics": lambda robot, q, v: robot.contact_dynamics(q, v, U, 0.0),
+    "double_support": lambda robot, q, v: robot.double_support(q, v, U, 0.0),
+    "double_support_step": lambda robot, q, v: robot.double_support_step(q, v, U, 0.0, 1e-3),
+    "double_support_derivatives": lambda robot, q, v: robot.double_support_derivatives(
+        q, v, U, 0.0),
+    "impact": lambda robot, q, v: robot.impact(q, v),
+    "forward_dynamics": lambda robot, q, v: robot.forward_dynamics(q, v, U),
+    "energy": lambda robot, q, v: robot.energy(q, v),
+    "com_drift": lambda robot, q, v: robot.com_drift(q, v),
+    "PointContacts.dynamics": lambda robot, q, v: robot.double_support_contacts.dynamics(
+        q, v, np.zeros(7)),
+    "PointContacts.complementarity_impact": lambda robot, q, v: robot.contacts(
+        robot.feet).complementarity_impact(q, v),
+    "single_support.forward_dynamics": lambda robot, q, v: robot.single_support(
+        "right").forward_dynamics(q[2:], v[2:], U),
+}
+
+
+@pytest.mark.parametrize("call", VELOCITY_CALLS)
+@pytest.mark.parametrize("speed", [2e6, 1e200])
+def test_every_call_refuses_absurd_speeds_as_bias_does(robot, call, speed):
+    """|v| = 1e200 gave NaN accelerations and forces without a word."""
+    v = np.zeros(7)
+    v[3:5] = speed  # joint rates
+    with pytest.raises(InputError, match="units of v"):
+        VELOCITY_CALLS[call](robot, robot.neutral(), v)
+    VELOCITY_CALLS[call](robot, robot.neutral(), v / speed)  # 1.4 rad/s: answered
+
+
+@pytest.mark.parametrize(("damping", "match"), [
+    (float("nan"), "must be finite"), (float("inf"), "must be finite"),
+    ("1", "must be a number"), (True, "must be a number"), (-1.0, "negative")], ids=repr)
+def test_contact_damping_must_be_a_finite_nonnegative_number(robot, damping, match):
+    with pytest.raises(InputError, match=match):
+        PointContacts(robot.model, ["left_foot"], damping=damping)
+
+
 def test_fast_speeds_below_the_bound_get_pinocchios_answer(robot):
     from harpy.dynamics.robot import SPEED_BOUND
 

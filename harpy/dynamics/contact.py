@@ -26,7 +26,7 @@ from harpy.dynamics.coulomb import (
     solve_modes,
 )
 from harpy.dynamics.ncp import contact_modes, solve_coulomb_ncp
-from harpy.dynamics.validation import vector
+from harpy.dynamics.validation import scalar, vector, velocity
 from harpy.errors import InputError, unknown_name
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -180,6 +180,7 @@ class PointContacts:
             if repeated:
                 raise InputError(f"contact {kind}(s) {repeated} given more than once; each"
                                  " contact point is held once")
+        damping = scalar(damping, "damping")
         if damping < 0.0:
             raise InputError(f"damping = {damping} 1/s is negative; use 0 or a positive value")
         self.model = model
@@ -188,7 +189,7 @@ class PointContacts:
         self.frames = tuple(frames)
         self.labels = labels
         self.axes = axes
-        self.damping = float(damping)
+        self.damping = damping
         self.frame_ids = [model.getFrameId(name) for name in frames]
         self._rows = AXES[axes]
         self.size = len(frames) * len(axes)
@@ -243,7 +244,7 @@ class PointContacts:
     def drift(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """dJ v, the contact points' classical acceleration at zero joint acceleration."""
         q = vector(q, self.model.nq, "q")
-        v = vector(v, self.model.nv, "v")
+        v = velocity(v, self.model.nv)
         pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.model.nv))
         return np.hstack([
             pin.getFrameClassicalAcceleration(self.model, self.data, fid, LWA).linear[self._rows]
@@ -253,7 +254,7 @@ class PointContacts:
         """Inelastic impact, eq. (3): ``[M -J^T; J 0] [v+; Lambda] = [M v-; 0]``, every
         contact held; ``admissible`` when a friction law is set."""
         jacobian = self.jacobian(q)
-        v = vector(v, self.model.nv, "v")
+        v = velocity(v, self.model.nv)
         v_plus = pin.impulseDynamics(self.model, self.data, q, v, jacobian, 0.0, 0.0).copy()
         impulses = self.data.impulse_c.copy()
         admissible = (None if self.friction is None or self.axes not in ("xz", "xyz")
@@ -316,11 +317,12 @@ class PointContacts:
     def slips(self, q: np.ndarray, v: np.ndarray) -> tuple[int, ...]:
         """Sign of each planar contact's tangential velocity (0 below ``REST_SPEED``); for
         3-D contacts, 1 for a contact sliding in any direction."""
-        velocity = (self.jacobian(q) @ vector(v, self.model.nv, "v")).reshape(
+        contact_velocity = (self.jacobian(q) @ velocity(v, self.model.nv)).reshape(
             len(self.labels), len(self.axes))
         if self._planar:
-            return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x)) for x in velocity[:, 0])
-        return tuple(int(np.linalg.norm(x[:-1]) >= REST_SPEED) for x in velocity)
+            return tuple(0 if abs(x) < REST_SPEED else int(np.sign(x))
+                         for x in contact_velocity[:, 0])
+        return tuple(int(np.linalg.norm(x[:-1]) >= REST_SPEED) for x in contact_velocity)
 
     def complementarity_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                                  slips: tuple[int, ...] | None = None) -> ContactDynamics:
@@ -348,7 +350,7 @@ class PointContacts:
         generalized impulse (N s) applied at the same instant (a push). When eq. (3)'s
         answer is admissible it is the solution, and this returns Pinocchio's."""
         friction = self._friction()
-        v = vector(v, self.model.nv, "v")
+        v = velocity(v, self.model.nv)
         if impulse is None:
             held = self.impact(q, v)
             # Pinocchio's KKT solve is exact unless contacts repeat rows (a rigid body on two
@@ -371,7 +373,7 @@ class PointContacts:
     def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> ConstrainedDynamics:
         """Constrained forward dynamics, eq. (6), with the damping of eq. (5)."""
         q = vector(q, self.model.nq, "q")
-        v = vector(v, self.model.nv, "v")
+        v = velocity(v, self.model.nv)
         tau = vector(tau, self.model.nv, "tau")
         a = pin.constraintDynamics(self.model, self.data, q, v, tau, self.constraint_models,
                                    self.constraint_datas, self.settings)

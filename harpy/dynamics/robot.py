@@ -16,7 +16,6 @@ Every angle is a rotation about +y. Feet positions, Jacobians and contact forces
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -37,7 +36,14 @@ from harpy.dynamics.coulomb import Friction
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.kernel import Kernel, KernelSymbols, make_kernel
 from harpy.dynamics.urdf import packaged_urdf_path, parameters_from_urdf, urdf_text
-from harpy.dynamics.validation import FAST_PATH_MISSES, FLOAT64, scalar, vector
+from harpy.dynamics.validation import (
+    FAST_PATH_MISSES,
+    FLOAT64,
+    SPEED_BOUND,
+    scalar,
+    vector,
+    velocity,
+)
 from harpy.errors import InputError, ModelError, unknown_name
 from harpy.params import Parameters
 
@@ -62,9 +68,6 @@ PAPER_SYMBOLS = {"hip_x": "p_H,x", "hip_z": "p_H,z", "torso_pitch": "q_T",
 THRUSTER_FRAME = "thruster"
 TORSO_COM_FRAME = "torso_com"  # where pushes are applied
 PLANE_ROWS = slice(0, 3, 2)  # x and z of a 3-D vector: the sagittal plane
-# |v| (m/s, rad/s) that ``bias`` refuses: a thousand times any speed of a 0.5 m robot with
-# 30 rad/s joints, far below the 1e154 at which v^2 overflows.
-SPEED_BOUND = 1e6
 
 
 def check_structure(model: pin.Model, source: str) -> None:
@@ -219,7 +222,7 @@ class Robot:
         return self._contacts[key]
 
     def _state(self, q: object, v: object) -> tuple[np.ndarray, np.ndarray]:
-        return vector(q, self.nq, "q"), vector(v, self.nq, "v")
+        return vector(q, self.nq, "q"), velocity(v, self.nq)
 
     def _inputs(self, u: object, thrust: object) -> tuple[np.ndarray, float]:
         return vector(u, len(ACTUATED_JOINT_NAMES), "u"), scalar(thrust, "thrust")
@@ -281,11 +284,6 @@ class Robot:
         except FAST_PATH_MISSES:
             pass
         q, v = self._state(q, v)
-        speed = math.hypot(*v)  # no overflow where the sum of squares would
-        if not speed < SPEED_BOUND:
-            raise InputError(f"|v| = {speed:.3g} is beyond {SPEED_BOUND:g} (m/s, rad/s): no"
-                             " motion of the robot is that fast, and the Coriolis terms would"
-                             " overflow to NaN; check the units of v")
         return pin.nonLinearEffects(self.model, self.data, q, v)
 
     def actuation_matrix(self) -> np.ndarray:

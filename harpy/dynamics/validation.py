@@ -14,6 +14,9 @@ from eigenpy import is_approx
 from harpy.errors import InputError
 
 FLOAT64 = np.dtype(np.float64)
+# |v| (m/s, rad/s) that every dynamics call refuses: a thousand times any speed of a 0.5 m
+# robot with 30 rad/s joints, far below the 1e154 at which v^2 overflows.
+SPEED_BOUND = 1e6
 
 # The fast path of a hot call (``Robot.mass_matrix``, ``bias``, ``foot_jacobian``) is
 # ``q.dtype is FLOAT64 and not pin.distance(model, q, q)``, then the Pinocchio call:
@@ -69,6 +72,17 @@ def _converted(value: object, size: int, name: str) -> np.ndarray:
     if not np.isfinite(array).all():
         raise InputError(f"{name} contains NaN or inf: {array}")
     return array
+
+
+def velocity(value: object, size: int, name: str = "v") -> np.ndarray:
+    """``vector`` of a generalized velocity, refused beyond SPEED_BOUND."""
+    v = vector(value, size, name)
+    speed = math.hypot(*v)  # no overflow where the sum of squares would
+    if not speed < SPEED_BOUND:
+        raise InputError(f"|{name}| = {speed:.3g} is beyond {SPEED_BOUND:g} (m/s, rad/s): no"
+                         " motion of the robot is that fast, and the Coriolis terms would"
+                         f" overflow to NaN; check the units of {name}")
+    return v
 
 
 def scalar(value: object, name: str) -> float:
