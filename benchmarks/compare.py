@@ -56,11 +56,22 @@ def run(parser: argparse.ArgumentParser, measure: Callable[[argparse.Namespace],
 
 
 # One step of the default walk, so that no measured walk runs on the virtual machine while
-# its kernels compile (a kernel not in the cache does). The process waits for its compiles
-# at exit. (The gait design's node functions compile before its first design ends.)
-_WARM_UP = ("import harpy; from harpy.control.gait import load_gait;"
-            " from harpy.sim.walk import WalkOptions, run_walk;"
-            " run_walk(harpy.load(), load_gait(), WalkOptions(steps=1))")
+# its kernels compile (a kernel not in the cache does), then a wait for its compiles, which
+# a process does not wait for when it ends. (The gait design's node functions compile
+# before its first design ends.)
+_WARM_UP = """
+import harpy
+from harpy.control.gait import load_gait
+from harpy.sim.walk import WalkOptions, run_walk
+
+run_walk(harpy.load(), load_gait(), WalkOptions(steps=1))
+try:
+    from harpy.dynamics.kernel import wait_for_compiles
+except ImportError:  # a tree from before the compiled kernels (the baseline)
+    pass
+else:
+    wait_for_compiles()
+"""
 
 
 def _warm_up(tree: Path) -> None:

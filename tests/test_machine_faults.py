@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import psutil
@@ -150,3 +151,330 @@ def test_unusable_kernel_settings_are_refused(monkeypatch):
             kernel.check_settings()
     monkeypatch.setenv("HARPY_COMPILE_TIMEOUT", "0.5")
     assert kernel.compile_timeout() == 0.5
+
+
+def test_a_walk_does_not_wait_for_its_compiles_when_it_ends(tmp_path):
+    """The compiles of a walk's first run on a machine finish the cache on their own (within
+    their time limit): a compiler that never returns does not keep the walk from ending."""
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    script, pids = hanging_compiler(bin_)
+    cache = tmp_path / "cache"
+    env = {**os.environ, "XDG_CACHE_HOME": str(cache), "CC": str(script),
+           "HARPY_COMPILE_TIMEOUT": "600"}
+    out = tmp_path / "walk"
+    started = time.monotonic()
+    walk = subprocess.run([sys.executable, "-m", "harpy.cli", "walk", "--steps", "1",
+                           "--quiet", "--out", str(out)], env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert walk.returncode == 0, walk.stderr
+    assert time.monotonic() - started < 300 and (out / "summary.json").exists()
+    hanging = pids_in(pids)
+    assert hanging and any(alive(pid) for pid in hanging)  # still compiling, on their own
+    (bin_ / "stop").write_text("")  # they fail; their jobs end and tidy the cache
+
+    def jobs_running():
+        return any(str(cache) in " ".join(process.info["cmdline"] or ())
+                   for process in psutil.process_iter(["cmdline"]))
+
+    wait_until(lambda: not jobs_running(), 30, "the compile jobs to end")
+    folder = cache / "harpy" / "kernels"
+    assert not list(folder.glob("*.so")) and not list(folder.glob(".compile-*/"))
+
+
+# ----------------------------------------------------------------- killed runs
+def children_of(pid):
+    return psutil.Process(pid).children(recursive=True)
+
+
+def is_replay_server(process):
+    """The replay's meshcat server, which the replay's rewrite removes (issue 28, item 12)."""
+    with contextlib.suppress(psutil.Error):
+        return "meshcat" in " ".join(process.cmdline())
+    return False
+
+
+def test_a_killed_walk_takes_its_figure_process_along_and_blocks_nothing(tmp_path):
+    out = tmp_path / "walk"
+    # No compile jobs (they finish the cache on their own): the walk's own children only.
+    env = {**os.environ, "HARPY_KERNELS": "vm"}
+    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "200",
+                             "--quiet", "--out", str(out)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children = []
+    try:
+        wait_until(lambda: (tmp_path / ".walk.partial").exists(), 60, "the walk to start")
+        wait_until(lambda: any(not is_replay_server(c) for c in children_of(walk.pid)), 30,
+                   "the figure process")
+        time.sleep(1.0)  # into the walk
+        children = children_of(walk.pid)
+        walk.kill()
+        walk.wait(timeout=30)
+        # The next run into the folder is not refused, whatever the children still do.
+        status, lines, _ = run(["walk", "--steps", "1", "--quiet", "--out", str(out)])
+        assert status == 0, lines
+        assert sorted(os.listdir(tmp_path)) == ["walk"]  # nothing stale beside it
+        figures = [c for c in children if not is_replay_server(c)]
+        assert figures
+        wait_until(lambda: not any(alive(c.pid) for c in figures), 10,
+                   "the figure process to end with its parent")
+    finally:
+        walk.kill()
+        for child in children:
+            if is_replay_server(child):
+                with contextlib.suppress(psutil.Error):
+                    child.kill()
+
+
+def test_the_next_run_tidies_what_a_dead_run_left(tmp_path):
+    """A run killed while it wrote: its files go to NAME.incomplete/, with a warning; one
+    killed while it replaced the folder: the earlier whole run goes back in place."""
+    from harpy.sim.outputs import INCOMPLETE, MARKER, OutputFolder
+
+    out = tmp_path / "walk"
+    with OutputFolder(out, "walk") as folder:
+        (folder.path / "summary.json").write_text("the first run")
+        folder.commit()
+    (tmp_path / ".walk.partial").mkdir()
+    (tmp_path / ".walk.partial" / "summary.json").write_text("a killed run")
+    with pytest.warns(RuntimeWarning, match="walk.incomplete"), OutputFolder(out, "walk"):
+        pass
+    assert (tmp_path / "walk.incomplete" / "summary.json").read_text() == "a killed run"
+    assert (tmp_path / "walk.incomplete" / INCOMPLETE).exists()
+    out.rename(tmp_path / ".walk.old")  # killed between commit's two renames
+    with OutputFolder(out, "walk") as folder:
+        assert (out / "summary.json").read_text() == "the first run" and (out / MARKER).exists()
+    assert sorted(os.listdir(tmp_path)) == ["walk", "walk.incomplete"]
+
+
+def test_sigterm_stops_a_walk_as_ctrl_c_does(tmp_path):
+    out = tmp_path / "walk"
+    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "200",
+                             "--quiet", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: (tmp_path / ".walk.partial").exists(), 60, "the walk to start")
+        time.sleep(3.0)  # into the walk (200 steps take over 15 s)
+        walk.send_signal(signal.SIGTERM)
+        _, stderr = walk.communicate(timeout=120)
+    finally:
+        walk.kill()
+    assert walk.returncode == 130, stderr
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and "interrupted at" in lines[0], stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and 0 < summary["steps_completed"] < 200
+
+
+def test_a_killed_campaign_leaves_no_worker_behind(tmp_path):
+    """A campaign's main process killed: its worker and the resource tracker end too."""
+    env = {**os.environ, "HARPY_KERNELS": "vm"}
+    campaign = subprocess.Popen([sys.executable, "-m", "harpy.cli", "campaign", "--samples",
+                                 "2", "--workers", "1", "--quiet", "--out",
+                                 str(tmp_path / "campaign")], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children = []
+    try:
+        def worker_started():
+            return any("spawn_main" in " ".join(c.cmdline()) for c in children_of(campaign.pid))
+
+        wait_until(worker_started, 60, "the worker")
+        time.sleep(1.0)  # walking its sample
+        children = children_of(campaign.pid)
+        assert len(children) >= 2  # the worker and multiprocessing's resource tracker
+        campaign.kill()
+        campaign.wait(timeout=30)
+        wait_until(lambda: not any(alive(c.pid) for c in children), 15,
+                   "the worker and the resource tracker to end")
+    finally:
+        campaign.kill()
+        for child in children:
+            with contextlib.suppress(psutil.Error):
+                child.kill()
+
+
+# ----------------------------------------------------------------- campaign journals
+def small_spec(samples=3):
+    from test_campaign import tiny_spec
+
+    return tiny_spec().with_overrides(samples=samples)
+
+
+def test_a_damaged_journal_part_is_walked_again_and_a_damaged_table_named(tmp_path):
+    """A part cut short or empty (a disk that failed): its sample, named, is walked again;
+    a results.parquet that cannot be read is refused in one line naming it."""
+    import pyarrow.parquet as pq
+    from test_campaign import assert_same_table, table_without_timing
+
+    from harpy.campaign.campaign import run_campaign
+    from harpy.campaign.results import RESULTS_FILE, Journal
+    from harpy.campaign.sample import CampaignRow
+
+    spec, folder = small_spec(), tmp_path / "campaign"
+    run_campaign(spec, folder, workers=1)
+    complete = table_without_timing(folder)
+    # The journal of a run stopped after three samples: sample 0 consolidated, 1 and 2 in
+    # parts, which the disk then damaged.
+    rows = [CampaignRow.from_flat(r) for r in pq.read_table(folder / RESULTS_FILE).to_pylist()]
+    journal = Journal(folder)
+    for sample in (1, 2):
+        journal.add([row for row in rows if row.sample == sample])
+    pq.write_table(pq.read_table(folder / RESULTS_FILE).filter(
+        pq.read_table(folder / RESULTS_FILE)["sample"].to_numpy() == 0), folder / RESULTS_FILE)
+    one, two = sorted(journal.parts.glob("part-*.parquet"))
+    os.truncate(one, one.stat().st_size // 2)
+    os.truncate(two, 0)
+    with pytest.warns(RuntimeWarning) as warned:
+        result = run_campaign(spec, folder, workers=1, resume=True)
+    said = sorted(str(w.message) for w in warned if "damaged" in str(w.message))
+    assert len(said) == 2 and "sample 1 is walked again" in said[0] and \
+        "sample 2 is walked again" in said[1]
+    assert result.finished_now == 2
+    assert_same_table(table_without_timing(folder), complete)
+
+    results = folder / RESULTS_FILE
+    os.truncate(results, results.stat().st_size // 2)
+    status, lines, _ = run(["campaign", "--out", str(folder), "--resume"])
+    assert status == 2 and len(lines) == 1 and str(results) in lines[0], lines
+
+
+def test_a_full_disk_stops_a_campaign_keeping_what_finished(monkeypatch, tmp_path):
+    import errno
+
+    from harpy.campaign.campaign import run_campaign
+    from harpy.campaign.results import Journal, read_rows
+    from harpy.errors import OutputError
+
+    add = Journal.add
+
+    def fills_up(journal, rows):
+        if rows[0].sample > 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        add(journal, rows)
+
+    monkeypatch.setattr(Journal, "add", fills_up)
+    folder = tmp_path / "campaign"
+    with pytest.raises(OutputError, match=r"No space left on device.*--resume"):
+        run_campaign(small_spec(2), folder, workers=1)
+    assert sorted(set(read_rows(folder)["sample"].to_pylist())) == [0]
+
+
+@pytest.mark.parametrize("name", ["thrust\u007f", "a\x00b", "line\u2028separator", '"\\'])
+def test_a_campaign_named_with_control_characters_reads_back(tmp_path, name):
+    from harpy.campaign.campaign import folder_spec, run_campaign
+    from harpy.campaign.spec import Variant
+
+    spec = replace(small_spec(1), variants=(Variant(name),), comparisons=())
+    folder = tmp_path / "campaign"
+    run_campaign(spec, folder, workers=1)
+    assert folder_spec(folder) == spec
+    assert run_campaign(spec, folder, workers=1, resume=True).finished_now == 0
+
+
+def test_a_campaign_that_would_not_read_back_is_refused_before_it_starts(tmp_path):
+    from harpy.campaign.campaign import run_campaign
+    from harpy.campaign.spec import Variant
+
+    spec = replace(small_spec(1), variants=(Variant("\u2028"),), comparisons=())
+    with pytest.raises(harpy.InputError, match="needs a name"):
+        run_campaign(spec, tmp_path / "campaign", workers=1)
+    assert not (tmp_path / "campaign").exists()
+
+
+# ----------------------------------------------------------------- output folders
+def test_out_a_symbolic_link_writes_the_folder_it_points_to(tmp_path):
+    real, link = tmp_path / "real", tmp_path / "link"
+    real.mkdir()
+    link.symlink_to(real)
+    for _ in range(2):  # made, then replaced
+        status, lines, _ = run(["walk", "--steps", "1", "--quiet", "--out", str(link)])
+        assert status == 0, lines
+        assert link.is_symlink() and link.resolve() == real
+        assert (real / "summary.json").exists()
+        assert sorted(os.listdir(tmp_path)) == ["link", "real"]
+
+
+def test_names_too_long_with_harpys_suffixes_are_refused_before_any_work(tmp_path):
+    from harpy.sim.outputs import OutputFolder
+
+    limit = os.pathconf(tmp_path, "PC_NAME_MAX")
+    longest = limit - len("{}.incomplete".format(""))
+    with OutputFolder(tmp_path / ("a" * longest), "walk") as folder:
+        (folder.path / "data").write_text("x")
+        folder.commit()
+    for size in (longest + 1, 300):
+        status, lines, _ = run(["walk", "--steps", "1", "--out", str(tmp_path / ("b" * size))])
+        assert status == 2 and len(lines) == 1, lines
+        assert f"at most {longest} bytes" in lines[0]
+    assert os.listdir(tmp_path) == ["a" * longest]  # no lock or folder left
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    """A small file system of its own (root only), unmounted afterwards."""
+    point = tmp_path / "mount"
+    point.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(point)],
+                             capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a file system here (not root)")
+    yield point
+    subprocess.run(["umount", "-l", str(point)], check=True)
+
+
+def test_out_a_mount_point_is_refused_before_any_work(tmpfs):
+    status, lines, _ = run(["walk", "--steps", "1", "--out", str(tmpfs)])
+    assert status == 2 and len(lines) == 1 and "cannot be replaced" in lines[0], lines
+    assert os.listdir(tmpfs) == [] and sorted(os.listdir(tmpfs.parent)) == ["mount"]
+
+
+def test_a_full_disk_ends_a_walk_in_one_line_keeping_the_last_whole_run(tmpfs):
+    out = tmpfs / "walk"
+    filler = tmpfs / "filler"
+    with open(filler, "wb") as file:  # all but 64 kB: the trajectory does not fit
+        file.write(b"\0" * (os.statvfs(tmpfs).f_bavail * os.statvfs(tmpfs).f_frsize - 65536))
+    status, lines, _ = run(["walk", "--steps", "1", "--quiet", "--out", str(out)])
+    assert status == 1 and len(lines) == 1, lines
+    assert "No space left on device" in lines[0] and "Traceback" not in lines[0]
+    assert sorted(os.listdir(tmpfs)) == ["filler", "walk.incomplete"]  # no lock, no partial
+    filler.unlink()
+    assert run(["walk", "--steps", "1", "--quiet", "--out", str(out)])[0] == 0
+    assert sorted(os.listdir(tmpfs)) == ["walk", "walk.incomplete"]
+
+
+# ----------------------------------------------------------------- settings and addresses
+@pytest.mark.parametrize("scheduler", ["bogus", "tcp://127.0.0.1", "http://host:8786",
+                                       "tcp://:8786", "tcp://127.0.0.1:99999"])
+def test_a_scheduler_address_that_is_none_is_refused_leaving_nothing(tmp_path, scheduler):
+    out = tmp_path / "campaign"
+    status, lines, _ = run(["campaign", "--samples", "1", "--scheduler", scheduler,
+                            "--out", str(out)])
+    assert status == 2 and len(lines) == 1 and "not a scheduler's address" in lines[0], lines
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_scheduler_that_does_not_answer_is_refused_leaving_nothing(monkeypatch, tmp_path):
+    from harpy.campaign import engine
+    from harpy.campaign.campaign import run_campaign
+
+    monkeypatch.setattr(engine, "SCHEDULER_TIMEOUT", 1.0)
+    out = tmp_path / "campaign"
+    with pytest.raises(harpy.InputError, match="cannot reach it"):
+        run_campaign(small_spec(1), out, scheduler="tcp://127.0.0.1:1")
+    assert os.listdir(tmp_path) == []  # a retry with a local pool is a new campaign
+
+
+@pytest.mark.parametrize("command", [
+    ["walk", "--steps", "1"], ["campaign", "--samples", "1"], ["gait", "check"],
+    ["gait", "design", "--out", "{tmp}/gait.json"], ["erg-compare"], ["info"], ["urdf"]],
+    ids=lambda command: " ".join(command[:2]))
+@pytest.mark.parametrize(("variable", "value"), [("HARPY_KERNELS", "bogus"),
+                                                 ("HARPY_COMPILE_TIMEOUT", "-1")])
+def test_every_command_refuses_bad_kernel_settings_before_any_work(monkeypatch, tmp_path,
+                                                                   command, variable, value):
+    monkeypatch.setenv(variable, value)
+    monkeypatch.chdir(tmp_path)
+    argv = [arg.replace("{tmp}", str(tmp_path)) for arg in command]
+    status, lines, stdout = run(argv)
+    assert status == 2 and len(lines) == 1 and variable in lines[0], lines
+    assert stdout == "" and os.listdir(tmp_path) == []
