@@ -2,9 +2,9 @@
 odd file systems, stuck compilers) lose nothing and block nothing after them."""
 
 import contextlib
-import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,20 +14,12 @@ from dataclasses import replace
 import numpy as np
 import psutil
 import pytest
+from test_user_errors import run  # main(argv) in-process
 
 import harpy
-from harpy.cli import main
 from harpy.control.gait import load_gait
 from harpy.dynamics import kernel, kernel_cache
 from harpy.dynamics.robot import CANONICAL_STANCE
-
-
-def run(argv):
-    """main(argv) in-process: (status, stderr lines, stdout)."""
-    err, out = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-        status = main(argv)
-    return status, [line for line in err.getvalue().splitlines() if line], out.getvalue()
 
 
 def wait_until(condition, timeout, what):
@@ -53,12 +45,22 @@ def steps_kernel():
     return harpy.load().single_support(CANONICAL_STANCE).steps_kernel(STEPS)
 
 
-def cached_library(cache):
-    """The pinned-steps library, compiled and recorded by another process."""
+@pytest.fixture(scope="module")
+def compiled_cache(tmp_path_factory):
+    """A kernel cache holding the pinned-steps library, compiled and recorded by another
+    process."""
+    cache = tmp_path_factory.mktemp("cache")
     subprocess.run([sys.executable, "-c", "import harpy; harpy.load().single_support("
                     f"{CANONICAL_STANCE!r}).steps_kernel({STEPS}).wait()"], check=True,
-                   env=os.environ)
+                   env={**os.environ, "XDG_CACHE_HOME": str(cache)})
+    return cache
+
+
+def cached_library(compiled_cache, cache):
+    """The pinned-steps library, whole, in the kernel cache under ``cache``."""
+    shutil.copytree(compiled_cache / "harpy", cache / "harpy")
     (library,) = (cache / "harpy" / "kernels").glob("pinned_steps_*.so")
+    assert kernel_cache.read_record(library) is not None
     return library
 
 
@@ -72,11 +74,12 @@ def assert_virtual_machines_numbers(made, monkeypatch):
         np.testing.assert_array_equal(a, b)
 
 
-def test_a_library_cut_short_is_compiled_again_not_loaded(monkeypatch, tmp_path):
+def test_a_library_cut_short_is_compiled_again_not_loaded(monkeypatch, tmp_path,
+                                                          compiled_cache):
     """Half a library (a compile killed, a disk full) crashed every process that mapped it
     (SIGBUS). It is not loaded: it is compiled anew."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    library = cached_library(tmp_path)
+    library = cached_library(compiled_cache, tmp_path)
     whole = library.stat().st_size
     os.truncate(library, whole // 2)
     # In a process of its own: mapping the cut file would kill this one.
@@ -92,12 +95,13 @@ def test_a_library_cut_short_is_compiled_again_not_loaded(monkeypatch, tmp_path)
 
 
 @pytest.mark.parametrize("damage", ["shapes swapped", "shapes resized, record rewritten"])
-def test_a_layout_that_is_not_its_librarys_is_compiled_again(monkeypatch, tmp_path, damage):
+def test_a_layout_that_is_not_its_librarys_is_compiled_again(monkeypatch, tmp_path, damage,
+                                                             compiled_cache):
     """Valid JSON, wrong shapes: the walk ran on with wrong numbers. A layout edited after
     its record was written does not match the record; one recorded for another function
     does not fit the library's sizes."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    library = cached_library(tmp_path)
+    library = cached_library(compiled_cache, tmp_path)
     path = kernel_cache.record_path(library)
     record = json.loads(path.read_text())
     shapes = record["layout"]["shapes"]
@@ -294,10 +298,16 @@ def test_a_killed_campaign_leaves_no_worker_behind(tmp_path):
 
 
 # ----------------------------------------------------------------- campaign journals
-def small_spec(samples=3):
+def small_spec(samples, *names):
+    """The tests' tiny campaign, of ``samples`` samples walked by the variants ``names``
+    (default: the one with thrust), with no comparison."""
     from test_campaign import tiny_spec
 
-    return tiny_spec().with_overrides(samples=samples)
+    from harpy.campaign.spec import Variant
+
+    return replace(tiny_spec().with_overrides(samples=samples),
+                   variants=tuple(Variant(name) for name in names or ["thrust"]),
+                   comparisons=())
 
 
 def test_a_damaged_journal_part_is_walked_again_and_a_damaged_table_named(tmp_path):
@@ -310,7 +320,7 @@ def test_a_damaged_journal_part_is_walked_again_and_a_damaged_table_named(tmp_pa
     from harpy.campaign.results import RESULTS_FILE, Journal
     from harpy.campaign.sample import CampaignRow
 
-    spec, folder = small_spec(), tmp_path / "campaign"
+    spec, folder = small_spec(3), tmp_path / "campaign"
     run_campaign(spec, folder, workers=1)
     complete = table_without_timing(folder)
     # The journal of a run stopped after three samples: sample 0 consolidated, 1 and 2 in
@@ -359,12 +369,11 @@ def test_a_full_disk_stops_a_campaign_keeping_what_finished(monkeypatch, tmp_pat
     assert sorted(set(read_rows(folder)["sample"].to_pylist())) == [0]
 
 
-@pytest.mark.parametrize("name", ["thrust\u007f", "a\x00b", "line\u2028separator", '"\\'])
-def test_a_campaign_named_with_control_characters_reads_back(tmp_path, name):
+@pytest.mark.filterwarnings("ignore:Glyph")  # matplotlib draws no control characters
+def test_a_campaign_named_with_control_characters_reads_back(tmp_path):
     from harpy.campaign.campaign import folder_spec, run_campaign
-    from harpy.campaign.spec import Variant
 
-    spec = replace(small_spec(1), variants=(Variant(name),), comparisons=())
+    spec = small_spec(1, "thrust\u007f", "a\x00b\u2028c\\\"")
     folder = tmp_path / "campaign"
     run_campaign(spec, folder, workers=1)
     assert folder_spec(folder) == spec
@@ -373,9 +382,8 @@ def test_a_campaign_named_with_control_characters_reads_back(tmp_path, name):
 
 def test_a_campaign_that_would_not_read_back_is_refused_before_it_starts(tmp_path):
     from harpy.campaign.campaign import run_campaign
-    from harpy.campaign.spec import Variant
 
-    spec = replace(small_spec(1), variants=(Variant("\u2028"),), comparisons=())
+    spec = small_spec(1, "\u2028")  # blank: the reader asks for a name
     with pytest.raises(harpy.InputError, match="needs a name"):
         run_campaign(spec, tmp_path / "campaign", workers=1)
     assert not (tmp_path / "campaign").exists()
@@ -406,6 +414,9 @@ def test_names_too_long_with_harpys_suffixes_are_refused_before_any_work(tmp_pat
         status, lines, _ = run(["walk", "--steps", "1", "--out", str(tmp_path / ("b" * size))])
         assert status == 2 and len(lines) == 1, lines
         assert f"at most {longest} bytes" in lines[0]
+    for out in (tmp_path / ("c" * 300) / "walk", tmp_path.joinpath(*["d" * 200] * 25, "walk")):
+        status, lines, _ = run(["walk", "--steps", "1", "--out", str(out)])
+        assert status == 2 and len(lines) == 1 and "path is too long" in lines[0], lines
     assert os.listdir(tmp_path) == ["a" * longest]  # no lock or folder left
 
 

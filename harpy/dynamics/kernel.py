@@ -152,7 +152,7 @@ class Layout(NamedTuple):
 class _Built(NamedTuple):
     """What a compile job gave: ``library`` written, or why not."""
 
-    library: Path
+    library: Path | None
     failure: str | None
 
 
@@ -306,9 +306,9 @@ if hasattr(os, "register_at_fork"):
 def _compile(function: ca.Function, cc: list[str], flags: Sequence[str], derivatives: bool,
              library: Path, layout: dict | None) -> Future:
     """The future ``_Built`` of ``function``'s compile to ``library``, recorded with
-    ``layout``: the C is generated and its job started here, and the job waited for in a
-    daemon thread (no CasADi object is used outside this thread, and nothing waits for the
-    job at exit)."""
+    ``layout``: the C is generated and its job started in the calling thread, and the job
+    waited for in a daemon thread, which touches no CasADi object and which nothing waits
+    for at exit."""
     running = _in_progress.get(library)
     if running is not None and not running.done():
         return running
@@ -377,7 +377,7 @@ def _adopted(name: str, pending: Future, layout: dict | None, stacklevel: int
     try:
         built = pending.result()
     except Exception as error:  # whatever failed, the virtual machine gives the same numbers
-        built = _Built(Path(), f"compiling the {name} kernel failed: {error!r}")
+        built = _Built(None, f"compiling the {name} kernel failed: {error!r}")
     failure = built.failure
     if failure is None:
         function = _loaded(name, built.library, layout)

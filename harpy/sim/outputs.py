@@ -64,7 +64,7 @@ def _named(target: object, option: str, beside: Sequence[str]) -> Path:
         raise InputError(f"{option} {target}: name an output of its own, not the current or"
                          " the parent folder")
     path = path.absolute().resolve()
-    limit, size = _name_max(path.parent), len(os.fsencode(path.name))
+    limit, size = _limit(path.parent, "PC_NAME_MAX"), len(os.fsencode(path.name))
     longest = max(beside, key=lambda pattern: len(pattern.format("")), default="{}")
     added = len(longest.format(""))
     if size + added > limit:
@@ -72,17 +72,27 @@ def _named(target: object, option: str, beside: Sequence[str]) -> Path:
                          f" writes {longest.format('NAME')} beside it, and this file system"
                          f" takes names of up to {limit} bytes; give a name of at most"
                          f" {limit - added} bytes")
+    folders = [len(os.fsencode(part)) for part in path.parent.parts]
+    if max(folders) > limit or len(os.fsencode(str(path))) + added >= _limit(
+            path.parent, "PC_PATH_MAX"):
+        raise InputError(f"{option} {target}: the path is too long for this file system"
+                         f" (names of up to {limit} bytes, paths of up to"
+                         f" {_limit(path.parent, 'PC_PATH_MAX')}); choose a shorter one")
     return path
 
 
-def _name_max(folder: Path) -> int:
-    """The longest file name (bytes) of the file system ``folder`` is or will be on."""
-    while not folder.is_dir() and folder != folder.parent:
+# What POSIX file systems usually take, where a folder does not say.
+USUAL_LIMITS = {"PC_NAME_MAX": 255, "PC_PATH_MAX": 4096}
+
+
+def _limit(folder: Path, name: str) -> int:
+    """``os.pathconf`` ``name`` (bytes) of the file system ``folder`` is or will be on."""
+    while not os.path.isdir(folder) and folder != folder.parent:
         folder = folder.parent
     try:
-        return os.pathconf(folder, "PC_NAME_MAX")
+        return os.pathconf(folder, name)
     except (OSError, ValueError):
-        return 255  # POSIX file systems' usual limit
+        return USUAL_LIMITS[name]
 
 
 def _parent_of(path: Path, option: str, target: object) -> Path:
