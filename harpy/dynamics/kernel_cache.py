@@ -126,7 +126,7 @@ def compile_library(source: Path, command: list[str], library: Path, layout: dic
             # Renamed, never written in place: a process that has loaded the old file
             # keeps it mapped.
             os.replace(built, library)
-        _write_record(library, layout)
+            _write_record(library, layout)  # before the next job waiting looks at it
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
