@@ -232,15 +232,14 @@ class HybridSimulator:
             report.slip[foot] = max(report.slip[foot], abs(x - start))
 
     def _touchdown(self, current: _Step, impact: ImpactRecord) -> None:
-        """The step's impact at the swing foot's landing. The physical impact is the
-        complementarity one the plant applied; eq. (3)'s two-point map is what the paper
-        assumes, and it is admissible when both feet were down and its impulses are ones
-        the ground can give."""
+        """The step's impact at the swing foot's landing, where the plant reports one (a
+        rigid plant; a soft one has none). The physical impact is the complementarity one
+        the plant applied; eq. (3)'s two-point map is what the paper assumes, and it is
+        admissible when both feet were down and its impulses are ones the ground can
+        give."""
         report, robot = current.report, self.plant.robot
         both_down = len(impact.feet) == len(FEET)
         all_stick = robot.contacts(FEET).impact(impact.q, impact.v_minus) if both_down else None
-        report.step_length = (float(robot.foot_position(impact.q, impact.landing)[0])
-                              - self.supervisor.stance_x)
         report.energy_lost = (robot.energy(impact.q, impact.v_minus).kinetic
                               - robot.energy(impact.q, impact.v_plus).kinetic)
         report.impact = ImpactReport(
@@ -330,9 +329,15 @@ class HybridSimulator:
                 measurement = result.measurement
                 self._record_contacts(current, t, result.events, measurement.q,
                                       self.plant.state.ground)
-                for impact in result.impacts:
-                    if result.touchdown and impact.landing == other_leg(sample.stance):
-                        self._touchdown(current, impact)
+                if result.touchdown:
+                    arriving = other_leg(sample.stance)
+                    report = current.report
+                    report.step_length = (float(self.robot.foot_position(measurement.q,
+                                                                         arriving)[0])
+                                          - supervisor.stance_x)
+                    for impact in result.impacts:
+                        if impact.landing == arriving:
+                            self._touchdown(current, impact)
                 t += result.duration
                 report = current.report
                 if sample.phase == PHASE_SS:
