@@ -33,6 +33,12 @@ def _param(default: float, unit: str, meaning: str, why: str = "",
                                             "at_most": at_most})
 
 
+def _choice(default: str, choices: tuple[str, ...], meaning: str, why: str) -> Any:
+    """A dataclass field naming one of ``choices`` (an engine's option), with its reason."""
+    return field(default=default, metadata={"unit": "name", "meaning": meaning, "why": why,
+                                            "at_most": None, "choices": choices})
+
+
 @dataclass(frozen=True)
 class BodyParameters:
     """Masses and lengths of the planar model (paper Table I)."""
@@ -347,6 +353,81 @@ class DesignSettings:
 
 
 @dataclass(frozen=True)
+class MujocoSettings:
+    """The MuJoCo plant (``harpy walk --plant mujoco``, ``harpy.sim.mujoco_plant``): its
+    integration, its soft contact (MuJoCo's solref and solimp, named) and the sensors it
+    gives the controllers. The body, the friction coefficient mu_s and the limits are the
+    robot's; MuJoCo has one friction coefficient, so mu_k has no meaning there."""
+
+    timestep: float = _param(
+        2.5e-4, "s", "MuJoCo's integration step (a whole number of them per control period)",
+        "Four steps per 1 ms control period: the contact's time constant is eight steps,"
+        " more than the two MuJoCo asks for a stable soft contact.",
+        at_most=(1e-3, "a step longer than the 1 ms control period cannot hold its command"))
+    integrator: str = _choice(
+        "implicitfast", ("Euler", "implicit", "implicitfast", "RK4"), "MuJoCo's integrator",
+        "MuJoCo's recommended default: the actuator and contact damping implicit, stable at"
+        " this step with the stiff contact, at the cost of one Euler step.")
+    solver: str = _choice(
+        "Newton", ("PGS", "CG", "Newton"), "MuJoCo's constraint solver",
+        "Newton converges to the contact forces in a few iterations on a 7-DOF model; the"
+        " forces are read out as the feet's sensors, so they must be converged.")
+    cone: str = _choice(
+        "elliptic", ("pyramidal", "elliptic"), "MuJoCo's friction cone",
+        "The elliptic cone is Coulomb's |lambda_T| <= mu_s lambda_N, the rigid plant's;"
+        " MuJoCo's pyramid is its approximation.")
+    impratio: float = _param(
+        1.0, "-", "ratio of the friction to the normal impedance of a contact",
+        "MuJoCo's default.")
+    contact_time_constant: float = _param(
+        2e-3, "s", "solref[0]: the time constant of the contact's spring and damper",
+        "A fifth of the 10 ms DS: the foot settles on the ground (sinking 0.04 mm under the"
+        " robot's weight) well within one DS, yet it is eight integration steps long.")
+    contact_damping_ratio: float = _param(
+        1.0, "-", "solref[1]: the damping ratio of the contact's spring and damper",
+        "Critical damping: a landing foot neither bounces nor oscillates on the ground.")
+    impedance_min: float = _param(
+        0.9, "-", "solimp[0]: the contact's impedance at zero penetration",
+        "MuJoCo's default: 90% of a contact's force is the rigid answer at first touch.",
+        at_most=(0.9999, "MuJoCo clamps an impedance to below 1 (a rigid contact)"))
+    impedance_max: float = _param(
+        0.95, "-", "solimp[1]: the contact's impedance at the width's penetration and beyond",
+        "MuJoCo's default.",
+        at_most=(0.9999, "MuJoCo clamps an impedance to below 1 (a rigid contact)"))
+    impedance_width: float = _param(
+        1e-3, "m", "solimp[2]: the penetration over which the impedance goes from min to max",
+        "MuJoCo's default, a millimetre: more than the foot sinks, so the impedance stays"
+        " near its minimum.")
+    impedance_midpoint: float = _param(
+        0.5, "-", "solimp[3]: the midpoint of the impedance's sigmoid over its width",
+        "MuJoCo's default.",
+        at_most=(1.0, "the midpoint is a fraction of the width"))
+    impedance_power: float = _param(
+        2.0, "-", "solimp[4]: the power of the impedance's sigmoid over its width",
+        "MuJoCo's default.")
+    foot_radius: float = _param(
+        1e-3, "m", "radius of a foot's sphere (its centre is the foot frame)",
+        "Point-like: a foot that rolls by the 0.6 rad a stance tibia turns moves its frame"
+        " 0.6 mm, 0.3% of a step.",
+        at_most=(0.02, "a foot larger than the 12 mm sphere drawn for it is another robot"))
+    switch_force: float = _param(
+        0.05, "N", "normal force above which a foot's contact switch reads closed",
+        "1% of the weight, as limits.min_normal_force: a force-sensing sole's threshold,"
+        " far above the solver's round-off and far below a landing's force.")
+    stick_speed: float = _param(
+        1e-3, "m/s", "a foot on the ground slipping slower than this sticks",
+        "A soft contact creeps while it sticks; 1 mm/s is 0.2% of the walking speed.")
+
+    def _validate(self) -> None:
+        for section_field in dataclasses.fields(self):
+            if "choices" in section_field.metadata:
+                _require_choice(self, "mujoco", section_field.name)
+            else:
+                _require_positive(self, "mujoco", section_field.name)
+        _require_ordered(self, "mujoco", "impedance_min", "impedance_max")
+
+
+@dataclass(frozen=True)
 class Parameters:
     """All parameters: ``Parameters()`` is the default set, ``Parameters.from_toml`` overrides."""
 
@@ -359,6 +440,7 @@ class Parameters:
     design: DesignSettings = field(default_factory=DesignSettings)
     recovery: RecoverySettings = field(default_factory=RecoverySettings)
     step_to_step: StepToStepSettings = field(default_factory=StepToStepSettings)
+    mujoco: MujocoSettings = field(default_factory=MujocoSettings)
 
     def __post_init__(self) -> None:
         for section_field in dataclasses.fields(self):
@@ -372,6 +454,12 @@ class Parameters:
                 f" control periods at control.rate = {self.control.rate:g} Hz: the DS must"
                 " be a whole number of periods (at least one): give a rate that is a multiple"
                 f" of {1.0 / self.double_support.duration:g} Hz.")
+        steps = self.control.period / self.mujoco.timestep
+        if not (steps >= 1.0 and math.isclose(steps, round(steps), rel_tol=1e-9)):
+            raise ParameterError(
+                f"mujoco.timestep = {self.mujoco.timestep:g} s is {steps:g} steps of the"
+                f" control period ({self.control.period:g} s): the period must be a whole"
+                " number of MuJoCo steps; give a timestep that divides it.")
 
     @classmethod
     def from_dict(cls, values: dict[str, dict[str, float]]) -> Parameters:
@@ -399,6 +487,13 @@ class Parameters:
                     f" valid names: {valid}"
                 )
             for name, value in given.items():
+                choices = section_type.__dataclass_fields__[name].metadata.get("choices")
+                if choices is not None:
+                    if not isinstance(value, str):
+                        raise ParameterError(
+                            f"{section_field.name}.{name} = {value!r} is not a name; give"
+                            f" one of {', '.join(map(repr, choices))}.")
+                    continue
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     raise ParameterError(
                         f"{section_field.name}.{name} = {value!r} is not a number; give"
@@ -445,7 +540,8 @@ def describe_parameters(params: Parameters | None = None) -> str:
         lines.append(f"[{section_field.name}]")
         for f in dataclasses.fields(section):
             value = getattr(section, f.name)
-            line = f"  {f.name:<22} {value:>8g} {f.metadata['unit']:<6} {f.metadata['meaning']}"
+            shown = value if isinstance(value, str) else f"{value:g}"
+            line = f"  {f.name:<22} {shown:>8} {f.metadata['unit']:<6} {f.metadata['meaning']}"
             lines.append(line)
             if f.metadata["why"]:
                 lines.append(f"  {'':<38}why: {f.metadata['why']}")
@@ -493,6 +589,15 @@ def _require_positive(section: Any, section_name: str, name: str) -> None:
 def _require_all_positive(section: Any, section_name: str) -> None:
     for section_field in dataclasses.fields(section):
         _require_positive(section, section_name, section_field.name)
+
+
+def _require_choice(section: Any, section_name: str, name: str) -> None:
+    value = getattr(section, name)
+    choices = section.__dataclass_fields__[name].metadata["choices"]
+    if value not in choices:
+        raise ParameterError(
+            f"{section_name}.{name} = {value!r} is not one of {', '.join(map(repr, choices))};"
+            " give one of them.")
 
 
 def _require_ordered(section: Any, section_name: str, low: str, high: str) -> None:

@@ -153,9 +153,9 @@ class HybridSimulator:
         self.ss_controller = ss_controller
         self.ds_controller = ds_controller or NominalDsController(gait)
         if plant is None:
-            if plant_robot is not None:
-                _check_same_kinematics(robot, plant_robot)
             plant = ContactPlant(plant_robot or robot, self.settings.substeps)
+        if plant.robot is not robot:
+            _check_same_kinematics(robot, plant.robot)
         self.plant = plant
         self.supervisor = Supervisor(robot, gait, ss_controller, self.ds_controller,
                                      self.settings.control_period,

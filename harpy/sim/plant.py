@@ -110,9 +110,11 @@ class PlantStep:
 
 class Plant(Protocol):
     """What the walk asks of a plant. ``robot`` is the true body it integrates (its
-    kinematics are the controllers' model's)."""
+    kinematics are the controllers' model's); ``state`` the true state now (after
+    ``reset``)."""
 
     robot: Robot
+    state: PlantState | None
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> Measurement:
         """Start from (q, v), world frame: the feet at or above the ground."""

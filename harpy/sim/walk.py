@@ -147,6 +147,20 @@ class PushDisturbance:
         return None, None
 
 
+# The plants a walk runs on: the rigid contact-faithful plant (harpy.sim.plant) and MuJoCo
+# (harpy.sim.mujoco_plant, the optional extra).
+PLANTS = ("rigid", "mujoco")
+
+
+def require_mujoco() -> None:
+    """InputError unless MuJoCo, the optional second engine, can be imported."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise InputError("--plant mujoco needs MuJoCo, which is not installed: pip install"
+                         " 'harpy[mujoco]' (or pip install mujoco)") from None
+
+
 # The longest walk a command accepts: a step takes about a second of computing, so more
 # is hours of waiting for a typo.
 MAX_STEPS = 10_000
@@ -174,6 +188,7 @@ class WalkOptions:
     phase_from_legs: bool = False  # the SS phase by leg odometry, not the measured hip
     ss_thrust: bool = False  # thrust in SS for push recovery (beyond the paper)
     step_to_step: bool = True  # over a gait library: each touchdown chooses the next gait
+    plant: str = "rigid"  # what stands for the robot: one of PLANTS
 
     def validate(self, gait: Gait | None = None) -> None:
         """InputError for an option no walk can have; with ``gait``, also for a push that
@@ -181,6 +196,10 @@ class WalkOptions:
         check_step_count(self.steps)
         if self.mpc not in ("qp", "nmpc"):
             raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
+        if self.plant not in PLANTS:
+            raise InputError(f"--plant {self.plant!r}: choose {' or '.join(PLANTS)}")
+        if self.plant == "mujoco":
+            require_mujoco()
         for name in ("erg", "thrust", "phase_from_legs", "ss_thrust", "step_to_step"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} = {getattr(self, name)!r}: give True or False")
@@ -262,8 +281,9 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
 def build_simulator(robot, walking: Gait | GaitLibrary, options: WalkOptions, plant_robot=None
                     ) -> HybridSimulator:
     """The walk's simulator of a gait or a gait library (from its nominal gait, with
-    step-to-step control if ``options.step_to_step``); ``plant_robot`` is the true body and
-    floor if they differ from the controllers' model ``robot``."""
+    step-to-step control if ``options.step_to_step``) on the plant ``options.plant`` of
+    ``plant_robot``, the true body and floor if they differ from the controllers' model
+    ``robot``."""
     gait, step_to_step = walking, None
     if isinstance(walking, GaitLibrary):
         gait = walking.nominal_gait
@@ -279,8 +299,13 @@ def build_simulator(robot, walking: Gait | GaitLibrary, options: WalkOptions, pl
     else:
         ds_controller = LinearizedMpc(robot, gait, use_thrust=options.thrust)
     disturbance = PushDisturbance(options.push) if options.push else None
+    plant = None  # the simulator's default: the rigid plant of plant_robot
+    if options.plant == "mujoco":
+        from harpy.sim.mujoco_plant import MujocoPlant
+
+        plant = MujocoPlant(plant_robot or robot)
     return HybridSimulator(robot, gait, ss_controller, ds_controller, disturbance=disturbance,
-                           plant_robot=plant_robot, step_to_step=step_to_step)
+                           plant_robot=plant_robot, plant=plant, step_to_step=step_to_step)
 
 
 def initial_state(robot, gait: Gait, options: WalkOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -335,18 +360,21 @@ def run_walk(robot, walking: Gait | GaitLibrary, options: WalkOptions | None = N
 
 def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
               gait_source: str) -> dict[str, Any]:
-    """The walk's summary; its limits (friction, torque, thrust) are the plant's."""
+    """The walk's summary; its limits (friction, torque, thrust) are the plant's. On MuJoCo
+    what it does not model is null: its contact is soft (no impact, so no eq. (3) to
+    admit) and has one friction coefficient (no mu_k)."""
     limits = plant_robot.params.limits
     simulated = log.t[-1] if log.t else 0.0
     option_values = asdict(options)
+    rigid = options.plant == "rigid"
     # The paper's models pin the stance foot (SS, section II-A) and both feet (DS, eq. 3);
     # these are the steps in which a foot slid, a foot left the ground at an impact, or
     # eq. (3)'s impulses were ones the ground cannot give.
     slipped = [r.index for r in log.steps if r.slid]
     inadmissible = [r.index for r in log.steps if r.impact is not None
-                    and not r.impact.admissible]
+                    and not r.impact.admissible] if rigid else None
     one_foot = [r.index for r in log.steps if r.impact is not None
-                and "separate" in r.impact.modes.values()]
+                and "separate" in r.impact.modes.values()] if rigid else None
     return {
         "steps_completed": sum(r.completed for r in log.steps),
         "steps_requested": options.steps,
@@ -358,7 +386,7 @@ def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall:
         "one_foot_impact_steps": one_foot,
         "joint_limit_steps": [r.index for r in log.steps if r.joint_limit_events],
         "joint_rate_steps": [r.index for r in log.steps if r.joint_rate_events],
-        "mu_k": limits.mu_k,
+        "mu_k": limits.mu_k if rigid else None,
         "max_ss_friction_ratio": _finite(max((r.ss_max_friction_ratio for r in log.steps),
                                              default=0.0)),
         "wall_time_s": wall, "simulated_time_s": simulated,
@@ -391,6 +419,9 @@ def contact_verdict(summary: dict[str, Any]) -> str:
     if summary["joint_rate_steps"]:
         parts.append(f"a joint rate passed its limit in step(s) {steps('joint_rate_steps')}")
     if not parts:
+        # A soft contact (MuJoCo) has no impact: null impact fields.
+        if summary["inadmissible_impact_steps"] is None:
+            return "no foot slid (soft contact: no impacts)"
         return "every impact admissible, no foot slid"
     return "; ".join(parts)
 
