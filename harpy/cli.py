@@ -120,21 +120,18 @@ def _urdf(args: argparse.Namespace) -> int:
 def _gait_design(args: argparse.Namespace) -> int:
     import time
 
-    import harpy
-    from harpy.control.gait_design import GaitTargets, design_gait
+    from harpy.control.gait_design import design_gait, ensemble_members
     from harpy.sim.gait_check import check_gait
     from harpy.sim.outputs import OutputFile
 
-    robot = harpy.load(params=_load_params(args.params))
-    given = {"step_length": args.step_length, "speed": args.speed}
-    targets = GaitTargets(**{name: value for name, value in given.items() if value is not None})
-    targets.validate(robot.params.double_support.duration)
+    robot, targets = _design_setup(args)
     out = OutputFile(args.out)
     try:
-        print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s"
-              " (CasADi + IPOPT) ...", flush=True)
+        members = ensemble_members(robot)
+        print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s,"
+              f" {_plants(members)} (CasADi + IPOPT) ...", flush=True)
         started = time.perf_counter()
-        gait = design_gait(robot, targets)
+        gait = design_gait(robot, targets, members=members)
         design = gait.design
         print(f"solved in {time.perf_counter() - started:.1f} s, {design['ipopt_iterations']}"
               f" IPOPT iterations; cost {design['cost']:.4g} (N m)^2 s, cost of transport"
@@ -154,6 +151,73 @@ def _gait_design(args: argparse.Namespace) -> int:
                           f" (check it with `harpy gait check {path}`)") from None
     print(check.format())
     return 0 if check.passed else 1
+
+
+def _design_setup(args: argparse.Namespace):
+    """The robot and the gait targets of ``harpy gait design`` and ``harpy gait library``."""
+    import harpy
+    from harpy.control.gait_design import GaitTargets
+
+    robot = harpy.load(params=_load_params(args.params))
+    given = {"step_length": args.step_length, "speed": args.speed}
+    targets = GaitTargets(**{name: value for name, value in given.items() if value is not None})
+    targets.validate(robot.params.double_support.duration)
+    return robot, targets
+
+
+def _plants(members) -> str:
+    names = ", ".join(member.name for member in members)
+    return f"{len(members)} plant{'s' if len(members) > 1 else ''} ({names})"
+
+
+def _gait_library(args: argparse.Namespace) -> int:
+    import time
+    from dataclasses import replace
+
+    from harpy.control.gait_design import ensemble_members
+    from harpy.control.gait_library import design_library
+    from harpy.sim.gait_check import check_gait
+    from harpy.sim.outputs import OutputFile
+
+    robot, targets = _design_setup(args)
+    try:
+        speeds = tuple(float(text) for text in args.speeds.split(","))
+    except ValueError:
+        raise InputError(f"--speeds {args.speeds!r}: give speeds in m/s separated by commas,"
+                         " e.g. 0.40,0.45,0.50") from None
+    speeds = tuple(sorted(set(speeds) | {targets.speed}))
+    for speed in speeds:
+        replace(targets, speed=speed).validate(robot.params.double_support.duration)
+    out = OutputFile(args.out)
+    members = ensemble_members(robot)
+    started = time.perf_counter()
+
+    def progress(speed, gait) -> None:
+        print(f"  {speed:.3f} m/s: solved in {gait.design['wall_time_s']:.1f} s,"
+              f" {gait.design['ipopt_iterations']} IPOPT iterations", flush=True)
+
+    try:
+        print(f"designing a library of {len(speeds)} gaits (step {targets.step_length} m;"
+              f" {', '.join(f'{v:g}' for v in speeds)} m/s), {_plants(members)} ...",
+              flush=True)
+        library = design_library(robot, targets, speeds, members, progress)
+        library.save(out.path)
+        path = out.commit()
+    except KeyboardInterrupt:
+        raise UserInterruptError(f"interrupted while designing; {args.out} was not"
+                                 " written") from None
+    finally:
+        out.discard()
+    print(f"wrote {path} in {time.perf_counter() - started:.1f} s; checking each gait by"
+          " simulation ...", flush=True)
+    passed = True
+    for gait in library.gaits:
+        check = check_gait(robot, gait, stability=True)
+        passed &= check.passed
+        radius = (f", spectral radius {check.poincare.spectral_radius:.3f}"
+                  if check.poincare is not None else "")
+        print(f"  {gait.speed:.3f} m/s: {'PASS' if check.passed else 'FAIL'}{radius}")
+    return 0 if passed else 1
 
 
 def _gait_check(args: argparse.Namespace) -> int:
@@ -512,8 +576,21 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--speed", type=_finite,
                         help="m/s (default: the default targets, GaitTargets.speed)")
     design.add_argument("--out", required=True, help="gait JSON file to write")
-    design.add_argument("--params", help="TOML file of parameter overrides")
+    design.add_argument("--params", help="TOML file of parameter overrides ([design]: the"
+                        " margins and the ensemble)")
     design.set_defaults(run=_gait_design)
+    library = gait_commands.add_parser(
+        "library", help="gaits of one step length at several speeds, for step-to-step control")
+    library.add_argument("--speeds", default="0.40,0.45,0.50",
+                         help="m/s, separated by commas (default 0.40,0.45,0.50); the"
+                         " nominal --speed is one of them")
+    library.add_argument("--step-length", type=_finite,
+                         help="m (default: the default targets, GaitTargets.step_length)")
+    library.add_argument("--speed", type=_finite,
+                         help="m/s, the nominal gait's (default: GaitTargets.speed)")
+    library.add_argument("--out", required=True, help="gait library JSON file to write")
+    library.add_argument("--params", help="TOML file of parameter overrides")
+    library.set_defaults(run=_gait_library)
     check = gait_commands.add_parser(
         "check", help="simulate a gait: margins, Poincare eigenvalues, verdict (exit 1: FAIL)")
     check.add_argument("file", nargs="?", help="gait JSON (default: the packaged gait)")

@@ -342,8 +342,35 @@ class DesignSettings:
         " early in SS; the full-bound design kept 7% (0.02 N s).",
         at_most=(0.9, "the walk has to pass over the stance foot, which costs energy"))
 
+    ensemble_size: int = _param(
+        1, "plants", "members of the design's ensemble (1: the nominal plant alone)",
+        "See harpy.control.gait_design.ensemble_members: the nominal plant, the nominal body"
+        " on the most slippery floor, a top-heavy and a leg-heavy body.",
+        at_most=(4, "the ensemble has four members"))
+    ensemble_mass_error: float = _param(
+        0.1, "-", "relative mass error of the ensemble's bodies",
+        "The default campaign's +-10% of each mass.",
+        at_most=(0.5, "a body half as heavy or half again is another robot"))
+    ensemble_com_offset: float = _param(
+        0.005, "m", "forward offset of the ensemble's torso COM",
+        "The default campaign's +-5 mm.",
+        at_most=(0.05, "half the torso's half-length"))
+    ensemble_mu_s: float = _param(
+        0.4, "-", "static friction of the ensemble's slippery floor",
+        "The lowest mu_s of the default campaign (uniform 0.4 to 1.0).",
+        at_most=(2.0, "as limits.mu_s"))
+
     def _validate(self) -> None:
-        _require_all_positive(self, "design")
+        # Zero is a design choice here: a gait designed without the thruster, or with no
+        # stall margin, joint margin or ensemble spread.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ParameterError(
+                    f"design.{f.name} = {value!r} is not a finite number >= 0; give a share,"
+                    " a margin or a count of at least 0.")
+        if self.ensemble_size < 1:
+            raise ParameterError("design.ensemble_size = 0: give 1 (the nominal plant) to 4")
 
 
 @dataclass(frozen=True)

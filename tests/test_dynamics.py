@@ -278,3 +278,49 @@ def test_friction_cone_rows(tangential, normal, inside):
     below_upper = all(row <= bound for row, bound in zip(rows, CONE_UPPER, strict=True))
     in_cone = rows[0] >= 0.0 and below_upper
     assert in_cone == inside
+
+
+def test_foot_momentum_is_pinocchios_centroidal_momentum_moved_to_the_foot(robot, rng):
+    """The angular momentum about a foot: Pinocchio's centroidal momentum (about the COM)
+    plus the moment of the linear momentum, at seeded states, numeric and symbolic."""
+    import casadi as ca
+
+    from harpy.dynamics.symbolic import HarpySymbolic
+
+    sym = HarpySymbolic(robot)
+    q_sym, v_sym = sym.model.q, sym.model.v
+    symbolic = {foot: ca.Function("sigma", [q_sym, v_sym],
+                                  [sym.foot_momentum(q_sym, v_sym, foot)])
+                for foot in robot.feet}
+    data = robot.model.createData()
+    for _ in range(20):
+        q, v = random_state(robot, rng)
+        centroidal = pin.computeCentroidalMomentum(robot.model, data, q, v)
+        com = data.com[0][[0, 2]]
+        for foot in robot.feet:
+            arm = com - robot.foot_position(q, foot)
+            expected = (centroidal.angular[1] + arm[1] * centroidal.linear[0]
+                        - arm[0] * centroidal.linear[2])
+            assert robot.foot_momentum(q, v, foot) == pytest.approx(expected, abs=1e-13)
+            assert float(symbolic[foot](q, v)) == pytest.approx(expected, abs=1e-13)
+
+
+def test_only_gravity_and_thrust_change_the_momentum_about_a_held_foot(robot, rng):
+    """sigma' = m g (x_com - x_foot) + arm F along the pinned dynamics, whatever the joint
+    torques: the recovery thrust's model (harpy.control.recovery), by central differences."""
+    ss = robot.single_support("right")
+    mass, g = robot.total_mass(), robot.params.body.gravity
+    for _ in range(10):
+        q_s = robot.neutral()[2:] + rng.normal(0, 0.1, 5)
+        v_s, u, thrust = rng.normal(0, 0.5, 5), rng.normal(0, 0.5, 4), rng.normal(0, 3.0)
+        a_s = ss.forward_dynamics(q_s, v_s, u, thrust=thrust)[0]
+        h = 1e-6
+        ahead, behind = (ss.embed(q_s + sign * h * v_s, v_s + sign * h * a_s)
+                         for sign in (1.0, -1.0))
+        rate = (robot.foot_momentum(*ahead, "right")
+                - robot.foot_momentum(*behind, "right")) / (2 * h)
+        q, _ = ss.embed(q_s)
+        pitch = q[robot.index("torso_pitch")]
+        arm = q[1] * np.sin(pitch) - q[0] * np.cos(pitch)  # the foot at the origin
+        expected = mass * g * robot.com(q)[0] + arm * thrust
+        assert rate == pytest.approx(expected, rel=1e-6, abs=1e-7)

@@ -31,8 +31,10 @@ numbers, five times faster), once per machine: the first design takes about 20 s
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -43,7 +45,7 @@ from harpy.control.gait import GAIT_SECTIONS, Gait
 from harpy.dynamics.contact import CONE_UPPER, friction_cone
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.kernel import compiled_all
-from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING
+from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING, Robot
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
 
@@ -291,25 +293,164 @@ def _column(array: np.ndarray) -> np.ndarray:
     return array.ravel(order="F")  # the order of ca.vec
 
 
+@dataclass(frozen=True)
+class DesignMember:
+    """A plant the design holds its virtual constraints for: a body (``robot``, with the
+    controllers' kinematics) on a floor of static friction ``mu_s``."""
+
+    name: str
+    robot: Robot
+    mu_s: float
+
+
+def ensemble_members(robot) -> tuple[DesignMember, ...]:
+    """The ensemble of ``robot.params.design``: the nominal plant first, then the nominal
+    body on the most slippery floor, and the two mass distributions and torso COMs at the
+    ends of the ranges that change the zero dynamics the most (``ensemble_size`` of
+    them in all)."""
+    from harpy.dynamics.robot import robot_from_urdf_text
+    from harpy.dynamics.urdf import urdf_text
+
+    params, design = robot.params, robot.params.design
+    error, offset = design.ensemble_mass_error, design.ensemble_com_offset
+    members = [DesignMember("nominal", robot, params.limits.mu_s),
+               DesignMember("slippery floor", robot, design.ensemble_mu_s)]
+    for name, sign in (("heavy torso, COM forward", 1.0), ("heavy legs, COM back", -1.0)):
+        body = replace(params.body, m_T=params.body.m_T * (1 + sign * error),
+                       m_h=params.body.m_h * (1 + sign * error),
+                       m_k=params.body.m_k * (1 - sign * error))
+        body_params = replace(params, body=body)
+        text = urdf_text(body_params, torso_com_offset=(sign * offset, 0.0))
+        members.append(DesignMember(name, robot_from_urdf_text(text, body_params, name),
+                                    params.limits.mu_s))
+    return tuple(members[:design.ensemble_size])
+
+
+class _Shared(NamedTuple):
+    """The NLP's variables that every member of the ensemble shares: the virtual
+    constraints and the SS start's phase rate, so that x_s0 is one state for all."""
+
+    alpha: ca.MX
+    theta_start: ca.MX
+    theta_end: ca.MX
+    start_rate: ca.MX
+
+
+class _Block(NamedTuple):
+    """One member's part of the NLP: its cost and the values a gait is made of."""
+
+    cost: ca.MX
+    q_e: ca.MX
+    v_e: ca.MX
+    u: ca.MX
+    u_ds: ca.MX
+    thrust: ca.MX
+    ss_duration: ca.MX
+
+
 def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False,
-                max_iterations: int = 3000) -> Gait:
-    """Solve the gait NLP; raise SolverError if IPOPT does not converge."""
+                max_iterations: int = 3000,
+                members: tuple[DesignMember, ...] | None = None) -> Gait:
+    """Solve the gait NLP; raise SolverError if IPOPT does not converge. With ``members``
+    (``ensemble_members``; the first the nominal plant, whose gait is returned), one set of
+    virtual constraints and one x_s0 for every member, each with its own SS, impact and DS,
+    all admissible."""
     targets = targets or GaitTargets()
+    members = members or (DesignMember("nominal", robot, robot.params.limits.mu_s),)
     params = robot.params
-    limits, ds_duration, reserve = params.limits, params.double_support.duration, params.design
+    ds_duration = params.double_support.duration
     targets.validate(ds_duration)
     started = time.perf_counter()
     step = targets.step_length
     ss_duration = step / targets.speed - ds_duration
     n, degree = targets.ss_intervals, targets.bezier_degree
+    nlp = _Problem()
+    q_guess = _initial_guess(robot, targets, n + 1)
+    s_guess = np.linspace(0.0, 1.0, n + 1)
+    alpha_guess = Bezier.fit(s_guess, q_guess[:, 3:].T, degree).coefficients
+    shared = _Shared(
+        alpha=nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, alpha_guess),
+        theta_start=nlp.variable("theta_start", (1, 1), -step, 0.0, q_guess[0, 0]),
+        theta_end=nlp.variable("theta_end", (1, 1), 0.0, step, q_guess[-1, 0]),
+        start_rate=nlp.variable("start_rate", (1, 1), 0.05, np.inf, 1.0 / ss_duration))
+    blocks = [_member_block(nlp, member, shared, targets, q_guess,
+                            ss_duration if k == 0 else None)
+              for k, member in enumerate(members)]
+    # The nominal plant's torques, and the others' at a tenth: the ensemble bounds the
+    # gait, the nominal cycle sets its cost.
+    cost = blocks[0].cost + sum(0.1 * block.cost for block in blocks[1:])
+
+    x = ca.vertcat(*nlp.variables)
+    problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
+    # No gradient-based scaling: the NLP is scaled by hand (units, rows divided by h), and
+    # IPOPT's factors only slow it down.
+    options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
+               "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
+               "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none",
+               "ipopt.sb": "yes"}
+    solver = ca.nlpsol("gait", "ipopt", problem, options)
+    solution = solver(x0=np.concatenate(nlp.guess), lbx=np.concatenate(nlp.lower),
+                      ubx=np.concatenate(nlp.upper), lbg=np.concatenate(nlp.c_lower),
+                      ubg=np.concatenate(nlp.c_upper))
+    stats = solver.stats()
+    wall = time.perf_counter() - started
+    if not stats["success"]:
+        raise SolverError(f"gait design did not converge: IPOPT says {stats['return_status']}"
+                          f" after {stats['iter_count']} iterations ({wall:.1f} s); try another"
+                          " step length or speed")
+    nominal = blocks[0]
+    values = ca.Function("values", [x], [
+        shared.alpha, nominal.q_e, nominal.v_e, nominal.u, nominal.u_ds, nominal.thrust,
+        ca.vertcat(shared.theta_start, shared.theta_end),
+        ca.vertcat(*(block.ss_duration for block in blocks))])(solution["x"])
+    alpha_value, ss_q, ss_v, ss_u, ds_u, ds_thrust, theta_range, durations = map(np.array,
+                                                                                 values)
+    ss_q, ss_v, ss_u = ss_q.T, ss_v.T, ss_u.T
+    h_ss, m = ss_duration / n, ds_u.shape[1]
+    ss_times = np.linspace(0.0, ss_duration, n + 1)
+    work = np.sum(np.abs(ss_u * ss_v[:, 3:]).sum(axis=1)[:-1] * h_ss)
+    cost_of_transport = work / (robot.total_mass() * params.body.gravity * step)
+    return Gait(
+        bezier=Bezier(alpha_value), theta_start=float(theta_range[0, 0]),
+        theta_end=float(theta_range[1, 0]), step_length=step, speed=targets.speed,
+        ss_duration=ss_duration, ds_duration=ds_duration, q0=ss_q[0], v0=ss_v[0],
+        ds_times=np.arange(m) * (ds_duration / m), ds_u=ds_u.T, ds_thrust=ds_thrust[0],
+        ss_times=ss_times, ss_q=ss_q, ss_v=ss_v, ss_u=ss_u,
+        params={k: v for k, v in params.to_dict().items() if k in GAIT_SECTIONS},
+        design={"cost": float(solution["f"]), "cost_of_transport": float(cost_of_transport),
+                "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
+                "ipopt_status": stats["return_status"], "targets": targets.__dict__,
+                "reserve": dataclasses.asdict(params.design),
+                "members": {member.name: {"mu_s": member.mu_s,
+                                          "ss_duration_s": float(duration)}
+                            for member, duration in zip(members, durations.ravel(),
+                                                        strict=True)}})
+
+
+def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets: GaitTargets,
+                  q_guess: np.ndarray, ss_duration: float | None) -> _Block:
+    """One member's SS, impact and DS in the NLP, through the ``shared`` virtual constraints
+    and x_s0; its SS lasts ``ss_duration`` (the nominal's, from the targets) or what its
+    own zero dynamics take (a variable)."""
+    robot, params = member.robot, member.robot.params
+    limits, reserve, ds_duration = params.limits, params.design, params.double_support.duration
+    step = targets.step_length
+    n = targets.ss_intervals
     m = targets.ds_intervals or round(ds_duration * params.control.rate)
-    h_ss, h_ds = ss_duration / n, ds_duration / m
-    model = _Model(robot, step, degree, h_ds)
-    mu = limits.mu_s * reserve.friction_fraction
+    h_ds = ds_duration / m
+    model = _Model(robot, step, targets.bezier_degree, h_ds)
+    alpha, theta_start, theta_end = shared.alpha, shared.theta_start, shared.theta_end
+    mu = member.mu_s * reserve.friction_fraction
     f_min = limits.min_normal_force
     torque_ss, torque_ds = (limits.torque_limit * fraction for fraction in (
         reserve.ss_torque_fraction, reserve.ds_torque_fraction))
-    nlp = _Problem()
+    nominal_duration = targets.step_length / targets.speed - ds_duration
+    if ss_duration is None:  # the member's own: within half the nominal either way
+        duration = nlp.variable(f"{member.name} ss_duration", (1, 1), 0.5 * nominal_duration,
+                                1.5 * nominal_duration, nominal_duration)
+    else:
+        duration = ca.MX(ss_duration)
+    h_ss = duration / n
 
     # Bounds of the SS coordinates [torso, left hip, left knee, right hip, right knee].
     hip_min, hip_max = _inside(limits.hip_min, limits.hip_max, reserve.joint_margin)
@@ -317,19 +458,15 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min, knee_min])
     q_high = np.array([targets.torso_pitch_bound, hip_max, knee_max, hip_max, knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
-
-    q_guess = _initial_guess(robot, targets, n + 1)
     s_guess = np.linspace(0.0, 1.0, n + 1)
-    alpha_guess = Bezier.fit(s_guess, q_guess[:, 3:].T, degree).coefficients
-    alpha = nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, alpha_guess)
-    theta_start = nlp.variable("theta_start", (1, 1), -step, 0.0, q_guess[0, 0])
-    theta_end = nlp.variable("theta_end", (1, 1), 0.0, step, q_guess[-1, 0])
 
-    # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques.
+    # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques;
+    # the phase rate at the start is the shared one, so that x_s0 is every member's.
     s_low, s_high = np.zeros((1, n + 1)), np.ones((1, n + 1))
     s_high[0, 0], s_low[0, n] = 0.0, 1.0
     s = nlp.variable("s", (1, n + 1), s_low, s_high, s_guess[None, :])
-    ds = nlp.variable("ds", (1, n + 1), 0.05, np.inf, 1.0 / ss_duration)
+    rate = nlp.variable("ds", (1, n), 0.05, np.inf, 1.0 / nominal_duration)
+    ds = ca.horzcat(shared.start_rate, rate)
     dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
     torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
     u = nlp.variable("u", (4, n + 1), -torque_ss, torque_ss, 0.0)
@@ -364,9 +501,8 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     _, _, _, q_minus, v_minus, _, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
                                                    u[:, n], alpha, theta_start, theta_end)
     q_start, v_start = q_e[:, 0], v_e[:, 0]
-    hip_speed_guess = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
     v_guess = np.zeros(7)
-    v_guess[0] = hip_speed_guess
+    v_guess[0] = (q_guess[-1, 0] - q_guess[0, 0]) / nominal_duration
 
     # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
     # Eq. (3) holds both feet down; that is physical only if the ground pushes both
@@ -425,39 +561,5 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     nlp.constrain(dp[:, 0] - v_plus[:3])
     nlp.constrain(p[:, m] - q_start[:3])
     nlp.constrain(dp[:, m] - v_start[:3])
-
-    x = ca.vertcat(*nlp.variables)
-    problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
-    # No gradient-based scaling: the NLP is scaled by hand (units, rows divided by h), and
-    # IPOPT's factors only slow it down.
-    options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
-               "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
-               "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none",
-               "ipopt.sb": "yes"}
-    solver = ca.nlpsol("gait", "ipopt", problem, options)
-    solution = solver(x0=np.concatenate(nlp.guess), lbx=np.concatenate(nlp.lower),
-                      ubx=np.concatenate(nlp.upper), lbg=np.concatenate(nlp.c_lower),
-                      ubg=np.concatenate(nlp.c_upper))
-    stats = solver.stats()
-    wall = time.perf_counter() - started
-    if not stats["success"]:
-        raise SolverError(f"gait design did not converge: IPOPT says {stats['return_status']}"
-                          f" after {stats['iter_count']} iterations ({wall:.1f} s); try another"
-                          " step length or speed")
-    values = ca.Function("values", [x], [alpha, q_e, v_e, u, u_ds, thrust,
-                                         ca.vertcat(theta_start, theta_end)])(solution["x"])
-    alpha_value, ss_q, ss_v, ss_u, ds_u, ds_thrust, theta_range = map(np.array, values)
-    ss_q, ss_v, ss_u = ss_q.T, ss_v.T, ss_u.T
-    ss_times = np.linspace(0.0, ss_duration, n + 1)
-    work = np.sum(np.abs(ss_u * ss_v[:, 3:]).sum(axis=1)[:-1] * h_ss)
-    cost_of_transport = work / (robot.total_mass() * params.body.gravity * step)
-    return Gait(
-        bezier=Bezier(alpha_value), theta_start=float(theta_range[0, 0]),
-        theta_end=float(theta_range[1, 0]), step_length=step, speed=targets.speed,
-        ss_duration=ss_duration, ds_duration=ds_duration, q0=ss_q[0], v0=ss_v[0],
-        ds_times=np.arange(m) * h_ds, ds_u=ds_u.T, ds_thrust=ds_thrust[0],
-        ss_times=ss_times, ss_q=ss_q, ss_v=ss_v, ss_u=ss_u,
-        params={k: v for k, v in params.to_dict().items() if k in GAIT_SECTIONS},
-        design={"cost": float(solution["f"]), "cost_of_transport": float(cost_of_transport),
-                "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
-                "ipopt_status": stats["return_status"], "targets": targets.__dict__})
+    return _Block(cost=cost, q_e=q_e, v_e=v_e, u=u, u_ds=u_ds, thrust=thrust,
+                  ss_duration=duration)

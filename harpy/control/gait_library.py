@@ -129,6 +129,29 @@ def load_walking_gait(path: str | Path | None = None, params: Parameters | None 
     return walking
 
 
+def design_library(robot, targets, speeds: tuple[float, ...], members=None,
+                   progress=None) -> GaitLibrary:
+    """A library of gaits of ``targets`` (``harpy.control.gait_design.GaitTargets``) at each
+    of ``speeds`` (m/s, the targets' own among them: the nominal gait), each designed with
+    the same margins and ensemble ``members``; ``progress(speed, gait)`` after each."""
+    from dataclasses import replace as with_speed
+
+    from harpy.control.gait_design import design_gait
+
+    speeds = tuple(sorted(speeds))
+    if targets.speed not in speeds:
+        raise GaitFileError(f"the library's speeds {list(speeds)} must include the targets'"
+                            f" speed {targets.speed} m/s, its nominal gait")
+    gaits = []
+    for speed in speeds:
+        gait = design_gait(robot, with_speed(targets, speed=speed), members=members)
+        gait = replace(gait, source=f"the library's gait at {speed} m/s")
+        gaits.append(gait)
+        if progress is not None:
+            progress(speed, gait)
+    return GaitLibrary(gaits=tuple(gaits), nominal=speeds.index(targets.speed))
+
+
 def interpolate(a: Gait, b: Gait, weight: float) -> Gait:
     """The gait (1 - weight) a + weight b, every number of it (design reports aside)."""
     values = {}

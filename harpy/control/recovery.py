@@ -5,7 +5,7 @@ With the stance foot on the ground, the angular momentum sigma of the whole robo
 is the zero dynamics' momentum: the joint torques cannot change it, gravity and the thrust
 do,
 
-    sigma' = m g (x_foot - x_com) + arm(q) F,   arm = (p_hip - p_foot) x e_torso,
+    sigma' = m g (x_com - x_foot) + arm(q) F,   arm = (p_hip - p_foot) x e_torso,
 
 (the thrust F acts along the torso axis, whose line passes through the hip). A push that
 takes momentum away is what stalls a point-footed walker before mid-stance. The recovery

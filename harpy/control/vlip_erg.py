@@ -73,7 +73,7 @@ from harpy.control.recovery import (
     ThrustRecovery,
     symbolic_recovery_terms,
 )
-from harpy.dynamics.robot import CANONICAL_STANCE
+from harpy.dynamics.robot import CANONICAL_STANCE, FEET
 from harpy.dynamics.single_support import SingleSupportTerms
 from harpy.dynamics.symbolic import solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
@@ -412,7 +412,9 @@ class VlipErgController(HzdController):
             offset = step.w
         output = self._control_at(terms, offset)
         thrust = 0.0
-        if self.recovery is not None:
+        # The recovery's model is of a stance foot on the ground: no thrust while its
+        # switch is open (a push that lifted it).
+        if self.recovery is not None and measurement.contact[FEET.index(CANONICAL_STANCE)]:
             recovery = RecoveryTerms(*self._recovery_kernel(
                 measurement.q, measurement.v, self._vlip_values, self.robot.inertia))
             requested = output.u_requested
