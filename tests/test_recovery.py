@@ -4,7 +4,6 @@ and it walks through a backward push that stalls the paper's controller."""
 
 import numpy as np
 import pytest
-from conftest import ss_measurement
 
 from harpy.control.gait import load_gait
 from harpy.control.recovery import RecoveryTerms
