@@ -288,7 +288,7 @@ def _walk_table(summary: dict) -> str:
 _SAMPLE_FIXES = {"steps": "--steps", "gait": "--gait", "params": "--params", "push": "--push",
                  "seed": "--seed", "initial_noise": "--initial-noise", "no_erg": "--no-erg",
                  "no_thrust": "--no-thrust", "ss_thrust": "--ss-thrust",
-                 "no_step_to_step": "--no-step-to-step"}
+                 "no_step_to_step": "--no-step-to-step", "plant": "--plant"}
 
 
 class _WalkSetup(NamedTuple):
@@ -310,7 +310,8 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
             raise InputError("--sample and --variant replay a campaign sample; give its"
                              " folder with --campaign DIR")
         # Options not given keep WalkOptions' defaults (None: a replay may not set them).
-        given = {name: getattr(args, name) for name in ("steps", "seed", "initial_noise")
+        given = {name: getattr(args, name) for name in ("steps", "seed", "initial_noise",
+                                                        "plant")
                  if getattr(args, name) is not None}
         params = _load_params(args.params)
         robot = harpy.load(params=params)
@@ -505,6 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
                       " harpy-output)")
     walk.add_argument("--mpc", choices=("qp", "nmpc"), default="qp",
                       help="DS controller: linearised MPC on ProxSuite (qp) or CasADi NMPC")
+    walk.add_argument("--plant", help="what stands for the robot: rigid, the contact-faithful"
+                      " plant (default), or mujoco (pip install 'harpy[mujoco]')")
     walk.add_argument("--no-erg", action="store_true", help="standard SS control (no ERG)")
     walk.add_argument("--no-thrust", action="store_true", help="thrust forced to zero in DS")
     walk.add_argument("--ss-thrust", action="store_true",

@@ -388,43 +388,49 @@ class MujocoSettings:
 
     timestep: float = _param(
         2.5e-4, "s", "MuJoCo's integration step (a whole number of them per control period)",
-        "Four steps per 1 ms control period: the contact's time constant is eight steps,"
-        " more than the two MuJoCo asks for a stable soft contact.",
+        "Four per 1 ms control period and four per contact time constant (MuJoCo asks for"
+        " two); at half of it the first SS ends at the same time and the speeds of a 10-step"
+        " walk move by at most 1.2%, the soft walk's own step-to-step spread.",
         at_most=(1e-3, "a step longer than the 1 ms control period cannot hold its command"))
     integrator: str = _choice(
-        "implicitfast", ("Euler", "implicit", "implicitfast", "RK4"), "MuJoCo's integrator",
-        "MuJoCo's recommended default: the actuator and contact damping implicit, stable at"
-        " this step with the stiff contact, at the cost of one Euler step.")
+        "RK4", ("Euler", "implicit", "implicitfast", "RK4"), "MuJoCo's integrator",
+        "The torso is unactuated and the SS zero dynamics carry the integration error to the"
+        " touchdown: with RK4 the first SS ends within 0.1 ms of the rigid plant's (RK4 on the"
+        " pinned model), with MuJoCo's first-order implicitfast 2.1 ms later.")
     solver: str = _choice(
         "Newton", ("PGS", "CG", "Newton"), "MuJoCo's constraint solver",
-        "Newton converges to the contact forces in a few iterations on a 7-DOF model; the"
-        " forces are read out as the feet's sensors, so they must be converged.")
+        "MuJoCo's default, and what it advises with elliptic cones: it converges in a few"
+        " iterations on a 7-DOF model, and the forces are read out as the feet's sensors.")
     cone: str = _choice(
         "elliptic", ("pyramidal", "elliptic"), "MuJoCo's friction cone",
         "The elliptic cone is Coulomb's |lambda_T| <= mu_s lambda_N, the rigid plant's;"
-        " MuJoCo's pyramid is its approximation.")
+        " MuJoCo's pyramid is an approximation of it.")
     impratio: float = _param(
-        1.0, "-", "ratio of the friction to the normal impedance of a contact",
-        "MuJoCo's default.")
+        10.0, "-", "ratio of the friction to the normal impedance of a contact",
+        "Friction harder than the normal contact, as MuJoCo advises against creep: a loaded"
+        " foot well inside its cone creeps at 0.10 mm/s (median) against 0.24 mm/s at 1, and"
+        " the first step ends nearer x_s0 (invariance error 0.075 against 0.109).")
     contact_time_constant: float = _param(
-        2e-3, "s", "solref[0]: the time constant of the contact's spring and damper",
-        "A fifth of the 10 ms DS: the foot settles on the ground (sinking 0.04 mm under the"
-        " robot's weight) well within one DS, yet it is eight integration steps long.")
+        1e-3, "s", "solref[0]: the time constant of the contact's spring and damper",
+        "Four integration steps; the stance foot sinks 4 um under the robot (MuJoCo's default"
+        " of 20 ms is a thick rubber sole). The packaged gait walks 20 steps from 0.5 to 1.25"
+        " ms and stalls within 5 at 1.5 and 2 ms: its DS, at its thrust bound, cannot also"
+        " take up a landing spread over several of its 10 ms.")
     contact_damping_ratio: float = _param(
         1.0, "-", "solref[1]: the damping ratio of the contact's spring and damper",
-        "Critical damping: a landing foot neither bounces nor oscillates on the ground.")
+        "Critical damping, MuJoCo's default: a landing foot neither bounces nor rings.")
     impedance_min: float = _param(
         0.9, "-", "solimp[0]: the contact's impedance at zero penetration",
-        "MuJoCo's default: 90% of a contact's force is the rigid answer at first touch.",
-        at_most=(0.9999, "MuJoCo clamps an impedance to below 1 (a rigid contact)"))
+        "MuJoCo's default: at first touch 90% of a contact's force is the rigid answer.",
+        at_most=(0.9999, "MuJoCo clamps an impedance below 1 (a rigid contact)"))
     impedance_max: float = _param(
         0.95, "-", "solimp[1]: the contact's impedance at the width's penetration and beyond",
         "MuJoCo's default.",
-        at_most=(0.9999, "MuJoCo clamps an impedance to below 1 (a rigid contact)"))
+        at_most=(0.9999, "MuJoCo clamps an impedance below 1 (a rigid contact)"))
     impedance_width: float = _param(
         1e-3, "m", "solimp[2]: the penetration over which the impedance goes from min to max",
-        "MuJoCo's default, a millimetre: more than the foot sinks, so the impedance stays"
-        " near its minimum.")
+        "MuJoCo's default, a millimetre: the foot sinks microns standing and a tenth of a"
+        " millimetre landing, so the impedance stays near its minimum.")
     impedance_midpoint: float = _param(
         0.5, "-", "solimp[3]: the midpoint of the impedance's sigmoid over its width",
         "MuJoCo's default.",
@@ -433,17 +439,20 @@ class MujocoSettings:
         2.0, "-", "solimp[4]: the power of the impedance's sigmoid over its width",
         "MuJoCo's default.")
     foot_radius: float = _param(
-        1e-3, "m", "radius of a foot's sphere (its centre is the foot frame)",
-        "Point-like: a foot that rolls by the 0.6 rad a stance tibia turns moves its frame"
-        " 0.6 mm, 0.3% of a step.",
+        1e-5, "m", "radius of a foot's sphere (its centre is the foot frame)",
+        "Point-like, as harpy's foot: a sphere rolls, moving the foot frame by the radius"
+        " times the tibia's turn; at 1 mm the walk ran 8% faster than on the rigid plant"
+        " (the first step's invariance error 0.57 against 0.075).",
         at_most=(0.02, "a foot larger than the 12 mm sphere drawn for it is another robot"))
     switch_force: float = _param(
         0.05, "N", "normal force above which a foot's contact switch reads closed",
         "1% of the weight, as limits.min_normal_force: a force-sensing sole's threshold,"
-        " far above the solver's round-off and far below a landing's force.")
+        " far above the solver's round-off and far below a landing's force (over 10 N).")
     stick_speed: float = _param(
-        1e-3, "m/s", "a foot on the ground slipping slower than this sticks",
-        "A soft contact creeps while it sticks; 1 mm/s is 0.2% of the walking speed.")
+        2e-3, "m/s", "a foot on the ground slipping slower than this sticks",
+        "A soft contact creeps while it sticks: twice the 99th percentile (0.85 mm/s) of the"
+        " creep of a loaded foot well inside its cone; at its cone's edge a foot slides at 5"
+        " to 80 mm/s.")
 
     def _validate(self) -> None:
         for section_field in dataclasses.fields(self):
@@ -452,6 +461,11 @@ class MujocoSettings:
             else:
                 _require_positive(self, "mujoco", section_field.name)
         _require_ordered(self, "mujoco", "impedance_min", "impedance_max")
+        if self.contact_time_constant < 2.0 * self.timestep:
+            raise ParameterError(
+                f"mujoco.contact_time_constant = {self.contact_time_constant:g} s is shorter"
+                f" than two steps of mujoco.timestep = {self.timestep:g} s, which MuJoCo would"
+                " use instead; give a longer time constant or a shorter step.")
 
 
 @dataclass(frozen=True)

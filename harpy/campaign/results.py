@@ -295,8 +295,10 @@ def summarise(results: CampaignTable) -> dict:
             "fall_causes": {str(c): int((causes == c).sum()) for c in sorted(set(causes))
                             if c},
             "samples_with_slip": int((results.column(variant.name, "slip_steps") > 0).sum()),
+            # Eq. (3) is the rigid plant's: a soft contact has no impact to admit.
             "samples_with_inadmissible_impact": int(
-                (results.column(variant.name, "inadmissible_impacts") > 0).sum()),
+                (results.column(variant.name, "inadmissible_impacts") > 0).sum())
+            if variant.plant == "rigid" else None,
             "by_impulse": [results.success(variant.name, bins == k).to_dict()
                            for k in range(len(edges) - 1)],
         }

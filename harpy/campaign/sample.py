@@ -42,6 +42,7 @@ class Outcome:
     max_slip_m: float           # farthest a foot slid while on the ground
     slip_steps: int
     inadmissible_impacts: int   # touchdowns whose eq. (3) impulses the ground cannot give
+    #                             (none on a plant without impacts, MuJoCo's soft contact)
     peak_thrust_n: float
     peak_torque_nm: float
     erg_active_fraction: float  # of the SS samples, over the steps begun
@@ -74,7 +75,7 @@ class Outcome:
             min_normal_force_n=min(minimum) if minimum else math.nan,
             max_slip_m=max(slips) if slips else math.nan,
             slip_steps=len(summary["slip_steps"]),
-            inadmissible_impacts=len(summary["inadmissible_impact_steps"]),
+            inadmissible_impacts=len(summary["inadmissible_impact_steps"] or ()),
             peak_thrust_n=largest(lambda s: s["peak_thrust_n"]),
             peak_torque_nm=largest(lambda s: s["peak_torque_nm"]),
             erg_active_fraction=float(np.mean(erg)) if erg else math.nan,

@@ -105,6 +105,10 @@ class Variant:
     def erg(self) -> bool:
         return self.walk_options().erg
 
+    @property
+    def plant(self) -> str:
+        return self.walk_options().plant
+
 
 @dataclass(frozen=True)
 class Comparison:

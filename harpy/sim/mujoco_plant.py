@@ -62,32 +62,32 @@ SOLVERS = {"PGS": mujoco.mjtSolver.mjSOL_PGS, "CG": mujoco.mjtSolver.mjSOL_CG,
            "Newton": mujoco.mjtSolver.mjSOL_NEWTON}
 CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
          "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-# The axes of harpy's one-DOF joints, as Pinocchio names their models.
-_SLIDE_AXES = {"PX": (1.0, 0.0, 0.0), "PY": (0.0, 1.0, 0.0), "PZ": (0.0, 0.0, 1.0)}
-_HINGE_AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}
-# A body's inertia is a rod's, with no moment about its own axis; MuJoCo asks every moving
-# body for a positive definite one. This floor (kg m^2) is 1e-8 of the smallest moment
-# and about an axis no joint of the plane turns, so no term of the dynamics sees it.
-_INERTIA_FLOOR = 1e-12
+# Pinocchio's one-DOF joint models as MuJoCo joints: (type, axis).
+_JOINTS = {f"{kind}{axis}": (mujoco_type, tuple(np.eye(3)[k]))
+           for kind, mujoco_type in (("P", mujoco.mjtJoint.mjJNT_SLIDE),
+                                     ("R", mujoco.mjtJoint.mjJNT_HINGE))
+           for k, axis in enumerate("XYZ")}
+PITCH_AXIS = 1  # y, the axis of every hinge of the plane
 
 
-def _joint_axis(model: pin.Model, joint: int) -> tuple[str, tuple[float, float, float]]:
+def _joint(model: pin.Model, joint: int) -> tuple[mujoco.mjtJoint, tuple[float, ...]]:
     """The MuJoCo type and axis of a one-DOF Pinocchio joint."""
     kind = model.joints[joint].shortname().removeprefix("JointModel")
-    if kind in _SLIDE_AXES:
-        return "slide", _SLIDE_AXES[kind]
-    if kind in _HINGE_AXES:
-        return "hinge", _HINGE_AXES[kind]
-    raise ModelError(f"joint {model.names[joint]!r} is a {kind} joint; the MuJoCo plant"
-                     " builds prismatic and revolute joints about x, y or z")
+    if kind not in _JOINTS:
+        raise ModelError(f"joint {model.names[joint]!r} is a {kind} joint; the MuJoCo plant"
+                         " builds prismatic and revolute joints about x, y or z")
+    return _JOINTS[kind]
 
 
 def _set_inertia(body, inertia: pin.Inertia) -> None:
+    """The body's mass, its centre and its moment about the pitch axis. The moments about
+    the other axes do not enter a planar model's dynamics (every angular velocity is along
+    y), and a rod's (I, I, 0) about its centre is at the edge of what MuJoCo accepts (it
+    asks A + B >= C of the principal moments, which round-off breaks): MuJoCo gets the
+    pitch moment about every axis."""
     body.mass = inertia.mass
     body.ipos = inertia.lever
-    moments = inertia.inertia
-    body.fullinertia = [moments[0, 0], moments[1, 1], moments[2, 2],
-                        moments[0, 1], moments[0, 2], moments[1, 2]]
+    body.inertia = [inertia.inertia[PITCH_AXIS, PITCH_AXIS]] * 3
     body.explicitinertial = True
 
 
@@ -97,7 +97,6 @@ def build_model(robot: Robot) -> mujoco.MjModel:
     settings, limits = params.mujoco, params.limits
     spec = mujoco.MjSpec()
     spec.modelname = "harpy"
-    spec.compiler.boundinertia = _INERTIA_FLOOR
     spec.compiler.degree = False  # angles in radians, as harpy gives them
     option = spec.option
     option.timestep = settings.timestep
@@ -120,20 +119,19 @@ def build_model(robot: Robot) -> mujoco.MjModel:
                 model.inertias[joint].mass > 0.0 and name != BASE_COORDINATES[-1]):
             raise ModelError(f"base joint {name!r} is not at the origin of a massless slider,"
                              " as urdf/generate.py writes it; the MuJoCo plant needs that")
-        kind, axis = _joint_axis(model, joint)
-        base.add_joint(name=name, type=(mujoco.mjtJoint.mjJNT_SLIDE if kind == "slide"
-                                        else mujoco.mjtJoint.mjJNT_HINGE), axis=axis)
+        kind, axis = _joint(model, joint)
+        base.add_joint(name=name, type=kind, axis=axis)
         bodies[joint] = base
     _set_inertia(base, model.inertias[model.getJointId(BASE_COORDINATES[-1])])
     for name in ACTUATED_JOINT_NAMES:
         joint = model.getJointId(name)
         placement = model.jointPlacements[joint]
-        kind, axis = _joint_axis(model, joint)
+        kind, axis = _joint(model, joint)
         body = bodies[model.parents[joint]].add_body(
             name=name, pos=placement.translation,
             quat=pin.Quaternion(placement.rotation).coeffs()[[3, 0, 1, 2]])  # w first
         index = model.idx_qs[joint]
-        body.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
+        body.add_joint(name=name, type=kind, axis=axis,
                        limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                        range=[model.lowerPositionLimit[index], model.upperPositionLimit[index]])
         _set_inertia(body, model.inertias[joint])
@@ -218,57 +216,53 @@ class MujocoPlant:
         self.data.qpos[self._qpos] = q
         self.data.qvel[self._dof] = v
         self._forward(None)
-        return self._measure()
+        return self._observe()
 
     def advance(self, command: Command, duration: float,
                 push: np.ndarray | None = None) -> PlantStep:
+        """``duration`` in MuJoCo steps with the command and the push force held, the feet
+        read at every step; the period ends at the step where the armed foot's switch
+        closes (``touchdown``)."""
         steps = duration / self.settings.timestep
         if not (steps >= 1.0 and math.isclose(steps, round(steps), rel_tol=1e-9)):
             raise InputError(f"a period of {duration:g} s is not a whole number of MuJoCo steps"
                              f" of {self.settings.timestep:g} s (mujoco.timestep)")
-        data = self.data
-        data.ctrl[self._motors] = command.u
-        data.ctrl[self._thruster] = command.thrust
-        arm = command.arm
-        step = PlantStep(measurement=None, state=None, forces={}, duration=0.0)
-        for k in range(round(steps) + 1):
-            before = self._feet
+        steps = round(steps)
+        self.data.ctrl[self._motors] = command.u
+        self.data.ctrl[self._thruster] = command.thrust
+        result = PlantStep(measurement=None, state=None, forces={}, duration=0.0)
+        for k in range(steps + 1):
+            previous = self._feet
             self._forward(push)
-            feet = self._feet
-            t = k * self.settings.timestep
-            if k == 0:
-                step.forces = {foot: feet[foot].force for foot in FEET}
-                step.modes = {foot: r.mode for foot, r in feet.items() if r.mode != AIR}
-            for foot in FEET:
-                if feet[foot].mode != before[foot].mode:
-                    step.events.append(ContactEvent(t, foot, before[foot].mode,
-                                                    feet[foot].mode))
-            step.duration = t
-            if k > 0 and arm is not None and feet[arm].switch and not before[arm].switch:
-                step.touchdown = True
+            t = result.duration = k * self.settings.timestep
+            if k == 0:  # the sample's: at its start, with its command
+                result.forces = {foot: reading.force for foot, reading in self._feet.items()}
+                result.modes = {foot: reading.mode for foot, reading in self._feet.items()
+                                if reading.mode != AIR}
+            result.events += self._mode_changes(t, previous)
+            arm = command.arm
+            if k > 0 and arm is not None and self._feet[arm].switch and not previous[arm].switch:
+                result.touchdown = True
                 break
-            if k == round(steps):
-                break
-            self._integrate(self.model, data)
-        step.measurement = self._measure()
-        step.state = self.state
-        return step
+            if k < steps:
+                self._integrate(self.model, self.data)
+        result.measurement = self._observe()
+        result.state = self.state
+        return result
 
     def push(self, impulse: np.ndarray) -> tuple[Measurement, list[ContactEvent]]:
         """An impulse (x, z; N s) on the torso COM, now: the velocity changes by M^-1 J^T p,
         the free body's answer, and the feet's soft contacts take up what it gives them
         over their time constant, as they take up a landing."""
         model, data = self.model, self.data
-        before = self._feet
+        previous = self._feet
         mujoco.mj_fwdPosition(model, data)
-        generalized = self._torso_force(impulse)
-        change = np.zeros(model.nv)
+        generalized = self._torso_force(impulse).reshape(1, model.nv)
+        change = np.zeros_like(generalized)
         mujoco.mj_solveM(model, data, change, generalized)
-        data.qvel += change
+        data.qvel += change[0]
         self._forward(None)
-        events = [ContactEvent(0.0, foot, before[foot].mode, self._feet[foot].mode)
-                  for foot in FEET if self._feet[foot].mode != before[foot].mode]
-        return self._measure(), events
+        return self._observe(), self._mode_changes(0.0, previous)
 
     # ----------------------------------------------------------------- MuJoCo
     def _torso_force(self, force: np.ndarray) -> np.ndarray:
@@ -324,7 +318,12 @@ class MujocoPlant:
                 (1 if slip > 0.0 else -1) if sliding else 0, normal > settings.switch_force)
         return readings
 
-    def _measure(self) -> Measurement:
+    def _mode_changes(self, t: float, previous: dict[str, FootReading]
+                      ) -> list[ContactEvent]:
+        return [ContactEvent(t, foot, previous[foot].mode, reading.mode)
+                for foot, reading in self._feet.items() if reading.mode != previous[foot].mode]
+
+    def _observe(self) -> Measurement:
         """The sensors: the state in harpy's coordinates and each foot's switch; the true
         state (``self.state``) beside them."""
         data = self.data

@@ -415,7 +415,7 @@ def contact_verdict(summary: dict[str, Any]) -> str:
     if summary["slip_steps"]:
         slip = max(max(value for value in step["slip_m"].values() if value is not None)
                    for step in summary["steps"])
-        parts.append(f"a foot slid in step(s) {steps('slip_steps')} (up to {slip * 1e3:.1f} mm)")
+        parts.append(f"a foot slid in step(s) {steps('slip_steps')} (up to {slip * 1e3:.2g} mm)")
     if summary["joint_rate_steps"]:
         parts.append(f"a joint rate passed its limit in step(s) {steps('joint_rate_steps')}")
     if not parts:
