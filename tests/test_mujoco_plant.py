@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 from conftest import random_state
 
+import harpy
 from harpy.cli import main
 from harpy.control.gait import load_gait
 from harpy.control.interface import Command
 from harpy.dynamics.robot import FEET, robot_from_urdf_text
 from harpy.dynamics.urdf import urdf_text
-from harpy.errors import InputError
+from harpy.errors import InputError, ParameterError
+from harpy.params import Parameters
 from harpy.sim.walk import WalkOptions, run_walk
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
@@ -276,3 +278,23 @@ def test_a_campaign_names_its_plant_and_a_sample_replays_on_it(tmp_path):
     replayed = setup.walk(variant).summary
     assert replayed["options"]["plant"] == "mujoco"
     assert compare_with_row(replayed, setup.steps, folder, row).startswith("the same outcome")
+
+
+@needs_mujoco
+def test_the_engine_settings_are_parameters():
+    """[mujoco] of a parameter file sets MuJoCo's options; settings MuJoCo would change
+    silently, or a step that does not divide the control period, are refused."""
+    import mujoco
+
+    params = Parameters.from_dict({"mujoco": {"integrator": "implicitfast", "solver": "CG",
+                                              "contact_time_constant": 2e-3}})
+    model = mujoco_plant(harpy.load(params=params)).model
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert model.opt.solver == mujoco.mjtSolver.mjSOL_CG
+    assert model.pair_solref[:, 0].tolist() == [2e-3, 2e-3]
+    assert model.pair_friction[:, 0].tolist() == [params.limits.mu_s] * 2
+    for wrong, match in (({"contact_time_constant": 4e-4}, "two steps"),
+                         ({"timestep": 3e-4}, "whole number"),
+                         ({"cone": "round"}, "one of")):
+        with pytest.raises(ParameterError, match=match):
+            Parameters.from_dict({"mujoco": wrong})
