@@ -14,8 +14,11 @@ thrust holds sigma on the gait's at the same phase theta,
     F = rate (sigma_gait(theta) - sigma) arm / (arm^2 + arm_floor^2),
 
 while the I/O linearisation adds to its torques what keeps the outputs' second derivatives
-as they were without thrust, and F stays where the pinned model puts the stance force inside
-a cone of ``friction_fraction`` of mu_s with at least ``min_normal_force``.
+as they were without thrust. F stays where the pinned model puts the stance force inside a
+cone of ``friction_fraction`` of mu_s with at least ``min_normal_force``, and where those
+torques stay inside their limit, so that the outputs are still tracked exactly: a thrust
+that pushed the body down harder than the stance leg can carry would buy momentum with
+posture.
 """
 
 from __future__ import annotations
@@ -80,6 +83,7 @@ class ThrustRecovery:
         limits = robot.params.limits
         self.thrust_bounds = (limits.thrust_min, limits.thrust_max)
         self.mu = limits.mu_s * self.settings.friction_fraction
+        self.torque_limit = limits.torque_limit
         self._theta = self._momentum = np.zeros(0)
 
     def use_gait(self, gait: Gait) -> None:
@@ -102,13 +106,21 @@ class ThrustRecovery:
         return float(min(max(wanted, low), high))
 
     def _feasible(self, terms: RecoveryTerms, u: np.ndarray) -> tuple[float, float]:
-        """The thrusts whose stance force lies in the planned cone, within the bounds:
-        each row a + b F >= 0 of the force, linear in F (u corrected with it)."""
+        """The thrusts whose stance force lies in the planned cone and whose corrected
+        torques u + F thrust_torques within their limit, within the thrust bounds: each
+        row a + b F >= 0, linear in F."""
         per_thrust = terms.force_per_torque @ terms.thrust_torques + terms.force_per_thrust
         force = terms.force_offset + terms.force_per_torque @ u
         (t0, n0), (t1, n1) = force, per_thrust
+        limit = self.torque_limit
         rows = ((n0 - self.settings.min_normal_force, n1),
-                (self.mu * n0 - t0, self.mu * n1 - t1), (self.mu * n0 + t0, self.mu * n1 + t1))
+                (self.mu * n0 - t0, self.mu * n1 - t1), (self.mu * n0 + t0, self.mu * n1 + t1),
+                *((limit - torque, -per) for torque, per in zip(u.tolist(),
+                                                                  terms.thrust_torques.tolist(),
+                                                                  strict=True)),
+                *((limit + torque, per) for torque, per in zip(u.tolist(),
+                                                                 terms.thrust_torques.tolist(),
+                                                                 strict=True)))
         low, high = self.thrust_bounds
         for a, b in rows:
             if b > 0.0:
