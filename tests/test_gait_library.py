@@ -1,0 +1,85 @@
+"""Gait libraries and step-to-step control: interpolation between members, the library
+file, and the speed regulator's choice of the next gait from the state at touchdown."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from harpy.control.gait import GaitFileError, load_gait
+from harpy.control.gait_library import GaitLibrary, interpolate, load_walking_gait
+from harpy.control.interface import Measurement
+from harpy.control.step_to_step import SpeedRegulator
+from harpy.dynamics.touchdown import touchdown_reset
+
+
+@pytest.fixture(scope="module")
+def library():
+    """The paper's gait and copies of it run 10% slower and faster (time scaled: the same
+    path, every rate scaled), a library of three speeds; the speeds' values matter here,
+    not the physics of the copies."""
+    gait = load_gait("paper")
+
+    def scaled(factor: float):
+        ss_duration = gait.ss_duration / factor
+        return dataclasses.replace(
+            gait, speed=gait.step_length / (ss_duration + gait.ds_duration),
+            ss_duration=ss_duration,
+            ds_duration=gait.ds_duration, v0=gait.v0 * factor, ss_v=gait.ss_v * factor,
+            ss_times=gait.ss_times / factor, source=f"the paper's gait x {factor}")
+
+    return GaitLibrary(gaits=(scaled(0.9), gait, scaled(1.1)), nominal=1)
+
+
+def test_the_library_interpolates_every_number_between_its_members(library):
+    slow, nominal, fast = library.gaits
+    assert library.at(nominal.speed) is nominal
+    assert library.at(0.0) is slow and library.at(10.0) is fast  # held beyond the ends
+    middle = library.at(0.5 * (nominal.speed + fast.speed))
+    np.testing.assert_allclose(middle.v0, 0.5 * (nominal.v0 + fast.v0), rtol=1e-14)
+    np.testing.assert_allclose(middle.bezier.coefficients, nominal.bezier.coefficients)
+    assert middle.ss_duration == pytest.approx(0.5 * (nominal.ss_duration + fast.ss_duration))
+    quarter = interpolate(slow, nominal, 0.25)
+    np.testing.assert_allclose(quarter.ss_v, 0.75 * slow.ss_v + 0.25 * nominal.ss_v)
+
+
+def test_a_library_file_round_trips_and_is_what_a_walk_loads(library, tmp_path):
+    path = library.save(tmp_path / "library.json")
+    again = load_walking_gait(path)
+    assert isinstance(again, GaitLibrary) and again.nominal == library.nominal
+    np.testing.assert_array_equal(again.speeds, library.speeds)
+    for mine, theirs in zip(again.gaits, library.gaits, strict=True):
+        np.testing.assert_array_equal(mine.ss_v, theirs.ss_v)
+    # A gait file is a gait; a library's nominal is what load_gait gives of it.
+    assert load_gait(path).speed == library.nominal_gait.speed
+    assert not isinstance(load_walking_gait("paper"), GaitLibrary)
+
+
+def test_a_library_of_mixed_gaits_is_refused(library):
+    slow, nominal, fast = library.gaits
+    with pytest.raises(GaitFileError, match="increasing speed"):
+        GaitLibrary(gaits=(fast, nominal), nominal=0)
+    other = dataclasses.replace(fast, ds_u=fast.ds_u[:5], ds_thrust=fast.ds_thrust[:5],
+                                ds_times=fast.ds_times[:5])
+    with pytest.raises(GaitFileError, match="different structure"):
+        GaitLibrary(gaits=(slow, nominal, other), nominal=1)
+
+
+def test_the_regulator_walks_the_gait_of_the_speed_the_robot_arrived_with(robot, library):
+    """At the nominal gait's own post-impact state, the nominal gait; arriving as fast as
+    the fast gait does, the fast gait with gain 1 and halfway with gain 0.5; gain 0 keeps
+    the nominal gait whatever the arrival."""
+    def arrival(gait):
+        touchdown = touchdown_reset(robot, gait.ss_q[-1], gait.ss_v[-1])
+        return Measurement(touchdown.q, touchdown.v, (True, True))
+
+    slow, nominal, fast = library.gaits
+    full, half, none = (SpeedRegulator(robot, library, gain) for gain in (1.0, 0.5, 0.0))
+    assert full.next_gait(arrival(nominal)).speed == pytest.approx(nominal.speed, abs=1e-12)
+    assert full.next_gait(arrival(fast)).speed == pytest.approx(fast.speed, abs=1e-12)
+    assert half.next_gait(arrival(fast)).speed == pytest.approx(
+        0.5 * (nominal.speed + fast.speed), abs=1e-12)
+    assert half.next_gait(arrival(slow)).speed < nominal.speed
+    assert none.next_gait(arrival(fast)).speed == nominal.speed
+    with pytest.raises(Exception, match="gain"):
+        SpeedRegulator(robot, library, 1.5)
