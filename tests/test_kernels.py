@@ -3,6 +3,7 @@ slow obvious references they replace: Pinocchio's pinned dynamics stepped by ``r
 the SS terms of ``SingleSupportModel.terms`` with numpy's Bezier, the VLIP terms of
 ``vlip_terms``; and the compiled kernels against CasADi's virtual machine, bit for bit."""
 
+import dataclasses
 import multiprocessing
 from concurrent.futures import Future
 
@@ -444,3 +445,37 @@ def test_rise_and_fall_interpolates_as_numpy(robot, gait):
         expected = (np.interp(s, ahead.phases, ahead.force_max) - now,
                     now - np.interp(s, ahead.phases, ahead.force_min))
         np.testing.assert_allclose(ahead.rise_and_fall(s), expected, rtol=0, atol=1e-12)
+
+
+def test_one_kernel_serves_every_body_with_its_own_numbers(robot, gait, rng):
+    """A campaign sample's plant (masses and the torso COM off the nominal) steps with the
+    nominal robot's compiled kernels and its own inertias: the same numbers as its own
+    model's Pinocchio dynamics (pinned SS, RK4) and double support step, to 1e-12."""
+    from harpy.campaign.sample import SampleSetup
+    from harpy.campaign.spec import load_spec
+
+    setup = SampleSetup.draw(load_spec(), 3)
+    inputs = {**setup.inputs, "torso_mass_error": 0.08, "hip_mass_error": -0.07,
+              "leg_mass_error": 0.09, "torso_com_x": 0.004, "torso_com_z": -0.008}
+    body = dataclasses.replace(setup, inputs=inputs).plant_robot(robot.params)
+    assert not np.allclose(body.inertia, robot.inertia)
+    pinned = body.single_support(CANONICAL_STANCE)
+    steps = pinned.steps_kernel(2)
+    assert steps is robot.single_support(CANONICAL_STANCE).steps_kernel(2)
+    for q_s0, v_s0 in near_gait(gait, rng, count=3):
+        u, h = rng.normal(0, 0.5, 4), 5e-4
+        q_s, v_s = steps(q_s0, v_s0, u, np.zeros(2), 0.0, h, body.inertia)[:2]
+        q, v = q_s0, v_s0
+        for k in range(2):
+            q, v = rk4_step(q, v, h, lambda q, v: pinned.forward_dynamics(q, v, u)[0])
+            np.testing.assert_allclose(q_s[k], q, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(v_s[k], v, rtol=0, atol=1e-12)
+    ds_step = body.double_support_step_kernel()
+    q, v = gait.q0, gait.v0
+    anchors = body.double_support_contacts.positions(q)
+    _, q_next, v_next, _ = ds_step(q, v, np.full(4, 0.2), 1.0,
+                                   np.concatenate([anchors[f] for f in FEET]), 1e-3,
+                                   body.inertia)
+    q_ref, v_ref = body.double_support_step(q, v, np.full(4, 0.2), 1.0, 1e-3, anchors)
+    np.testing.assert_allclose(q_next, q_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v_next, v_ref, rtol=0, atol=1e-12)

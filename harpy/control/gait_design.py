@@ -231,7 +231,68 @@ def _integrate(q, v, a, q_next, v_next, a_next, h):
                       (v_next - v) / h - (a + a_next) / 2)
 
 
-def _initial_guess(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
+class _Guess(NamedTuple):
+    """The NLP's starting point: the virtual constraints and one member's SS (nodes
+    along the columns), impact and DS."""
+
+    alpha: np.ndarray        # (4, M + 1)
+    theta: tuple[float, float]
+    s: np.ndarray            # (n + 1,)
+    ds: np.ndarray           # (n + 1,) 1/s
+    dds: np.ndarray          # (n + 1,) 1/s^2
+    torso: np.ndarray        # (n + 1,) rad
+    u: np.ndarray            # (4, n + 1) N m
+    ss_duration: float       # s
+    v_plus: np.ndarray       # (7,) pre-impact labels
+    impulse: np.ndarray      # (4,) [stance t, n, swing t, n], N s
+    p: np.ndarray            # (3, m + 1) DS hip x, z, torso pitch
+    dp: np.ndarray           # (3, m + 1)
+    u_ds: np.ndarray         # (4, m)
+    thrust: np.ndarray       # (m,)
+
+
+def _heuristic_guess(robot, targets: GaitTargets, n: int, m: int, ss_duration: float
+                     ) -> _Guess:
+    """Hip moving forward at constant height, swing foot on a smooth arc, legs by IK, the
+    DS at rest at the SS start."""
+    q_guess = _initial_configurations(robot, targets, n + 1)
+    s = np.linspace(0.0, 1.0, n + 1)
+    v_guess = np.zeros(7)
+    v_guess[0] = (q_guess[-1, 0] - q_guess[0, 0]) / ss_duration
+    return _Guess(alpha=Bezier.fit(s, q_guess[:, 3:].T, targets.bezier_degree).coefficients,
+                  theta=(q_guess[0, 0], q_guess[-1, 0]), s=s,
+                  ds=np.full(n + 1, 1.0 / ss_duration), dds=np.zeros(n + 1),
+                  torso=np.zeros(n + 1), u=np.zeros((4, n + 1)), ss_duration=ss_duration,
+                  v_plus=0.6 * v_guess, impulse=np.array([0.0, 0.05, 0.0, 0.05]),
+                  p=np.tile(q_guess[0, :3, None], (1, m + 1)),
+                  dp=np.tile(v_guess[:3, None], (1, m + 1)), u_ds=np.zeros((4, m)),
+                  thrust=np.zeros(m))
+
+
+def _gait_guess(robot, gait: Gait, targets: GaitTargets, n: int, m: int) -> _Guess | None:
+    """A designed gait as the starting point (a continuation: nearby targets or margins
+    converge in a few iterations from it), None if it has other nodes than the NLP."""
+    from harpy.dynamics.touchdown import touchdown_reset
+
+    if (len(gait.ss_q) != n + 1 or len(gait.ds_u) != m
+            or gait.bezier.degree != targets.bezier_degree):
+        return None
+    width = gait.theta_range
+    ds = gait.ss_v[:, 0] / width
+    touchdown = touchdown_reset(robot, gait.ss_q[-1], gait.ss_v[-1])
+    impulses = touchdown.impact.impulses
+    fraction = np.linspace(0.0, 1.0, m + 1)[None, :]
+    return _Guess(alpha=gait.bezier.coefficients, theta=(gait.theta_start, gait.theta_end),
+                  s=np.clip(gait.phase(gait.ss_q[:, 0]), 0.0, 1.0), ds=ds,
+                  dds=np.gradient(ds, gait.ss_times), torso=gait.ss_q[:, 2], u=gait.ss_u.T,
+                  ss_duration=gait.ss_duration, v_plus=touchdown.impact.v_plus,
+                  impulse=np.concatenate([impulses[STANCE], impulses[SWING]]),
+                  p=touchdown.q[:3, None] + fraction * (gait.q0[:3] - touchdown.q[:3])[:, None],
+                  dp=touchdown.v[:3, None] + fraction * (gait.v0[:3] - touchdown.v[:3])[:, None],
+                  u_ds=gait.ds_u.T, thrust=gait.ds_thrust)
+
+
+def _initial_configurations(robot, targets: GaitTargets, nodes: int) -> np.ndarray:
     """Hip moving forward at constant height, swing foot on a smooth arc, legs by IK;
     configurations (nodes, 7)."""
     step = targets.step_length
@@ -350,11 +411,13 @@ class _Block(NamedTuple):
 
 def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False,
                 max_iterations: int = 3000,
-                members: tuple[DesignMember, ...] | None = None) -> Gait:
+                members: tuple[DesignMember, ...] | None = None,
+                initial: Gait | None = None) -> Gait:
     """Solve the gait NLP; raise SolverError if IPOPT does not converge. With ``members``
     (``ensemble_members``; the first the nominal plant, whose gait is returned), one set of
     virtual constraints and one x_s0 for every member, each with its own SS, impact and DS,
-    all admissible."""
+    all admissible. ``initial``: a gait to start from (of the same nodes), else a crouched
+    walk guessed by inverse kinematics."""
     targets = targets or GaitTargets()
     members = members or (DesignMember("nominal", robot, robot.params.limits.mu_s),)
     params = robot.params
@@ -365,15 +428,15 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     ss_duration = step / targets.speed - ds_duration
     n, degree = targets.ss_intervals, targets.bezier_degree
     nlp = _Problem()
-    q_guess = _initial_guess(robot, targets, n + 1)
-    s_guess = np.linspace(0.0, 1.0, n + 1)
-    alpha_guess = Bezier.fit(s_guess, q_guess[:, 3:].T, degree).coefficients
+    m = targets.ds_intervals or round(ds_duration * params.control.rate)
+    guess = ((initial is not None and _gait_guess(robot, initial, targets, n, m))
+             or _heuristic_guess(robot, targets, n, m, ss_duration))
     shared = _Shared(
-        alpha=nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, alpha_guess),
-        theta_start=nlp.variable("theta_start", (1, 1), -step, 0.0, q_guess[0, 0]),
-        theta_end=nlp.variable("theta_end", (1, 1), 0.0, step, q_guess[-1, 0]),
-        start_rate=nlp.variable("start_rate", (1, 1), 0.05, np.inf, 1.0 / ss_duration))
-    blocks = [_member_block(nlp, member, shared, targets, q_guess,
+        alpha=nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, guess.alpha),
+        theta_start=nlp.variable("theta_start", (1, 1), -step, 0.0, guess.theta[0]),
+        theta_end=nlp.variable("theta_end", (1, 1), 0.0, step, guess.theta[1]),
+        start_rate=nlp.variable("start_rate", (1, 1), 0.05, np.inf, guess.ds[0]))
+    blocks = [_member_block(nlp, member, shared, targets, guess,
                             ss_duration if k == 0 else None)
               for k, member in enumerate(members)]
     # The nominal plant's torques, and the others' at a tenth: the ensemble bounds the
@@ -428,7 +491,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 
 
 def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets: GaitTargets,
-                  q_guess: np.ndarray, ss_duration: float | None) -> _Block:
+                  guess: _Guess, ss_duration: float | None) -> _Block:
     """One member's SS, impact and DS in the NLP, through the ``shared`` virtual constraints
     and x_s0; its SS lasts ``ss_duration`` (the nominal's, from the targets) or what its
     own zero dynamics take (a variable)."""
@@ -447,7 +510,7 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     nominal_duration = targets.step_length / targets.speed - ds_duration
     if ss_duration is None:  # the member's own: within half the nominal either way
         duration = nlp.variable(f"{member.name} ss_duration", (1, 1), 0.5 * nominal_duration,
-                                1.5 * nominal_duration, nominal_duration)
+                                1.5 * nominal_duration, guess.ss_duration)
     else:
         duration = ca.MX(ss_duration)
     h_ss = duration / n
@@ -458,18 +521,19 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     q_low = np.array([-targets.torso_pitch_bound, hip_min, knee_min, hip_min, knee_min])
     q_high = np.array([targets.torso_pitch_bound, hip_max, knee_max, hip_max, knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
-    s_guess = np.linspace(0.0, 1.0, n + 1)
 
     # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques;
     # the phase rate at the start is the shared one, so that x_s0 is every member's.
     s_low, s_high = np.zeros((1, n + 1)), np.ones((1, n + 1))
     s_high[0, 0], s_low[0, n] = 0.0, 1.0
-    s = nlp.variable("s", (1, n + 1), s_low, s_high, s_guess[None, :])
-    rate = nlp.variable("ds", (1, n), 0.05, np.inf, 1.0 / nominal_duration)
+    s = nlp.variable("s", (1, n + 1), s_low, s_high, guess.s[None, :])
+    rate = nlp.variable("ds", (1, n), 0.05, np.inf, guess.ds[None, 1:])
     ds = ca.horzcat(shared.start_rate, rate)
-    dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, 0.0)
-    torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0], 0.0)
-    u = nlp.variable("u", (4, n + 1), -torque_ss, torque_ss, 0.0)
+    dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, guess.dds[None, :])
+    torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0],
+                         np.clip(guess.torso, q_low[0], q_high[0])[None, :])
+    u = nlp.variable("u", (4, n + 1), -torque_ss, torque_ss,
+                     np.clip(guess.u, -torque_ss, torque_ss))
     residual, phase_residual, stance_force, q_e, v_e, swing, swing_velocity, sigma = model.ss(
         s, ds, dds, torso, u, alpha, theta_start, theta_end)
     nlp.constrain(residual)
@@ -501,16 +565,13 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     _, _, _, q_minus, v_minus, _, _, _ = model.ss(s[:, n], ds[:, n], dds[:, n], torso[:, n],
                                                    u[:, n], alpha, theta_start, theta_end)
     q_start, v_start = q_e[:, 0], v_e[:, 0]
-    v_guess = np.zeros(7)
-    v_guess[0] = (q_guess[-1, 0] - q_guess[0, 0]) / nominal_duration
 
     # Impact: impulses ordered [stance t, stance n, swing t, swing n] (pre-impact labels).
     # Eq. (3) holds both feet down; that is physical only if the ground pushes both
     # (normal impulse >= the margin) within the friction cone, else the rear foot leaves
     # or a foot slides and there is no double support.
-    v_plus = nlp.variable("v_plus", (7, 1), -np.inf, np.inf, v_guess * 0.6)
-    impulse = nlp.variable("impulse", (4, 1), -np.inf, np.inf, [0.0, 0.05, 0.0, 0.05],
-                           IMPULSE_SCALE)
+    v_plus = nlp.variable("v_plus", (7, 1), -np.inf, np.inf, guess.v_plus)
+    impulse = nlp.variable("impulse", (4, 1), -np.inf, np.inf, guess.impulse, IMPULSE_SCALE)
     nlp.constrain(model.impact(q_minus, v_minus, v_plus, impulse)[0], 0.0, 0.0,
                   [IMPULSE_SCALE] * 7 + [1.0] * 4)
     # The impulse rows stay in N s: IPOPT relaxes inequalities by 1e-8 in the units the NLP
@@ -522,15 +583,20 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     # DS, relabelled: hip relative to the new stance (old swing) foot at the origin, with
     # inputs held over each interval (zero-order hold at the control rate, as the
     # simulator applies them), integrated by RK4 in the minimal coordinates.
-    p_guess = q_guess[0, :3]
-    p = nlp.variable("p", (3, m + 1), [-step, 0.2, q_low[0]], [step, 0.49, q_high[0]],
-                     p_guess)
-    dp = nlp.variable("dp", (3, m + 1), -v_bound, v_bound, v_guess[:3])
-    u_ds = nlp.variable("u_ds", (4, m), -torque_ds, torque_ds, 0.0)
-    thrust = nlp.variable("thrust", (1, m), limits.thrust_min * reserve.thrust_fraction,
-                          limits.thrust_max * reserve.thrust_fraction, 0.0)
-    stages_guess = np.array(model.ds_stages(p_guess, v_guess[:3], np.zeros(4), 0.0))
-    stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, np.tile(stages_guess, m))
+    p_low, p_high = np.array([-step, 0.2, q_low[0]]), np.array([step, 0.49, q_high[0]])
+    p = nlp.variable("p", (3, m + 1), p_low, p_high,
+                     np.clip(guess.p, p_low[:, None], p_high[:, None]))
+    dp = nlp.variable("dp", (3, m + 1), -v_bound, v_bound, np.clip(guess.dp, -v_bound, v_bound))
+    u_ds = nlp.variable("u_ds", (4, m), -torque_ds, torque_ds,
+                        np.clip(guess.u_ds, -torque_ds, torque_ds))
+    thrust_low, thrust_high = (bound * reserve.thrust_fraction
+                               for bound in (limits.thrust_min, limits.thrust_max))
+    thrust = nlp.variable("thrust", (1, m), thrust_low, thrust_high,
+                          np.clip(guess.thrust, thrust_low, thrust_high)[None, :])
+    stages_guess = np.hstack([np.array(model.ds_stages(guess.p[:, k], guess.dp[:, k],
+                                                       guess.u_ds[:, k], guess.thrust[k]))
+                              for k in range(m)])
+    stages = nlp.variable("stages", (3, 4 * m), -np.inf, np.inf, stages_guess)
     # One RK4 step an interval: stage j of every interval in the columns j, j + 4, ...
     points = []
 

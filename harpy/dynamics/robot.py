@@ -650,6 +650,9 @@ def _kinematics_text(model: pin.Model) -> str:
     kinematics = pin.Model(model)
     for i in range(kinematics.njoints):
         kinematics.inertias[i] = pin.Inertia.Zero()
+    for i, frame in enumerate(kinematics.frames):  # a body's frame keeps its inertia too
+        frame.inertia = pin.Inertia.Zero()
+        kinematics.frames[i] = frame
     return kinematics.saveToString()
 
 
