@@ -467,7 +467,7 @@ def test_one_kernel_serves_every_body_with_its_own_numbers(robot, gait, rng):
         q_s, v_s = steps(q_s0, v_s0, u, np.zeros(2), 0.0, h, body.inertia)[:2]
         q, v = q_s0, v_s0
         for k in range(2):
-            q, v = rk4_step(q, v, h, lambda q, v: pinned.forward_dynamics(q, v, u)[0])
+            q, v = rk4_step(q, v, h, lambda q, v, u=u: pinned.forward_dynamics(q, v, u)[0])
             np.testing.assert_allclose(q_s[k], q, rtol=0, atol=1e-12)
             np.testing.assert_allclose(v_s[k], v, rtol=0, atol=1e-12)
     ds_step = body.double_support_step_kernel()
