@@ -344,8 +344,8 @@ class DesignSettings:
 
     ensemble_size: int = _param(
         1, "plants", "members of the design's ensemble (1: the nominal plant alone)",
-        "See harpy.control.gait_design.ensemble_members: the nominal plant, the nominal body"
-        " on the most slippery floor, a top-heavy and a leg-heavy body.",
+        "See harpy.control.gait_design.ensemble_members: the nominal plant, a top-heavy and"
+        " a leg-heavy body, the nominal body on the most slippery floor.",
         at_most=(4, "the ensemble has four members"))
     ensemble_mass_error: float = _param(
         0.1, "-", "relative mass error of the ensemble's bodies",

@@ -365,17 +365,16 @@ class DesignMember:
 
 
 def ensemble_members(robot) -> tuple[DesignMember, ...]:
-    """The ensemble of ``robot.params.design``: the nominal plant first, then the nominal
-    body on the most slippery floor, and the two mass distributions and torso COMs at the
-    ends of the ranges that change the zero dynamics the most (``ensemble_size`` of
-    them in all)."""
+    """The ensemble of ``robot.params.design``, its first ``ensemble_size`` of: the nominal
+    plant; the two mass distributions and torso COMs at the ends of the ranges that change
+    the zero dynamics the most (a top-heavy body leaning forward, a leg-heavy one leaning
+    back); the nominal body on the most slippery floor."""
     from harpy.dynamics.robot import robot_from_urdf_text
     from harpy.dynamics.urdf import urdf_text
 
     params, design = robot.params, robot.params.design
     error, offset = design.ensemble_mass_error, design.ensemble_com_offset
-    members = [DesignMember("nominal", robot, params.limits.mu_s),
-               DesignMember("slippery floor", robot, design.ensemble_mu_s)]
+    members = [DesignMember("nominal", robot, params.limits.mu_s)]
     for name, sign in (("heavy torso, COM forward", 1.0), ("heavy legs, COM back", -1.0)):
         body = replace(params.body, m_T=params.body.m_T * (1 + sign * error),
                        m_h=params.body.m_h * (1 + sign * error),
@@ -384,6 +383,7 @@ def ensemble_members(robot) -> tuple[DesignMember, ...]:
         text = urdf_text(body_params, torso_com_offset=(sign * offset, 0.0))
         members.append(DesignMember(name, robot_from_urdf_text(text, body_params, name),
                                     params.limits.mu_s))
+    members.append(DesignMember("slippery floor", robot, design.ensemble_mu_s))
     return tuple(members[:design.ensemble_size])
 
 
@@ -493,8 +493,11 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets: GaitTargets,
                   guess: _Guess, ss_duration: float | None) -> _Block:
     """One member's SS, impact and DS in the NLP, through the ``shared`` virtual constraints
-    and x_s0; its SS lasts ``ss_duration`` (the nominal's, from the targets) or what its
-    own zero dynamics take (a variable)."""
+    and x_s0; its SS lasts ``ss_duration`` (the nominal plant's, from the targets) or what
+    its own zero dynamics take (a variable). The nominal plant keeps the torque reserve of
+    [design]; another member must walk within the plant's torque limit (its errors are
+    what the reserve is for), with the nominal's thrust range (a design without the
+    thruster is one for every member), friction, joint and stall margins."""
     robot, params = member.robot, member.robot.params
     limits, reserve, ds_duration = params.limits, params.design, params.double_support.duration
     step = targets.step_length
@@ -505,8 +508,9 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     alpha, theta_start, theta_end = shared.alpha, shared.theta_start, shared.theta_end
     mu = member.mu_s * reserve.friction_fraction
     f_min = limits.min_normal_force
-    torque_ss, torque_ds = (limits.torque_limit * fraction for fraction in (
-        reserve.ss_torque_fraction, reserve.ds_torque_fraction))
+    torque_ss, torque_ds = (limits.torque_limit * (1.0 if ss_duration is None else fraction)
+                            for fraction in (reserve.ss_torque_fraction,
+                                             reserve.ds_torque_fraction))
     nominal_duration = targets.step_length / targets.speed - ds_duration
     if ss_duration is None:  # the member's own: within half the nominal either way
         duration = nlp.variable(f"{member.name} ss_duration", (1, 1), 0.5 * nominal_duration,

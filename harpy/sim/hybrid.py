@@ -381,6 +381,7 @@ class HybridSimulator:
             report.slid = True
         if sample.phase == PHASE_SS:
             output = sample.controller.output
+            report.gait_speed = sample.gait.speed
             if sample.controller.vlip is not None:
                 log.vlip.append(VlipRecord(log.t[-1], sample.controller.vlip, output.u))
             report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))

@@ -143,6 +143,7 @@ class StepReport:
     mpc_fallbacks: int = 0
     erg_active_fraction: float = math.nan
     pushed: bool = False
+    gait_speed: float = math.nan       # m/s, the nominal speed of the gait its SS followed
     completed: bool = False
 
 

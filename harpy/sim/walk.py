@@ -233,6 +233,7 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
         "duration_s": _finite(report.ss_duration + ds_duration),
         "ss_duration_s": _finite(report.ss_duration),
         "step_length_m": _finite(report.step_length), "speed_mps": _finite(report.speed),
+        "gait_speed_mps": _finite(report.gait_speed),
         "invariance_error": _finite(report.invariance_error),
         "invariance_y_rad": _finite(report.invariance_y),
         "invariance_dy_rad_s": _finite(report.invariance_dy),
