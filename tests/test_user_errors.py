@@ -216,7 +216,7 @@ def test_every_upper_bound_has_a_reason():
 
 def test_replay_draws_the_robot_of_its_parameters():
     import harpy
-    from harpy.sim.replay import visual_model
+    from harpy.sim.scene import visual_model
 
     long_femur = harpy.load(params=Parameters.from_dict({"body": {"l_1": 0.24}}))
     lengths = {item.name: 2 * item.geometry.halfLength

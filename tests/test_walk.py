@@ -3,12 +3,10 @@ thruster's role under a push, falls as results, the output folder, and the repla
 headless browser."""
 
 import json
-import os
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
+from browser import screenshot
 from make_reference import PUSH  # late in step 2: an early, fast touchdown; a foot slides
 
 from harpy.cli import main
@@ -221,28 +219,6 @@ def test_cli_bad_push_is_a_user_error(tmp_path, capsys):
     assert "bad push" in capsys.readouterr().err
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        path = shutil.which(name)
-        if path:
-            return path
-    if os.environ.get("CI"):
-        pytest.fail("chromium is not installed; .ci/run installs the Debian package")
-    pytest.skip("chromium is not installed (apt-get install chromium)")
-
-
-def _screenshot(browser, html, png, budget_ms, profile):
-    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
-                    "--disable-background-networking", "--disable-component-update",
-                    "--disable-sync", "--no-first-run", "--disable-quic",
-                    f"--user-data-dir={profile}", "--window-size=640,480",
-                    f"--virtual-time-budget={budget_ms}", f"--screenshot={png}",
-                    f"file://{html}"], check=True, capture_output=True, timeout=120)
-    from matplotlib.image import imread
-
-    return imread(png)[..., :3]
-
-
 def test_walk_writes_the_folder_and_the_replay_draws_the_robot(tmp_path, capsys):
     out = tmp_path / "walk"
     assert main(["walk", "--steps", "2", "--out", str(out)]) == 0
@@ -250,15 +226,15 @@ def test_walk_writes_the_folder_and_the_replay_draws_the_robot(tmp_path, capsys)
     assert "2/2 steps, no fall" in text and "inv. err" in text
     for name in ("summary.json", "trajectory.npz", "replay.html", "joint_angles.png",
                  "joint_velocities.png", "phase_portrait.png", "friction_ratio.png",
-                 "normal_force.png", "thrust.png", "vlip_force.png", "mapped_torques.png"):
+                 "normal_force.png", "thrust.png", "vlip_force.png", "mapped_torques.png",
+                 "walk.gif", "figures.md"):
         assert (out / name).stat().st_size > 0, name
     assert json.loads((out / "summary.json").read_text())["steps_completed"] == 2
     html = (out / "replay.html").read_text()
     assert "http" not in html.split("<script")[0]  # nothing fetched before the scene loads
 
-    browser = _chromium()
-    early = _screenshot(browser, out / "replay.html", tmp_path / "a.png", 600, tmp_path / "p1")
-    late = _screenshot(browser, out / "replay.html", tmp_path / "b.png", 1300, tmp_path / "p2")
+    early = screenshot(f"file://{out / 'replay.html'}", tmp_path / "a.png", 600)
+    late = screenshot(f"file://{out / 'replay.html'}", tmp_path / "b.png", 1300)
     # A WebGL scene was drawn (not a blank page) and it moved between the two times.
     assert early.std() > 0.05 and late.std() > 0.05
     assert np.abs(early - late).mean() > 1e-3

@@ -1,5 +1,5 @@
-"""The walk's figures drawn in a process of their own: it imports matplotlib while
-the walk runs, and draws while the main process writes the data and the replay.
+"""The walk's figures and video drawn in a process of their own: it imports matplotlib
+while the walk runs, and draws while the main process writes the data and the replay.
 
 The process ignores Ctrl-C, which the walk in the main process answers; leaving the
 ``with`` block waits for the figures it was asked for. It starts the platform's way (a fork
@@ -15,7 +15,8 @@ from harpy.dynamics.kernel import wait_for_compiles
 
 
 def _import_figures() -> None:
-    import harpy.sim.figures  # noqa: F401  (matplotlib: the slow import)
+    import harpy.sim.figures  # (matplotlib: the slow import)
+    import harpy.sim.video  # noqa: F401
 
 
 def _write_figures(*args):
@@ -24,9 +25,16 @@ def _write_figures(*args):
     return write_figures(*args)
 
 
+def _write_video(*args):
+    from harpy.sim.video import write_video
+
+    return write_video(*args)
+
+
 class FigureProcess:
     """``with FigureProcess() as figures: ... figures.write(...).result()``: ``write`` takes
-    the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
+    the arguments of ``harpy.sim.figures.write_figures``, ``write_video`` those of
+    ``harpy.sim.video.write_video``; each returns its future."""
 
     def __enter__(self) -> FigureProcess:
         wait_for_compiles()  # no kernel compile thread may be inside CasADi at the fork
@@ -37,6 +45,9 @@ class FigureProcess:
 
     def write(self, *args) -> Future:
         return self._pool.submit(_write_figures, *args)
+
+    def write_video(self, *args) -> Future:
+        return self._pool.submit(_write_video, *args)
 
     def __exit__(self, *exc) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -1,191 +1,171 @@
-"""A browser replay of a walk: meshcat scene, exported as one self-contained HTML file.
+"""A browser replay of a walk: one self-contained HTML file, offline, drawn by meshcat.
 
-The robot is drawn from the URDF's visual geometry (Pinocchio's geometry model: cylinders
-and spheres), with the ground, an arrow along the torso for the thrust (length
-proportional to it) and an arrow per foot for the contact force, animated over the walk
-at ``fps`` frames per second of simulated time. Only transforms are recorded per frame.
-
-meshcat's ``static_html`` embeds the three.js bundle, so the file opens offline; building
-it needs the local meshcat server that ``meshcat.Visualizer()`` starts (on this machine's
-loopback), which is closed afterwards.
+The scene (the robot's visual shapes, the arrows, a tiled ground) is written as meshcat's
+own commands, msgpack bytes as its ``static_html`` writes them, straight into the file: no
+server and no socket. The frames (``harpy.sim.scene``) go beside them as data, played by a
+small player on the page: play, pause, speed and a scrubber in a bar at the bottom, the
+overlay (time, step, phase, thrust, normal forces, the push and the fall) at the top left
+with the arrows' legend. The view follows the hip, so the robot stays in the middle of the
+picture; each DS is shown slowed (``harpy.sim.timeline.DS_PLAYBACK``), marked as such.
 """
 
 from __future__ import annotations
 
-import contextlib
+import base64
+import html
 import io
-import threading
+import json
+from importlib import resources
 from pathlib import Path
 
 import meshcat
 import meshcat.geometry as geometry
-import meshcat.transformations as tf
 import numpy as np
-import pinocchio as pin
-from meshcat.servers.zmqserver import start_zmq_server_as_subprocess
+import umsgpack
+from meshcat.commands import SetObject, SetProperty
+from meshcat.path import Path as ScenePath
+from PIL import Image
 
-from harpy.dynamics.urdf import urdf_text
-from harpy.errors import HarpyError, ModelError
+from harpy.sim.scene import REPLAY_RATE, Scene, build_scene
 
-ARROW_RADIUS = 0.007        # m
+ARROW_RADIUS = 0.005        # m
+HEAD_LENGTH, HEAD_RADIUS = 0.03, 0.012   # m, the arrows' cones
 # Arrows are drawn this far in front of the robot (toward the camera, -y): a ground force
 # runs along the leg and would be hidden inside it.
 ARROW_OFFSET = np.array([0.0, -0.05, 0.0])
-FORCE_SCALE = 0.02          # m of arrow per N of contact force
-THRUST_SCALE = 0.03         # m of arrow per N of thrust
-# Camera 1.3 m to the side of the hip, looking along +y (meshcat's camera frame is y-up).
-CAMERA_OFFSET = (0.0, 0.05, 1.3)
-CAMERA_HEIGHT = 0.3         # m, the point the camera follows
-_Y_TO_Z = tf.rotation_matrix(np.pi / 2, [1, 0, 0])  # meshcat cylinders lie along y
+CAMERA_DISTANCE = 0.9       # m, in front of the hip (-y), looking along +y at it
+GROUND_TILE = 0.1           # m, the ground's light and dark tiles: they show it moving
+GROUND_WIDTH = 0.4          # m, along y
+BACKGROUND = {"top_color": [0.97, 0.97, 0.97], "bottom_color": [0.75, 0.78, 0.82]}
+_Y_TO_Z = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.0, 1.0]])  # meshcat cylinders lie along y, Pinocchio's along z
 
 
-def _colour(rgba) -> int:
-    r, g, b = (round(255 * c) for c in rgba[:3])
-    return (r << 16) | (g << 8) | b
+def _hex(rgb) -> str:
+    return "#" + "".join(f"{round(255 * c):02x}" for c in rgb)
 
 
-def _arrow(start: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, list[float]]:
-    """Placement and scale that turn a unit-length cylinder (along y) into an arrow from
-    ``start`` along ``vector``; meshcat animates the scale as its own property."""
-    length = float(np.linalg.norm(vector))
-    if length < 1e-9:
-        return tf.translation_matrix(start), [1.0, 1e-6, 1.0]
-    direction = vector / length
-    axis = np.cross([0.0, 1.0, 0.0], direction)
-    angle = np.arccos(np.clip(direction[1], -1.0, 1.0))
-    rotation = (tf.rotation_matrix(angle, axis) if np.linalg.norm(axis) > 1e-12
-                else (np.eye(4) if direction[1] > 0 else tf.rotation_matrix(np.pi, [1, 0, 0])))
-    return tf.translation_matrix(start + 0.5 * vector) @ rotation, [1.0, length, 1.0]
+def _colour(rgb) -> int:
+    return int(_hex(rgb)[1:], 16)
 
 
-def _set_arrow(node, start: np.ndarray, vector: np.ndarray) -> None:
-    placement, scale = _arrow(start, vector)
-    node.set_transform(placement)
-    node.set_property("scale", "vector3", scale)
+def _command(command) -> str:
+    """One meshcat command as its static HTML carries it: msgpack, base64."""
+    return base64.b64encode(umsgpack.packb(command.lower())).decode("ascii")
 
 
-def visual_model(robot, urdf: str | Path | None = None) -> pin.GeometryModel:
-    """The visual geometry of ``robot``: from ``urdf``, else from the file it was loaded
-    from, else (a robot built from parameters) from the URDF of its own parameters."""
-    if urdf is None and not Path(robot.source).is_file():
-        return pin.buildGeomFromUrdfString(robot.model, urdf_text(robot.params),
-                                           pin.GeometryType.VISUAL)
-    return pin.buildGeomFromUrdf(robot.model, str(urdf or robot.source), pin.GeometryType.VISUAL)
+def _ground_texture() -> geometry.PngImage:
+    image = Image.new("RGB", (2, 1))
+    image.putpixel((0, 0), (212, 212, 204))
+    image.putpixel((1, 0), (168, 168, 158))
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG")
+    return geometry.PngImage(buffer.getvalue())
 
 
-class ReplayViewer:
-    """The meshcat server a replay is built with, started in the background (it takes
-    about half a second) while the caller does something else; ``get()`` waits for it (at
-    most ``timeout`` s) and connects. Leaving the ``with`` block closes the server."""
-
-    def __init__(self, timeout: float = 60.0):
-        self.timeout = timeout
-
-    def __enter__(self) -> ReplayViewer:
-        self._server: tuple | None = None  # (process, zmq url, web url)
-        self._failure: BaseException | None = None
-        self._thread = threading.Thread(target=self._start, daemon=True)
-        self._thread.start()
-        return self
-
-    def _start(self) -> None:
-        try:
-            self._server = start_zmq_server_as_subprocess()
-        except BaseException as failure:  # re-raised by get(), in the caller's thread
-            self._failure = failure
-
-    def get(self) -> meshcat.Visualizer:
-        self._thread.join(self.timeout)
-        if self._failure is not None:
-            raise self._failure
-        if self._server is None:
-            raise HarpyError(f"meshcat's server did not start within {self.timeout:g} s;"
-                              " the replay needs it (it runs on this machine's loopback)")
-        # Here, not in the thread: meshcat prints its URL, which must not take the
-        # process's stdout from under anyone else.
-        with contextlib.redirect_stdout(io.StringIO()):
-            return meshcat.Visualizer(zmq_url=self._server[1])
-
-    def __exit__(self, *exc) -> None:
-        self._thread.join(self.timeout)
-        if self._server is not None:
-            self._server[0].kill()
-            self._server[0].wait()
+def _scene_commands(scene: Scene) -> list[str]:
+    """The objects (placed later, frame by frame), the camera, no grid, no axes."""
+    commands = [SetProperty("visible", False, ScenePath(("Grid",))),
+                SetProperty("visible", False, ScenePath(("Axes",))),
+                SetProperty("position", [0.0, 0.0, CAMERA_DISTANCE],  # y-up camera frame
+                            ScenePath(("Cameras", "default", "rotated", "<object>")))]
+    commands += [SetProperty(key, value, ScenePath(("Background",)))
+                 for key, value in BACKGROUND.items()]
+    for shape in scene.shapes:
+        mesh = (geometry.Cylinder(shape.length, shape.radius) if shape.kind == "cylinder"
+                else geometry.Sphere(shape.radius))
+        commands.append(SetObject(mesh, geometry.MeshLambertMaterial(color=_colour(
+            shape.colour)), ScenePath(("meshcat", "robot", shape.name))))
+    for style in scene.arrow_styles:
+        material = geometry.MeshLambertMaterial(color=_colour(style.colour))
+        commands += [
+            SetObject(geometry.Cylinder(1.0, ARROW_RADIUS), material,
+                      ScenePath(("meshcat", "arrows", style.name, "shaft"))),
+            SetObject(geometry.Cylinder(HEAD_LENGTH, radiusTop=0.0, radiusBottom=HEAD_RADIUS),
+                      material, ScenePath(("meshcat", "arrows", style.name, "head")))]
+    length = scene.ground[1] - scene.ground[0]
+    texture = geometry.ImageTexture(_ground_texture(), wrap=[1000, 1000],  # three.js repeat
+                                    repeat=[length / (2 * GROUND_TILE), 1],
+                                    magFilter=1003)  # nearest: sharp tile edges
+    commands.append(SetObject(geometry.Box([length, GROUND_WIDTH, 0.01]),
+                              geometry.MeshLambertMaterial(map=texture),
+                              ScenePath(("meshcat", "ground"))))
+    return [_command(command) for command in commands]
 
 
-def write_replay(robot, trajectory: dict[str, np.ndarray], path: str | Path, fps: float = 100.0,
-                 urdf: str | Path | None = None, html_title: str = "harpy walk replay",
-                 viewer: ReplayViewer | None = None) -> Path:
-    """Write ``path`` (HTML): the walk of ``trajectory`` (a WalkLog's arrays), with the
-    server of ``viewer`` (a fresh one if None; either way, used once)."""
-    with contextlib.ExitStack() as stack:
-        if viewer is None:
-            viewer = stack.enter_context(ReplayViewer())
-        return _write_replay(robot, trajectory, Path(path), fps, urdf, html_title,
-                             viewer.get())
+def _along_y(directions: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations whose y axis is each of the unit ``directions`` (n, 3): a meshcat
+    cylinder turned along it (about its axis it is the same either way)."""
+    helper = np.where(np.abs(directions[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    x = np.cross(directions, helper)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, directions, np.cross(x, directions)], axis=2)
 
 
-def _write_replay(robot, trajectory, path: Path, fps: float, urdf, html_title: str,
-                  viewer: meshcat.Visualizer) -> Path:
-    model = robot.model
-    visual = visual_model(robot, urdf)
-    visual_data = visual.createData()
-    data = model.createData()
-    # A side view (the walk is in the x-z plane) that follows the hip.
-    viewer["/Grid"].set_property("visible", False)
-    viewer["/Axes"].set_property("visible", False)
-    viewer["/Cameras/default/rotated/<object>"].set_property(
-        "position", list(CAMERA_OFFSET))
-    shapes = []
-    for index, item in enumerate(visual.geometryObjects):
-        shape = item.geometry
-        material = geometry.MeshLambertMaterial(color=_colour(item.meshColor))
-        if type(shape).__name__ == "Cylinder":
-            mesh, extra = geometry.Cylinder(2 * shape.halfLength, shape.radius), _Y_TO_Z
-        elif type(shape).__name__ == "Sphere":
-            mesh, extra = geometry.Sphere(shape.radius), np.eye(4)
-        else:
-            raise ModelError(f"replay draws cylinders and spheres; {item.name} is a"
-                             f" {type(shape).__name__}")
-        viewer["robot"][item.name].set_object(mesh, material)
-        shapes.append((index, item.name, extra))
-    q = trajectory["q"]
-    span = float(q[:, 0].min()) - 0.5, float(q[:, 0].max()) + 0.5
-    ground = geometry.Box([span[1] - span[0], 0.4, 0.01])
-    viewer["ground"].set_object(ground, geometry.MeshLambertMaterial(color=0x9a9a8a))
-    viewer["ground"].set_transform(tf.translation_matrix([sum(span) / 2, 0.0, -0.005]))
-    arrows = {"thrust": 0x1f77b4, "left_force": 0x2ca02c, "right_force": 0xd62728}
-    for name, colour in arrows.items():
-        viewer["arrows"][name].set_object(geometry.Cylinder(1.0, ARROW_RADIUS),
-                                          geometry.MeshLambertMaterial(color=colour))
+def _arrow_placements(start: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 4, 4) placements of a unit shaft (scaled to length) and of the cone at its tip;
+    an arrow shorter than its cone shrinks the cone, a zero one vanishes."""
+    length = np.linalg.norm(vector, axis=1)
+    drawn = length > 1e-9
+    rotation = np.tile(np.eye(3), (len(length), 1, 1))
+    rotation[drawn] = _along_y(vector[drawn] / length[drawn, None])
+    direction = rotation[:, :, 1]
+    head = np.minimum(length, HEAD_LENGTH)
+    shaft_length = np.maximum(length - head, 1e-6)
+    shaft, cone = np.tile(np.eye(4), (2, len(length), 1, 1))
+    shaft[:, :3, :3] = rotation * np.stack([np.ones_like(length), shaft_length,
+                                            np.ones_like(length)], axis=1)[:, None, :]
+    shaft[:, :3, 3] = start + 0.5 * shaft_length[:, None] * direction
+    cone[:, :3, :3] = rotation * np.maximum(head / HEAD_LENGTH, 1e-6)[:, None, None]
+    cone[:, :3, 3] = start + (length - 0.5 * head)[:, None] * direction
+    return shaft, cone
 
-    animation = meshcat.animation.Animation(default_framerate=fps)
-    times = trajectory["t"]
-    thruster = model.getFrameId("thruster")
-    feet = {foot: model.getFrameId(f"{foot}_foot") for foot in robot.feet}
-    samples = np.searchsorted(times, np.arange(times[0], times[-1], 1.0 / fps))
-    for frame, sample in enumerate(samples):
-        configuration = q[sample]
-        pin.framesForwardKinematics(model, data, configuration)
-        pin.updateGeometryPlacements(model, data, visual, visual_data, configuration)
-        with animation.at_frame(viewer, frame) as at:
-            at["/Cameras/default"].set_transform(
-                tf.translation_matrix([configuration[0], 0.0, CAMERA_HEIGHT]))
-            for index, name, extra in shapes:
-                at["robot"][name].set_transform(visual_data.oMg[index].homogeneous @ extra)
-            placement = data.oMf[thruster]
-            thrust = trajectory["thrust"][sample]
-            _set_arrow(at["arrows"]["thrust"], placement.translation + ARROW_OFFSET,
-                       placement.rotation[:, 2] * thrust * THRUST_SCALE)
-            forces = trajectory["forces"][sample]
-            for k, (foot, frame_id) in enumerate(feet.items()):
-                force = np.array([forces[2 * k], 0.0, forces[2 * k + 1]])
-                _set_arrow(at["arrows"][f"{foot}_force"],
-                           data.oMf[frame_id].translation + ARROW_OFFSET,
-                           force * FORCE_SCALE)
-    viewer.set_animation(animation, play=True, repetitions=1000)
-    html = viewer.static_html().replace("<title>MeshCat</title>",
-                                        f"<title>{html_title}</title>", 1)
+
+def _frames(scene: Scene) -> dict:
+    """The page's data: the nodes and, per frame, their 3 x 4 placements in the view's
+    frame (x from the hip, z from its median height), the overlay and the legend."""
+    view = np.zeros((len(scene.follow_x), 3))
+    view[:, 0], view[:, 2] = scene.follow_x, scene.follow_z
+    nodes = [f"/meshcat/robot/{shape.name}" for shape in scene.shapes]
+    placements = [scene.placements[:, k] @ (_Y_TO_Z if shape.kind == "cylinder" else np.eye(4))
+                  for k, shape in enumerate(scene.shapes)]
+    for style in scene.arrow_styles:
+        start, vector = scene.arrows[style.name][:, 0], scene.arrows[style.name][:, 1]
+        placements += _arrow_placements(start + ARROW_OFFSET, vector)
+        nodes += [f"/meshcat/arrows/{style.name}/shaft", f"/meshcat/arrows/{style.name}/head"]
+    ground = np.tile(np.eye(4), (len(view), 1, 1))
+    ground[:, 0, 3], ground[:, 2, 3] = 0.5 * sum(scene.ground), -0.005
+    placements.append(ground)
+    nodes.append("/meshcat/ground")
+    stacked = np.stack(placements, axis=1)[:, :, :3, :].copy()  # (frames, nodes, 3, 4)
+    stacked[:, :, :, 3] -= view[:, None, :]
+    return {"title": scene.title, "fps": scene.playback.fps, "nodes": nodes,
+            "t": np.round(scene.sample_t, 6).tolist(),
+            "matrices": np.round(stacked.reshape(len(view), -1), 4).tolist(),
+            "overlay": [list(lines) for lines in scene.overlay],
+            "legend": [{"colour": _hex(s.colour), "label": html.escape(s.label)}
+                       for s in scene.arrow_styles],
+            "legend_note": html.escape(scene.legend)}
+
+
+def _script_data(value) -> str:
+    """JSON safe inside a <script> element."""
+    return json.dumps(value, separators=(",", ":")).replace("</", "<\\/")
+
+
+def write_replay(robot, trajectory: dict[str, np.ndarray], summary: dict, path: str | Path,
+                 urdf: str | Path | None = None, html_title: str = "harpy walk replay"
+                 ) -> Path:
+    """Write ``path`` (HTML): the walk of ``trajectory`` and ``summary`` (as ``run_walk``
+    returns them), drawn with ``robot``'s visual geometry (or that of ``urdf``)."""
+    scene = build_scene(robot, trajectory, summary, REPLAY_RATE, urdf)
+    template = resources.files("harpy.sim").joinpath("replay_player.html").read_text()
+    bundle = Path(meshcat.viewer_assets_path(), "dist", "main.min.js").read_text()
+    page = (template.replace("__TITLE__", html.escape(html_title))
+            .replace("__COMMANDS__", _script_data(_scene_commands(scene)))
+            .replace("__FRAMES__", _script_data(_frames(scene)))
+            .replace("__MESHCAT_JS__", bundle))
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(html)
+    path.write_text(page)
     return path

@@ -1,0 +1,136 @@
+"""The walk as a GIF for papers and slides: the side view of the planar robot (its visual
+shapes projected on the x-z plane), with the replay's arrows, overlay and legend, from the
+same ``harpy.sim.scene.Scene``.
+
+Written with matplotlib's animation writer protocol. Each frame draws only what moves
+over a background drawn once (blitting), and all frames share one palette, taken from the
+first (whose legend holds every arrow's colour): a five-step walk takes about half a
+second, where a frame drawn and quantised whole takes ten times as long.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib import font_manager
+from matplotlib.animation import AbstractMovieWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle
+from PIL import Image, ImageDraw, ImageFont
+
+from harpy.sim.scene import Scene
+
+SIZE = (640, 360)           # pixels
+DPI = 100
+VIEW_WIDTH = 1.6            # m of the x-z plane across the picture, centred on the hip
+GROUND_TILE = 0.1           # m, as in the replay
+GROUND_DEPTH = 0.03         # m, the tiled strip under the ground's surface
+PALETTE_COLOURS = 96
+OVERLAY_AT, OVERLAY_FONT_SIZE = (8, 6), 11   # pixels
+
+
+class GifWriter(AbstractMovieWriter):
+    """A GIF of the frames its caller draws on the figure's canvas (``grab_frame`` reads
+    the canvas as it is and writes ``overlay``'s lines at its top left), quantised to the
+    palette of the first frame."""
+
+    def setup(self, fig, outfile, dpi=None):
+        super().setup(fig, outfile, dpi)
+        self._frames: list[Image.Image] = []
+        self._palette: Image.Image | None = None
+        # Pillow draws the text that changes every frame: 30 times faster than matplotlib.
+        self._font = ImageFont.truetype(font_manager.findfont(
+            font_manager.FontProperties(family="monospace")), OVERLAY_FONT_SIZE)
+
+    def grab_frame(self, overlay: str = "", **savefig_kwargs):
+        canvas = self.fig.canvas
+        image = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(),
+                                 "raw", "RGBA", 0, 1).convert("RGB")
+        if overlay:
+            draw = ImageDraw.Draw(image)
+            box = draw.multiline_textbbox(OVERLAY_AT, overlay, font=self._font)
+            draw.rectangle((box[0] - 4, box[1] - 3, box[2] + 4, box[3] + 3), fill="white")
+            draw.multiline_text(OVERLAY_AT, overlay, fill="black", font=self._font)
+        if self._palette is None:
+            self._palette = image.quantize(PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT)
+        self._frames.append(image.quantize(palette=self._palette, dither=Image.Dither.NONE))
+
+    def finish(self):
+        self._frames[0].save(self.outfile, save_all=True, append_images=self._frames[1:],
+                             duration=round(1000 / self.fps), loop=0)
+
+
+def _points_per_metre() -> float:
+    return SIZE[0] / VIEW_WIDTH * 72.0 / DPI
+
+
+def write_video(scene: Scene, path: str | Path) -> Path:
+    """Write ``path`` (GIF) from ``scene`` (built at ``harpy.sim.scene.VIDEO_RATE``)."""
+    path = Path(path)
+    figure = Figure(figsize=(SIZE[0] / DPI, SIZE[1] / DPI), dpi=DPI)
+    canvas = FigureCanvasAgg(figure)  # blitting needs Agg's buffer
+    axis = figure.add_axes((0, 0, 1, 1))
+    axis.set_axis_off()
+    height = VIEW_WIDTH * SIZE[1] / SIZE[0]
+    axis.set_xlim(-VIEW_WIDTH / 2, VIEW_WIDTH / 2)
+    axis.set_ylim(scene.follow_z - height / 2, scene.follow_z + height / 2)
+    axis.axhspan(scene.follow_z - height, 0.0, color="#d4d4cc", zorder=0)
+    tiles = LineCollection([], colors="#a8a89e", linewidths=GROUND_DEPTH * _points_per_metre(),
+                           animated=True, zorder=1)
+    axis.add_collection(tiles)
+    # The tiles' x in the world, the view's x from the hip.
+    edges = np.arange(np.floor(scene.ground[0] / (2 * GROUND_TILE)) * 2 * GROUND_TILE,
+                      scene.ground[1], 2 * GROUND_TILE)
+
+    scale = _points_per_metre()
+    shapes = []
+    for shape in scene.shapes:
+        if shape.kind == "cylinder":
+            artist = Line2D([], [], color=shape.colour, lw=2 * shape.radius * scale,
+                            solid_capstyle="round", animated=True, zorder=3)
+            axis.add_line(artist)
+        else:
+            artist = axis.add_patch(Circle((0, 0), shape.radius, color=shape.colour,
+                                           animated=True, zorder=4))
+        shapes.append(artist)
+    arrows = axis.quiver(np.zeros(len(scene.arrow_styles)), np.zeros(len(scene.arrow_styles)),
+                         np.zeros(len(scene.arrow_styles)), np.zeros(len(scene.arrow_styles)),
+                         color=[style.colour for style in scene.arrow_styles], angles="xy",
+                         scale_units="xy", scale=1.0, width=0.004, minlength=0,
+                         animated=True, zorder=5)
+    axis.legend(handles=[Line2D([], [], color=style.colour, lw=2.5, label=style.label)
+                         for style in scene.arrow_styles], loc="upper right", fontsize=7,
+                title=scene.legend, title_fontsize=6.5, framealpha=0.85)
+    # The overlay's lines are written by the writer, over each frame (GifWriter).
+    canvas.draw()
+    background = canvas.copy_from_bbox(figure.bbox)
+
+    names = [style.name for style in scene.arrow_styles]
+    writer = GifWriter(fps=scene.playback.fps)
+    with writer.saving(figure, str(path), DPI):
+        for k in range(len(scene.playback)):
+            x0 = scene.follow_x[k]
+            canvas.restore_region(background)
+            shown = edges[(edges > x0 - VIEW_WIDTH) & (edges < x0 + VIEW_WIDTH)] - x0
+            tiles.set_segments([((e, -GROUND_DEPTH / 2), (e + GROUND_TILE, -GROUND_DEPTH / 2))
+                                for e in shown])
+            for shape, artist, placement in zip(scene.shapes, shapes, scene.placements[k],
+                                                strict=True):
+                centre = placement[[0, 2], 3] - (x0, 0.0)
+                if shape.kind == "cylinder":
+                    half = 0.5 * shape.length * placement[[0, 2], 2]
+                    artist.set_data(*np.transpose([centre - half, centre + half]))
+                else:
+                    artist.center = centre
+            starts = np.array([scene.arrows[name][k, 0, [0, 2]] for name in names])
+            vectors = np.array([scene.arrows[name][k, 1, [0, 2]] for name in names])
+            arrows.set_offsets(starts - (x0, 0.0))
+            arrows.set_UVC(vectors[:, 0], vectors[:, 1])
+            for artist in (tiles, *shapes, arrows):
+                axis.draw_artist(artist)
+            writer.grab_frame(overlay="\n".join(scene.overlay[k]))
+    return path
