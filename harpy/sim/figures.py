@@ -1,8 +1,12 @@
-"""The paper's figures from a walk's trajectory (PNG).
+"""The paper's figures from a walk's trajectory and summary (PNG), each with a one-line
+caption in ``figures.md`` beside them.
 
-joint_angles, joint_velocities, phase_portrait (theta, dtheta: SS black, DS red, impact
-green), friction_ratio and normal_force per leg over the DS phases stitched together,
-thrust (DS phases stitched), vlip_force (ERG vs standard) and mapped_torques (Upsilon).
+Time plots mark the walk (``harpy.sim.timeline``): DS phases shaded, the step numbers
+along the top, the push and the fall. Forces and friction are shown over the whole walk,
+SS and DS, and over the DS phases stitched together (10 ms each, invisible at the scale
+of the walk) with their boundaries and steps. Every limit line is labelled; a limit far
+outside the data is left off the scale, and its label says so. Legends sit beside the
+axes, never on the data.
 """
 
 from __future__ import annotations
@@ -11,25 +15,35 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.transforms import blended_transform_factory
 
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
 from harpy.sim.records import PHASE_DS, PHASE_SS, VlipLog
+from harpy.sim.timeline import Timeline, runs
 
-LEG_COLOURS = {"left": "black", "right": "tab:red"}
-
+# The legs in the replay's colours (the URDF's: left blue, right orange).
+LEG_COLOURS = {"left": "tab:blue", "right": "tab:orange"}
+DS_COLOUR, PUSH_COLOUR, LIMIT_COLOUR = "tab:red", "goldenrod", "0.35"
+MAX_STEP_LABELS = 30   # more steps than this: no step numbers along the top
+# The controllers' labels of the legs (R_s^d relabels them at every impact): the stance
+# leg is "right" in every step.
+CANONICAL_LEG = {"left": "swing", "right": "stance"}
+CAPTIONS_FILE = "figures.md"
 
 # Margins around the axes (inches): fixed, since measuring every label to fit them
-# (``tight_layout``) took half the drawing time.
-MARGINS = {"left": 0.85, "right": 0.2, "bottom": 0.55, "top": 0.4, "between": 0.75,
-           "suptitle": 0.3}
+# (``tight_layout``) took half the drawing time. Legends take the right margin.
+MARGINS = {"left": 0.85, "right": 0.25, "legend": 2.7, "bottom": 0.55, "top": 0.4,
+           "between": 0.75, "suptitle": 0.3}
 
 
-def _save(figure, out: Path, name: str) -> Path:
+def _save(figure, out: Path, name: str, legend: bool = True) -> Path:
     path = out / f"{name}.png"
     width, height = figure.get_size_inches()
     top = MARGINS["top"] + (MARGINS["suptitle"] if figure.get_suptitle() else 0.0)
+    right = MARGINS["right"] + (MARGINS["legend"] if legend else 0.0)
     figure.subplots_adjust(
-        left=MARGINS["left"] / width, right=1 - MARGINS["right"] / width,
+        left=MARGINS["left"] / width, right=1 - right / width,
         bottom=MARGINS["bottom"] / height, top=1 - top / height,
         wspace=MARGINS["between"] / (width / 2), hspace=MARGINS["between"] / (height / 2))
     figure.savefig(path, dpi=110)
@@ -43,40 +57,179 @@ def _subplots(*grid, figsize, **options):
     return figure, figure.subplots(*grid, **options)
 
 
-def _stitched(trajectory):
-    """The DS samples only, on a stitched axis (ms of DS since the first impact)."""
-    ds = trajectory["phase"] == PHASE_DS
-    # DS samples are one control period apart; the gaps between phases are longer.
-    gaps = np.diff(trajectory["t"][ds])
-    period = float(gaps.min()) if len(gaps) else 0.0
-    return ds, np.arange(int(ds.sum())) * period * 1e3
+def _legend(axis, **options) -> None:
+    """The axis's legend beside it, at its top right."""
+    axis.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0.0,
+                **options)
 
 
-def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: float,
-                  thrust_bounds: tuple[float, float], torque_limit: float) -> list[Path]:
+def _limit_lines(axis, data: np.ndarray, limits, label: str, ls: str = "--") -> list:
+    """Lines at ``limits`` labelled ``label``; returns the limits left off the scale. A
+    limit more than the data's span away from it would flatten the data: it stays off the
+    scale, and the label says so."""
+    finite = np.asarray(data, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    low, high = (finite.min(), finite.max()) if len(finite) else (0.0, 1.0)
+    span = max(high - low, 1e-9)
+    off = [value for value in limits if not low - span <= value <= high + span]
+    if off:
+        label += (" (off scale)" if len(off) == len(limits)
+                  else f" ({', '.join(f'{value:g}' for value in off)} off scale)")
+    shown = [value for value in limits if value not in off]
+    for k, value in enumerate(shown):
+        axis.axhline(value, color=LIMIT_COLOUR, ls=ls, lw=0.9, label=label if k == 0 else None)
+    if not shown:
+        axis.plot([], [], color=LIMIT_COLOUR, ls=ls, lw=0.9, label=label)
+    return off
+
+
+def _mark_walk(axis, timeline: Timeline, fall_cause: str | None) -> None:
+    """DS phases shaded, step numbers along the top, the push and the fall."""
+    for k, (start, end) in enumerate(timeline.ds):
+        axis.axvspan(start, end, color=DS_COLOUR, alpha=0.25, lw=0,
+                     label="DS (10 ms, ends its step)" if k == 0 else None)
+    if len(timeline.step_starts) <= MAX_STEP_LABELS:
+        top = blended_transform_factory(axis.transData, axis.transAxes)
+        ends = [start for _, start in timeline.step_starts[1:]] + [timeline.end]
+        for k, ((index, start), end) in enumerate(zip(timeline.step_starts, ends,
+                                                      strict=True)):
+            axis.text(0.5 * (start + end), 1.01, f"step {index}" if k == 0 else str(index),
+                      transform=top, ha="center", va="bottom", fontsize=7, color="0.35")
+    push = timeline.push
+    if push is not None and push.instant:
+        axis.axvline(push.start, color=PUSH_COLOUR, lw=2, label=push.label)
+    elif push is not None:
+        axis.axvspan(push.start, push.end, color=PUSH_COLOUR, alpha=0.35, lw=0,
+                     label=push.label)
+    if timeline.fall is not None:
+        axis.axvline(timeline.fall.t, color="black", ls="--", lw=1.2,
+                     label=f"fall in step {timeline.fall.step} ({fall_cause})")
+
+
+class _Stitched:
+    """The DS samples on one axis (ms of DS since the first impact), with the boundaries
+    between the phases and the step of each."""
+
+    def __init__(self, trajectory, timeline: Timeline):
+        self.mask = trajectory["phase"] == PHASE_DS
+        self.ms = np.arange(int(self.mask.sum())) * timeline.period * 1e3
+        steps = trajectory["step"][self.mask]
+        self.starts = np.flatnonzero(np.diff(steps, prepend=-1) != 0)
+        self.steps = steps[self.starts]
+
+    def mark(self, axis) -> None:
+        top = blended_transform_factory(axis.transData, axis.transAxes)
+        ends = np.append(self.ms[self.starts[1:]], self.ms[-1] if len(self.ms) else 0.0)
+        for k, (start, step) in enumerate(zip(self.starts, self.steps, strict=True)):
+            if k:
+                axis.axvline(self.ms[start], color="0.5", lw=0.8, ls=":",
+                             label="between two DS phases" if k == 1 else None)
+            if len(self.steps) <= MAX_STEP_LABELS:
+                axis.text(0.5 * (self.ms[start] + ends[k]), 1.01,
+                          f"step {step}" if k == 0 else str(step), transform=top,
+                          ha="center", va="bottom", fontsize=7, color="0.35")
+
+
+def _ratio(tangential, normal):
+    """|lambda_T / lambda_N| where the foot carries a load; a gap where it is in the air."""
+    return np.divide(np.abs(tangential), normal, out=np.full(len(normal), np.nan),
+                     where=normal > 0)
+
+
+def _joint_figure(t, series, timeline, fall_cause, events, rows, unit: str, title: str):
+    """One row per group of joints (``rows``: (name, joints, limits, limit label))."""
+    figure, axes = _subplots(len(rows), 1, figsize=(10, 7.5), sharex=True)
+    for axis, (name, joints, limits, limit_label) in zip(axes, rows, strict=True):
+        for joint in joints:
+            index = COORDINATE_NAMES.index(joint)
+            colour = next((LEG_COLOURS[leg] for leg in LEG_COLOURS if joint.startswith(leg)),
+                          "black")
+            axis.plot(t, series[:, index], color=colour, lw=1, label=joint)
+        values = series[:, [COORDINATE_NAMES.index(j) for j in joints]]
+        if limits is not None:
+            _limit_lines(axis, values, limits, limit_label)
+        marked = [event for event in events if event["joint"] in joints]
+        if marked:
+            axis.plot([e["t"] for e in marked], [e["value"] for e in marked], "kx", ms=8,
+                      mew=2, label="at its stop")
+        _mark_walk(axis, timeline, fall_cause)
+        axis.set_ylabel(f"{name} ({unit})")
+        axis.grid(alpha=0.3)
+        _legend(axis)
+    axes[-1].set_xlabel("time (s)")
+    figure.suptitle(title)
+    return figure
+
+
+def _contact_figure(t, forces, stitched, timeline, fall_cause, quantity, limits, ylabel,
+                    title):
+    """Both feet over the whole walk (top) and over the DS phases stitched (bottom)."""
+    figure, (whole, ds) = _subplots(2, 1, figsize=(10, 7))
+    values = {leg: quantity(forces[:, 2 * k], forces[:, 2 * k + 1])
+              for k, leg in enumerate(LEG_COLOURS)}
+    for leg, series in values.items():
+        whole.plot(t, series, color=LEG_COLOURS[leg], lw=1, label=f"{leg} foot")
+        ds.plot(stitched.ms, series[stitched.mask], color=LEG_COLOURS[leg], lw=1,
+                marker=".", ms=3, label=f"{leg} foot")
+    for axis, mask in ((whole, slice(None)), (ds, stitched.mask)):
+        data = np.concatenate([series[mask] for series in values.values()])
+        for value, label, ls in limits:
+            _limit_lines(axis, data, [value], label, ls)
+        axis.set_ylabel(ylabel)
+        axis.grid(alpha=0.3)
+    _mark_walk(whole, timeline, fall_cause)
+    stitched.mark(ds)
+    whole.set_xlabel("time (s): SS and DS (shaded)")
+    ds.set_xlabel("DS phases stitched together (ms)")
+    for axis in (whole, ds):
+        _legend(axis)
+    figure.suptitle(title)
+    return figure
+
+
+def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out: str | Path
+                  ) -> list[Path]:
+    """The walk's figures in ``out`` (PNG) and their captions (``figures.md``); ``limits``
+    are the plant's (``Parameters.limits``). Returns the PNG paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t, q, v = trajectory["t"], trajectory["q"], trajectory["v"]
+    timeline = Timeline.of(trajectory, summary)
+    cause = summary["fall_cause"]
+    events = [event for step in summary["steps"] for event in step["joint_limit_events"]]
+    hips = ("left_hip", "right_hip")
+    knees = ("left_knee", "right_knee")
+    captions: dict[str, str] = {}
     paths = []
-    joints = [COORDINATE_NAMES.index(n) for n in ("torso_pitch", *ACTUATED_JOINT_NAMES)]
 
-    for name, data, unit in (("joint_angles", q, "rad"), ("joint_velocities", v, "rad/s")):
-        figure, axis = _subplots(figsize=(8, 4.5))
-        for index in joints:
-            axis.plot(t, data[:, index], label=COORDINATE_NAMES[index], lw=1)
-        axis.set_xlabel("time (s)")
-        axis.set_ylabel(f"{name.split('_')[1][:-1]} ({unit})")
-        axis.set_title(f"{'Joint angle' if name == 'joint_angles' else 'Joint velocity'}"
-                       " trajectories")
-        axis.legend(fontsize=8, ncol=3)
-        axis.grid(alpha=0.3)
-        paths.append(_save(figure, out, name))
+    figure = _joint_figure(t, q, timeline, cause, events, (
+        ("torso pitch", ("torso_pitch",), None, ""),
+        ("hip angle", hips, (limits.hip_min, limits.hip_max),
+         f"hip range {limits.hip_min:g} to {limits.hip_max:g} rad"),
+        ("knee angle", knees, (limits.knee_min, limits.knee_max),
+         f"knee range {limits.knee_min:g} to {limits.knee_max:g} rad")),
+        "rad", "Joint angles: torso pitch (absolute), hips (to the torso), knees (to the femur)")
+    paths.append(_save(figure, out, "joint_angles"))
+    captions["joint_angles"] = (
+        "Torso pitch and joint angles over the walk, with the joints' ranges (mechanical"
+        " stops; a joint that met one is marked x), the DS phases, the push and the fall.")
+
+    rate = limits.joint_velocity_limit
+    figure = _joint_figure(t, v, timeline, cause, [], (
+        ("torso pitch rate", ("torso_pitch",), None, ""),
+        ("hip velocity", hips, (-rate, rate), f"rate limit ±{rate:g} rad/s"),
+        ("knee velocity", knees, (-rate, rate), f"rate limit ±{rate:g} rad/s")),
+        "rad/s", "Joint velocities")
+    paths.append(_save(figure, out, "joint_velocities"))
+    captions["joint_velocities"] = (
+        "Torso pitch rate and joint velocities over the walk, with the joint rate limit"
+        " (summary.json's joint_rate_events), the DS phases, the push and the fall.")
 
     # Phase portrait of theta = hip x - stance foot x (the stance foot is where the
     # foot of the stance leg is at that sample), SS black, DS red, impacts green.
     hip = COORDINATE_NAMES.index("hip_x")
     theta, dtheta = q[:, hip] - trajectory["stance_foot_x"], v[:, hip]
-    figure, axis = _subplots(figsize=(6, 5))
+    figure, axis = _subplots(figsize=(8.5, 5))
     phase = trajectory["phase"]
     for label, code, colour in (("SS", PHASE_SS, "black"), ("DS", PHASE_DS, "red")):
         mask = phase == code
@@ -91,84 +244,144 @@ def write_figures(trajectory: dict[str, np.ndarray], out: str | Path, mu_s: floa
     for k, i in enumerate(impacts):
         axis.plot([theta[i], theta[i + 1]], [dtheta[i], dtheta[i + 1]], color="green", lw=1.5,
                   label="impact" if k == 0 else None)
+    if timeline.push is not None:
+        at = int(np.searchsorted(t, timeline.push.start))
+        axis.plot(theta[at], dtheta[at], "*", color=PUSH_COLOUR, ms=14, mec="black",
+                  label=timeline.push.label)
+    if timeline.fall is not None:
+        axis.plot(theta[-1], dtheta[-1], "kX", ms=10, label=f"fall ({cause})")
     axis.set_xlabel(r"$\theta$: hip x relative to the stance foot (m)")
-    axis.set_ylabel(r"$\dot\theta$ (m/s)")
+    axis.set_ylabel(r"$\dot\theta$: hip x velocity (m/s)")
     axis.set_title("Phase portrait of the zero-dynamics states")
-    axis.legend()
     axis.grid(alpha=0.3)
+    _legend(axis)
     paths.append(_save(figure, out, "phase_portrait"))
+    captions["phase_portrait"] = (
+        "Hip position relative to the stance foot against the hip velocity: SS black, DS"
+        " red, the impacts green; a periodic walk traces one closed loop.")
 
-    ds, axis_ms = _stitched(trajectory)
-    forces = trajectory["forces"][ds]
+    stitched = _Stitched(trajectory, timeline)
+    forces = trajectory["forces"]
+    figure = _contact_figure(
+        t, forces, stitched, timeline, cause, _ratio,
+        [(limits.mu_s, f"mu_s = {limits.mu_s:g} (static friction)", "--"),
+         (limits.mu_k, f"mu_k = {limits.mu_k:g} (kinetic friction)", ":")],
+        "|lambda_T / lambda_N|", "Friction used at each foot: tangential over normal force")
+    paths.append(_save(figure, out, "friction_ratio"))
+    captions["friction_ratio"] = (
+        "Friction ratio |lambda_T / lambda_N| of each foot on the ground over the whole walk"
+        " (gaps: the foot in the air) and over the DS phases stitched, against mu_s and mu_k.")
 
-    def ratio(tangential, normal):
-        """|lambda_T / lambda_N| where the foot carries a load; a gap where it is in the air."""
-        return np.divide(np.abs(tangential), normal, out=np.full(len(normal), np.nan),
-                         where=normal > 0)
+    figure = _contact_figure(
+        t, forces, stitched, timeline, cause, lambda tangential, normal: normal,
+        [(limits.min_normal_force,
+          f"{limits.min_normal_force:g} N: least load in contact", "--")],
+        "lambda_N (N)", "Normal force at each foot")
+    paths.append(_save(figure, out, "normal_force"))
+    captions["normal_force"] = (
+        "Normal force of each foot over the whole walk (zero: in the air) and over the DS"
+        " phases stitched, where both feet share the load with the thrust.")
 
-    for name, values, ylabel, limit in (
-        ("friction_ratio", [ratio(forces[:, 0], forces[:, 1]), ratio(forces[:, 2], forces[:, 3])],
-         "|lambda_T / lambda_N|", mu_s),
-        ("normal_force", [forces[:, 1], forces[:, 3]], "lambda_N (N)", None),
-    ):
-        figure, axes = _subplots(1, 2, figsize=(10, 4), sharey=True)
-        for axis, leg, series in zip(axes, ("left", "right"), values, strict=True):
-            axis.plot(axis_ms, series, color=LEG_COLOURS[leg], lw=1)
-            if limit is not None:
-                axis.axhline(limit, color="gray", ls="--", lw=1, label=f"mu_s = {limit}")
-                axis.legend()
-            axis.set_title(f"{'Coefficient of friction' if limit else 'Normal force'}"
-                           f" - {leg} leg")
-            axis.set_xlabel("DS time, phases stitched (ms)")
-            axis.grid(alpha=0.3)
-        axes[0].set_ylabel(ylabel)
-        paths.append(_save(figure, out, name))
-
-    figure, axis = _subplots(figsize=(8, 4))
-    axis.step(axis_ms, trajectory["thrust"][ds], where="post", color="tab:blue", lw=1)
-    for bound in thrust_bounds:
-        axis.axhline(bound, color="gray", ls="--", lw=1)
-    axis.set_xlabel("DS time, phases stitched (ms)")
+    figure, axis = _subplots(figsize=(10, 4))
+    axis.step(stitched.ms, trajectory["thrust"][stitched.mask], where="post",
+              color="tab:purple", lw=1.2, label="thrust F_th")
+    _limit_lines(axis, trajectory["thrust"][stitched.mask],
+                 (limits.thrust_min, limits.thrust_max),
+                 f"thrust limits {limits.thrust_min:g} to {limits.thrust_max:g} N")
+    stitched.mark(axis)
+    axis.set_xlabel("DS phases stitched together (ms)")
     axis.set_ylabel("thrust F_th (N)")
-    axis.set_title("Thruster action during the DS phases (SS omitted: thrust off)")
+    axis.set_title("Thruster action in the DS phases (zero in SS)", pad=14)
     axis.grid(alpha=0.3)
+    _legend(axis)
     paths.append(_save(figure, out, "thrust"))
+    captions["thrust"] = (
+        "Thrust the DS MPC applies in each DS phase (stitched; the thruster is off in SS),"
+        " with its limits.")
 
     if len(trajectory.get("vlip_t", ())):
         vlip = VlipLog.from_arrays(trajectory)
-        figure, axis = _subplots(figsize=(8, 4))
-        axis.plot(vlip.t, vlip.standard_force, color="gray",
-                  lw=1, label="what the standard control (w = r) asks")
-        axis.plot(vlip.t, vlip.force, color="tab:blue", lw=1,
-                  label="applied (ERG on unless --no-erg)")
-        axis.plot(vlip.t, vlip.force_high, "k--", lw=0.8,
-                  label="limits")
-        axis.plot(vlip.t, vlip.force_low, "k--", lw=0.8)
+        figure, axis = _subplots(figsize=(10, 4.5))
+        axis.plot(vlip.t, vlip.standard_force, color="0.55", lw=2.4,
+                  label="what the standard control (w = r) asks")
+        axis.plot(vlip.t, vlip.force, color="tab:blue", lw=1, label="applied")
+        axis.plot(vlip.t, vlip.force_high, color=LIMIT_COLOUR, ls="--", lw=0.9,
+                  label="u_v bounds of the sample")
+        axis.plot(vlip.t, vlip.force_low, color=LIMIT_COLOUR, ls="--", lw=0.9)
+        _shade_erg(axis, vlip)
+        _mark_walk(axis, timeline, cause)
         axis.set_xlabel("time (s), SS samples")
         axis.set_ylabel("u_v (N)")
-        axis.set_title("Control input in the VLIP model: ERG vs standard control")
-        axis.legend(fontsize=8)
+        axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
         axis.grid(alpha=0.3)
+        _legend(axis)
         paths.append(_save(figure, out, "vlip_force"))
+        erg = "on" if summary["options"]["erg"] else "off (--no-erg)"
+        captions["vlip_force"] = (
+            f"The VLIP leg force u_v applied in SS (ERG {erg}) over what the standard control"
+            " asks (grey, under it where the ERG leaves the reference alone; shaded where it"
+            " governs), inside the bounds of each sample.")
 
-        figure, axes = _subplots(2, 2, figsize=(10, 6), sharex=True)
-        for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
-            axis.plot(vlip.t, vlip.mapped[:, j], lw=1,
-                      color="tab:blue", label="Upsilon(u_v)")
-            axis.plot(vlip.t, vlip.applied[:, j], lw=1,
-                      color="tab:red", label="applied")
-            axis.axhline(torque_limit, color="gray", ls="--", lw=0.8)
-            axis.axhline(-torque_limit, color="gray", ls="--", lw=0.8)
-            axis.set_title(f"{name} (canonical labels)")
-            axis.set_ylabel("torque (N m)")
-            axis.grid(alpha=0.3)
-        axes[0, 0].legend(fontsize=8)
-        for axis in axes[1]:
-            axis.set_xlabel("time (s), SS samples")
-        figure.suptitle("SS control actions: Upsilon(u_v) mapped from the VLIP model and the"
-                        " torques the joints apply")
+        figure = _torque_grid(
+            (("Upsilon(u_v)", vlip.t, vlip.mapped, "tab:blue", 1.0),
+             ("applied", vlip.t, vlip.applied, "tab:red", 1.0)),
+            limits.torque_limit, "time (s), SS samples",
+            "SS control actions: Upsilon(u_v) mapped from the VLIP model and the torques the"
+            " joints apply")
         paths.append(_save(figure, out, "mapped_torques"))
+        captions["mapped_torques"] = (
+            "The joint torques Upsilon(u_v) that the VLIP force maps to and those applied, per"
+            " joint of the stance and swing legs (the gait relabels the legs at every impact).")
+    _write_captions(out, captions)
     return paths
+
+
+def _shade_erg(axis, vlip: VlipLog) -> None:
+    """Shade the SS samples in which the ERG held w away from r."""
+    for k, (first, last) in enumerate(runs(vlip.erg_active)):
+        axis.axvspan(vlip.t[first], vlip.t[last], color="tab:green", alpha=0.2, lw=0,
+                     label="ERG governing" if k == 0 else None)
+
+
+def _torque_grid(series, torque_limit: float, xlabel: str, title: str):
+    """Per joint, each of ``series`` ((label, t, (n, 4) torques, colour, width)) against
+    the torque limit; a panel far below the limit says so instead of drawing it."""
+    figure, axes = _subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    label = f"torque limit ±{torque_limit:g} N m"
+    for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
+        for series_label, t, torques, colour, lw in series:
+            axis.plot(t, torques[:, j], color=colour, lw=lw, label=series_label)
+        data = np.concatenate([torques[:, j] for _, _, torques, *_ in series])
+        off = _limit_lines(axis, data, (-torque_limit, torque_limit), label)
+        if off:
+            which = f"±{torque_limit:g}" if len(off) == 2 else f"{off[0]:g}"
+            axis.text(0.98, 0.03, f"limit {which} N m off scale",
+                      transform=axis.transAxes, ha="right", fontsize=7, color=LIMIT_COLOUR)
+        axis.set_title(_canonical_title(name))
+        axis.grid(alpha=0.3)
+    for axis in axes[:, 0]:
+        axis.set_ylabel("torque (N m)")
+    for axis in axes[1]:
+        axis.set_xlabel(xlabel)
+    handles = [Line2D([], [], color=colour, lw=lw, label=series_label)
+               for series_label, _, _, colour, lw in series]
+    handles.append(Line2D([], [], color=LIMIT_COLOUR, ls="--", lw=0.9, label=label))
+    figure.legend(handles=handles, loc="upper right", fontsize=8)
+    figure.suptitle(title)
+    return figure
+
+
+def _canonical_title(joint: str) -> str:
+    leg, part = joint.split("_")
+    return f"{CANONICAL_LEG[leg]} {part} ({joint} in the gait's labels)"
+
+
+def _write_captions(out: Path, captions: dict[str, str]) -> Path:
+    path = out / CAPTIONS_FILE
+    path.write_text("# Figures\n\n" + "".join(
+        f"## {name}.png\n\n{caption}\n\n![{name}]({name}.png)\n\n"
+        for name, caption in captions.items()))
+    return path
 
 
 def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
@@ -176,36 +389,35 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
     and the ERG with the force range, and the ERG's Upsilon(u_v) per joint (standard dashed)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = (("standard control (w = r)", comparison.standard, "gray"),
-            ("ERG", comparison.erg, "tab:blue"))
-    figure, axis = _subplots(figsize=(8, 4))
-    for label, run, colour in runs:
-        vlip = run.vlip
-        axis.plot(vlip.t, vlip.force, color=colour, lw=1.2,
-                  label=label)
-    for bound in comparison.force_bounds:
-        axis.axhline(bound, color="k", ls="--", lw=0.8)
+    # The standard control's curve is wide and under the ERG's: where the ERG leaves the
+    # reference alone, the two are the same and both show.
+    runs = (("standard control (w = r)", comparison.standard, "0.55", 2.4),
+            ("ERG", comparison.erg, "tab:blue", 1.1))
+    figure, axis = _subplots(figsize=(10, 4))
+    for label, run, colour, lw in runs:
+        axis.plot(run.vlip.t, run.vlip.force, color=colour, lw=lw, label=label)
+    forces = np.concatenate([run.vlip.force for _, run, *_ in runs])
+    _limit_lines(axis, forces, comparison.force_bounds,
+                 f"u_v range {comparison.force_bounds[0]:g} to"
+                 f" {comparison.force_bounds[1]:g} N")
+    _shade_erg(axis, comparison.erg.vlip)
     axis.set_xlabel("SS time (s)")
     axis.set_ylabel("u_v (N)")
-    axis.set_title("Control input in the VLIP model: ERG vs standard control")
-    axis.legend(fontsize=8)
+    axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
     axis.grid(alpha=0.3)
+    _legend(axis)
     paths = [_save(figure, out, "vlip_force_comparison")]
 
-    figure, axes = _subplots(2, 2, figsize=(10, 6), sharex=True)
-    for j, (axis, name) in enumerate(zip(axes.ravel(), ACTUATED_JOINT_NAMES, strict=True)):
-        for label, run, colour in runs:
-            vlip = run.vlip
-            axis.plot(vlip.t, vlip.mapped[:, j], color=colour,
-                      lw=1, ls="--" if run is comparison.standard else "-", label=label)
-        for sign in (1, -1):
-            axis.axhline(sign * comparison.torque_limit, color="k", ls=":", lw=0.8)
-        axis.set_title(f"Upsilon(u_v): {name} (canonical labels)")
-        axis.set_ylabel("torque (N m)")
-        axis.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    for axis in axes[1]:
-        axis.set_xlabel("SS time (s)")
-    figure.suptitle("SS phase control actions mapped from the VLIP model")
+    figure = _torque_grid([(label, run.vlip.t, run.vlip.mapped, colour, lw)
+                           for label, run, colour, lw in runs],
+                          comparison.torque_limit, "SS time (s)",
+                          "SS phase control actions Upsilon(u_v) mapped from the VLIP model")
     paths.append(_save(figure, out, "mapped_torques_comparison"))
+    _write_captions(out, {
+        "vlip_force_comparison": "The VLIP leg force u_v of the standard control (grey) and"
+        " of the ERG (blue; shaded where it governs) from the same perturbed landing, with the"
+        " force range the ERG keeps.",
+        "mapped_torques_comparison": "The joint torques Upsilon(u_v) of the two runs, per joint"
+        " of the stance and swing legs, against the torque limit (off the scale when far"
+        " above them)."})
     return paths
