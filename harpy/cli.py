@@ -185,17 +185,23 @@ class _ProgressBar:
 TABLE_LEGEND = (
     "post-imp, inv. err: distance to x_s0 after the impact and at the end of DS, in MPC"
     " tracking scales (hip x, z, torso pitch and rates, each over its mpc.scale_*); max mu:"
-    " largest |tangential / normal| force; min N: smallest normal force (N); fallb: DS"
-    " samples solved by the fallback QP; ERG: fraction of SS samples it governed")
+    " largest |tangential / normal| force; min N: smallest normal force (N); SS |u|, DS |u|:"
+    " largest joint torque applied (N m) in SS, where a larger request is clipped at the"
+    " limit (saturated_samples in summary.json), and in DS, where the MPC plans within the"
+    " limit and often reaches it; MPC ms: median time of a DS MPC step; fallb: DS samples"
+    " solved by the fallback QP; ERG: fraction of SS samples it governed")
 
 
 def _walk_table(summary: dict) -> str:
     header = (f"{'step':>4} {'stance':>6} {'T (s)':>7} {'L (m)':>7} {'v (m/s)':>8}"
-              f" {'post-imp':>9} {'inv. err':>9} {'max mu':>7} {'min N':>7} {'|u| Nm':>7}"
-              f" {'thrust N':>9} {'MPC us':>7} {'fallb':>5} {'ERG':>5}")
+              f" {'post-imp':>9} {'inv. err':>9} {'max mu':>7} {'min N':>7} {'SS |u|':>7}"
+              f" {'DS |u|':>7} {'thrust N':>9} {'MPC ms':>7} {'fallb':>5} {'ERG':>5}")
 
     def number(value, digits):
         return f"{value:.{digits}f}" if value is not None else "-"
+
+    def milliseconds(value):
+        return f"{value / 1e3:.3g}" if value is not None else "-"
 
     lines = [header]
     for step in summary["steps"]:
@@ -205,12 +211,15 @@ def _walk_table(summary: dict) -> str:
             f" {number(step['post_impact_error'], 2):>9} {number(step['invariance_error'], 3):>9}"
             f" {number(step['max_friction_ratio']['overall'], 3):>7}"
             f" {number(step['min_normal_force_n']['overall'], 2):>7}"
-            f" {number(step['peak_torque_nm'], 3):>7} {number(step['peak_thrust_n'], 2):>9}"
-            f" {number(step['mpc_step_us_median'], 0):>7} {step['mpc_fallbacks']:>5}"
+            f" {number(step['peak_ss_torque_nm'], 3):>7}"
+            f" {number(step['peak_ds_torque_nm'], 3):>7} {number(step['peak_thrust_n'], 2):>9}"
+            f" {milliseconds(step['mpc_step_us_median']):>7} {step['mpc_fallbacks']:>5}"
             f" {number(step['erg_active_fraction'], 2):>5}")
     lines.append(TABLE_LEGEND)
     return "\n".join(lines)
 
+
+VIDEO = "walk.gif"
 
 # The walk options a campaign sample fixes (``harpy walk --campaign``), by their flags.
 _SAMPLE_FIXES = {"steps": "--steps", "gait": "--gait", "params": "--params", "push": "--push",
@@ -225,6 +234,19 @@ class _WalkSetup(NamedTuple):
     plant_robot: Robot | None  # the true body and floor, if not ``robot``
     gait_source: str
     replayed: tuple[str, CampaignRow | None] | None  # (campaign folder, its row) of a replay
+    out: str                   # the output folder
+
+
+WALK_OUT = "harpy-output"
+
+
+def _replay_folder(campaign: str, sample: int, variant: str) -> str:
+    """A campaign replay's own folder beside the campaign's: DIR-sample-K-VARIANT."""
+    from pathlib import Path
+
+    folder = Path(campaign).resolve()
+    slug = "-".join("".join(c if c.isalnum() else " " for c in variant.lower()).split())
+    return str(folder.with_name(f"{folder.name}-sample-{sample}-{slug}"))
 
 
 def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
@@ -247,7 +269,8 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
                               **given)
         options.validate(gait)
         return _WalkSetup(robot, gait, options, None,
-                          args.gait or "the packaged default gait", None)
+                          args.gait or "the packaged default gait", None,
+                          WALK_OUT if args.out is None else args.out)
     from harpy.campaign.campaign import replay_setup
     from harpy.campaign.sample import nominal_model
 
@@ -263,44 +286,51 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
     options = setup.options(variant)
     return _WalkSetup(robot, gait, options, setup.plant_robot(robot.params),
                       f"the packaged default gait, campaign {args.campaign} sample"
-                      f" {args.sample} ({variant.name})", (args.campaign, row))
+                      f" {args.sample} ({variant.name})", (args.campaign, row),
+                      _replay_folder(args.campaign, args.sample, variant.name)
+                      if args.out is None else args.out)
 
 
 def _walk(args: argparse.Namespace) -> int:
     from harpy.sim.drawing import FigureProcess
     from harpy.sim.outputs import OutputFolder
-    from harpy.sim.replay import ReplayViewer, write_replay
+    from harpy.sim.scene import VIDEO_RATE, build_scene
     from harpy.sim.walk import contact_verdict, run_walk
 
-    robot, gait, options, plant_robot, gait_source, replayed = _walk_setup(args)
+    robot, gait, options, plant_robot, gait_source, replayed, out_arg = _walk_setup(args)
     progress = _ProgressBar(options.steps, not args.quiet)
-    # The figures' process and the replay's server start while the walk runs.
-    with (OutputFolder(args.out, "walk") as folder, FigureProcess() as figures,
-          ReplayViewer() as viewer):
+    # The figures' process starts while the walk runs (it imports matplotlib meanwhile).
+    with OutputFolder(out_arg, "walk") as folder, FigureProcess() as figures:
         try:
             with _StopOnInterrupt() as stop:
                 result = run_walk(robot, gait, options, progress=progress,
                                   gait_source=gait_source, stop=stop,
                                   plant_robot=plant_robot)
         except KeyboardInterrupt:
-            raise UserInterruptError(f"interrupted; {args.out} was not written") from None
+            raise UserInterruptError(f"interrupted; {out_arg} was not written") from None
         finally:
             progress.close()
-        summary = result.summary
-        if len(result.trajectory["t"]) == 0:
-            raise UserInterruptError(f"interrupted before the first sample; {args.out} was not"
+        summary, trajectory = result.summary, result.trajectory
+        if len(trajectory["t"]) == 0:
+            raise UserInterruptError(f"interrupted before the first sample; {out_arg} was not"
                               " written")
         try:
             result.save(folder.path)
             limits = (plant_robot or robot).params.limits
-            drawn = figures.write(result.trajectory, folder.path, limits.mu_s,
-                                  (limits.thrust_min, limits.thrust_max), limits.torque_limit)
-            write_replay(robot, result.trajectory, folder.path / "replay.html", viewer=viewer)
-            drawn.result()
+            drawn = [figures.write(trajectory, summary, limits, folder.path)]
+            if not args.no_video:
+                drawn.append(figures.write_video(
+                    build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO))
+            # meshcat's import takes half a second: here it runs beside the drawing.
+            from harpy.sim.replay import write_replay
+
+            write_replay(robot, trajectory, summary, folder.path / "replay.html")
+            for future in drawn:
+                future.result()
         except KeyboardInterrupt:
             raise UserInterruptError(f"interrupted while writing; the files written so far are in"
                               f" {folder.incomplete_path}/ (marked INCOMPLETE), and"
-                              f" {args.out} is as it was") from None
+                              f" {out_arg} is as it was") from None
         out = folder.commit()
     if not args.quiet:
         print(_walk_table(summary))
@@ -427,8 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
     walk = commands.add_parser(
         "walk", help="the full thruster-assisted walk on a gait (default: the packaged gait)")
     walk.add_argument("--steps", type=int, help="steps to walk (default 5)")
-    walk.add_argument("--out", default="harpy-output", help="output folder (default"
-                      " harpy-output)")
+    walk.add_argument("--out", help=f"output folder (default {WALK_OUT}; a campaign replay's:"
+                      " DIR-sample-K-VARIANT beside the campaign folder DIR)")
     walk.add_argument("--mpc", choices=("qp", "nmpc"), default="qp",
                       help="DS controller: linearised MPC on ProxSuite (qp) or CasADi NMPC")
     walk.add_argument("--no-erg", action="store_true", help="standard SS control (no ERG)")
@@ -443,6 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument("--gait", help="gait JSON (default: the packaged gait)")
     walk.add_argument("--params", help="TOML file of parameter overrides")
     walk.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    walk.add_argument("--no-video", action="store_true",
+                      help=f"do not write {VIDEO} (the side view for papers and slides)")
     walk.add_argument("--campaign", metavar="DIR", help="replay a sample of the campaign in"
                       " DIR, with the same numbers (with --sample, and --variant)")
     walk.add_argument("--sample", type=int, metavar="K", help="the campaign sample to replay")

@@ -387,14 +387,19 @@ def test_summary_counts_the_table(one_worker):
 
 
 # ----------------------------------------------------------------- replay
-def test_harpy_walk_replays_a_sample_with_its_numbers(one_worker, tmp_path):
+def test_harpy_walk_replays_a_sample_with_its_numbers(one_worker, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         status = main(["walk", "--campaign", str(one_worker), "--sample", "1", "--variant",
-                       "no thrust", "--out", str(tmp_path / "walk"), "--quiet"])
+                       "no thrust", "--quiet"])
     assert status == 0
     assert "the same outcome as its row" in out.getvalue()
-    summary = json.loads((tmp_path / "walk" / "summary.json").read_text())
+    # A folder of its own beside the campaign's, not ./harpy-output.
+    walk = one_worker.with_name(f"{one_worker.name}-sample-1-no-thrust")
+    assert f"wrote {walk}/" in out.getvalue() and not (tmp_path / "harpy-output").exists()
+    assert (walk / "replay.html").stat().st_size > 0 and (walk / "walk.gif").stat().st_size > 0
+    summary = json.loads((walk / "summary.json").read_text())
     row = next(CampaignRow.from_flat(r) for r in
                pq.read_table(one_worker / RESULTS_FILE).to_pylist()
                if r["sample"] == 1 and r["variant"] == "no thrust")

@@ -2,6 +2,7 @@
 
 import io
 import os
+import re
 import sys
 
 import numpy as np
@@ -70,6 +71,7 @@ def test_erg_compare_writes_the_table_figures_and_data(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "max u_v (N)" in out and "<= 9" in out
+    assert re.search(r"^steps completed +1 +1 *$", out, re.M)  # a count, not 1.000
     for name in ("vlip_force_comparison.png", "mapped_torques_comparison.png",
-                 "erg_comparison.json", "erg_comparison.npz"):
+                 "erg_comparison.json", "erg_comparison.npz", "figures.md"):
         assert (tmp_path / name).stat().st_size > 0

@@ -63,10 +63,11 @@ class ErgComparison:
                 ("max |u| applied (N m)", "max_applied_torque", f"<= {self.torque_limit:g}"),
                 ("RMS(w - r) (mm)", "rms_offset", ""),
                 ("steps completed", "steps_completed", "")):
-            values = [getattr(run, key) * (1e3 if key == "rms_offset" else 1.0)
+            values = [getattr(run, key) * 1e3 if key == "rms_offset" else getattr(run, key)
                       for run in (self.standard, self.erg)]
-            rows.append(f"{label:<22}" + "".join(f"{value:>12.3f}" for value in values)
-                        + f"{limit:>14}")
+            rows.append(f"{label:<22}" + "".join(
+                f"{value:>12d}" if isinstance(value, int) else f"{value:>12.3f}"
+                for value in values) + f"{limit:>14}")
         return "\n".join(rows)
 
     def save(self, out: str | Path) -> Path:

@@ -23,7 +23,7 @@ from harpy.control.gait import Gait, check_gait_fits
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
 from harpy.sim import storage
-from harpy.sim.hybrid import FallError, HybridSimulator, StepReport, WalkLog
+from harpy.sim.hybrid import PHASE_DS, PHASE_SS, FallError, HybridSimulator, StepReport, WalkLog
 
 # Summary fields that measure the computer, not the walk (left out of determinism checks).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
@@ -211,7 +211,8 @@ def _finite(value: float) -> float | None:
     return float(value) if value is not None and math.isfinite(value) else None
 
 
-def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
+def _step_summary(report: StepReport, ds_duration: float, peaks: dict[str, float]
+                  ) -> dict[str, Any]:
     ds_n, ds_mu = report.ds_min_normal_force, report.ds_max_friction_ratio
     stance = report.stance
     normal = {f"ds_{leg}": _finite(value) for leg, value in ds_n.items()}
@@ -242,6 +243,8 @@ def _step_summary(report: StepReport, ds_duration: float) -> dict[str, Any]:
         "max_joint_rate_rad_s": _finite(report.max_joint_rate),
         "max_friction_ratio": ratio, "min_normal_force_n": normal,
         "peak_torque_nm": _finite(report.peak_torque),
+        "peak_ss_torque_nm": _finite(peaks.get("ss")),
+        "peak_ds_torque_nm": _finite(peaks.get("ds")),
         "peak_requested_torque_nm": _finite(report.peak_requested_torque),
         "saturated_samples": report.saturated_samples,
         "peak_thrust_n": _finite(report.peak_thrust),
@@ -358,6 +361,7 @@ def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall:
                     and not r.impact.admissible]
     one_foot = [r.index for r in log.steps if r.impact is not None
                 and "separate" in r.impact.modes.values()]
+    peaks = _peak_torques(log)
     return {
         "steps_completed": sum(r.completed for r in log.steps),
         "steps_requested": options.steps,
@@ -378,8 +382,23 @@ def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall:
         "thrust_bounds": [limits.thrust_min, limits.thrust_max],
         "options": option_values, "gait": gait_source,
         "distance_m": float(log.q[-1][0] - log.q[0][0]) if log.q else 0.0,
-        "steps": [_step_summary(report, gait.ds_duration) for report in log.steps],
+        "steps": [_step_summary(report, gait.ds_duration, peaks.get(report.index, {}))
+                  for report in log.steps],
     }
+
+
+def _peak_torques(log: WalkLog) -> dict[int, dict[str, float]]:
+    """Per step, the largest joint torque applied in SS and in DS (N m)."""
+    if not log.u:
+        return {}
+    peak, phase, step = np.abs(np.array(log.u)).max(axis=1), np.array(log.phase), \
+        np.array(log.step)
+    peaks: dict[int, dict[str, float]] = {}
+    for name, code in (("ss", PHASE_SS), ("ds", PHASE_DS)):
+        for index in np.unique(step[phase == code]):
+            peaks.setdefault(int(index), {})[name] = float(
+                peak[(phase == code) & (step == index)].max())
+    return peaks
 
 
 def contact_verdict(summary: dict[str, Any]) -> str:
@@ -398,7 +417,7 @@ def contact_verdict(summary: dict[str, Any]) -> str:
     if summary["slip_steps"]:
         slip = max(max(value for value in step["slip_m"].values() if value is not None)
                    for step in summary["steps"])
-        parts.append(f"a foot slid in step(s) {steps('slip_steps')} (up to {slip * 1e3:.1f} mm)")
+        parts.append(f"a foot slid in step(s) {steps('slip_steps')} (up to {slip * 1e3:.2g} mm)")
     if summary["joint_rate_steps"]:
         parts.append(f"a joint rate passed its limit in step(s) {steps('joint_rate_steps')}")
     if not parts:
