@@ -15,8 +15,10 @@ from harpy.dynamics.kernel import wait_for_compiles
 
 
 def _import_figures() -> None:
-    import harpy.sim.figures  # (matplotlib: the slow import)
-    import harpy.sim.video  # noqa: F401
+    import harpy.sim.video  # noqa: F401  (matplotlib: the slow import)
+    from harpy.sim.figures import warm_up
+
+    warm_up()
 
 
 def _write_figures(*args):

@@ -11,6 +11,7 @@ axes, never on the data.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,17 @@ def _save(figure, out: Path, name: str, legend: bool = True) -> Path:
     return path
 
 
+def warm_up() -> None:
+    """Draw a small figure with what the walk's figures use (fonts, mathtext, a legend, the
+    PNG writer) to nothing: the figures' process does it while the walk runs, so that the
+    first figure does not pay for loading them."""
+    figure, axis = _subplots(figsize=(2, 1))
+    axis.plot([0, 1], [0, 1], label=r"$\dot\theta$")
+    _legend(axis)
+    axis.set_title("x")
+    figure.savefig(io.BytesIO(), format="png", dpi=20)
+
+
 def _subplots(*grid, figsize, **options):
     """A figure and its axes without pyplot, whose backend is the importer's to choose
     (a notebook's inline plots stay inline)."""
@@ -83,12 +95,12 @@ def _limit_lines(axis, data: np.ndarray, limits, label: str, ls: str = "--") -> 
     return off
 
 
-def _mark_walk(axis, timeline: Timeline, fall_cause: str | None) -> None:
-    """DS phases shaded, step numbers along the top, the push and the fall."""
+def _mark_walk(axis, timeline: Timeline, fall_cause: str | None, steps: bool = True) -> None:
+    """DS phases shaded, the push and the fall; with ``steps``, the step numbers above."""
     for k, (start, end) in enumerate(timeline.ds):
         axis.axvspan(start, end, color=DS_COLOUR, alpha=0.25, lw=0,
                      label="DS (10 ms, ends its step)" if k == 0 else None)
-    if len(timeline.step_starts) <= MAX_STEP_LABELS:
+    if steps and len(timeline.step_starts) <= MAX_STEP_LABELS:
         top = blended_transform_factory(axis.transData, axis.transAxes)
         ends = [start for _, start in timeline.step_starts[1:]] + [timeline.end]
         for k, ((index, start), end) in enumerate(zip(timeline.step_starts, ends,
@@ -137,22 +149,23 @@ def _ratio(tangential, normal):
 
 
 def _joint_figure(t, series, timeline, fall_cause, events, rows, unit: str, title: str):
-    """One row per group of joints (``rows``: (name, joints, limits, limit label))."""
-    figure, axes = _subplots(len(rows), 1, figsize=(10, 7.5), sharex=True)
-    for axis, (name, joints, limits, limit_label) in zip(axes, rows, strict=True):
+    """One row per group of joints (``rows``: (name, joints, limits, limit label)), the
+    walk's steps numbered above the first."""
+    figure, axes = _subplots(len(rows), 1, figsize=(10, 6.5), sharex=True)
+    for row, (axis, (name, joints, limits, limit_label)) in enumerate(zip(axes, rows,
+                                                                          strict=True)):
         for joint in joints:
             index = COORDINATE_NAMES.index(joint)
             colour = next((LEG_COLOURS[leg] for leg in LEG_COLOURS if joint.startswith(leg)),
                           "black")
             axis.plot(t, series[:, index], color=colour, lw=1, label=joint)
-        values = series[:, [COORDINATE_NAMES.index(j) for j in joints]]
-        if limits is not None:
-            _limit_lines(axis, values, limits, limit_label)
+        _limit_lines(axis, series[:, [COORDINATE_NAMES.index(j) for j in joints]], limits,
+                     limit_label)
         marked = [event for event in events if event["joint"] in joints]
         if marked:
             axis.plot([e["t"] for e in marked], [e["value"] for e in marked], "kx", ms=8,
                       mew=2, label="at its stop")
-        _mark_walk(axis, timeline, fall_cause)
+        _mark_walk(axis, timeline, fall_cause, steps=row == 0)
         axis.set_ylabel(f"{name} ({unit})")
         axis.grid(alpha=0.3)
         _legend(axis)
@@ -203,10 +216,9 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
     paths = []
 
     figure = _joint_figure(t, q, timeline, cause, events, (
-        ("torso pitch", ("torso_pitch",), None, ""),
-        ("hip angle", hips, (limits.hip_min, limits.hip_max),
+        ("torso pitch, hip angles", ("torso_pitch", *hips), (limits.hip_min, limits.hip_max),
          f"hip range {limits.hip_min:g} to {limits.hip_max:g} rad"),
-        ("knee angle", knees, (limits.knee_min, limits.knee_max),
+        ("knee angles", knees, (limits.knee_min, limits.knee_max),
          f"knee range {limits.knee_min:g} to {limits.knee_max:g} rad")),
         "rad", "Joint angles: torso pitch (absolute), hips (to the torso), knees (to the femur)")
     paths.append(_save(figure, out, "joint_angles"))
@@ -216,9 +228,9 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
 
     rate = limits.joint_velocity_limit
     figure = _joint_figure(t, v, timeline, cause, [], (
-        ("torso pitch rate", ("torso_pitch",), None, ""),
-        ("hip velocity", hips, (-rate, rate), f"rate limit ±{rate:g} rad/s"),
-        ("knee velocity", knees, (-rate, rate), f"rate limit ±{rate:g} rad/s")),
+        ("torso pitch rate, hip velocities", ("torso_pitch", *hips), (-rate, rate),
+         f"joint rate limit ±{rate:g} rad/s"),
+        ("knee velocities", knees, (-rate, rate), f"joint rate limit ±{rate:g} rad/s")),
         "rad/s", "Joint velocities")
     paths.append(_save(figure, out, "joint_velocities"))
     captions["joint_velocities"] = (

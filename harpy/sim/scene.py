@@ -36,7 +36,7 @@ class FrameRate(NamedTuple):
 
 
 REPLAY_RATE = FrameRate(50.0, 30_000)  # the browser's: 10 min of playback at 50 fps
-VIDEO_RATE = FrameRate(25.0, 750)      # the GIF's (which counts time in 10 ms): 30 s at 25 fps
+VIDEO_RATE = FrameRate(20.0, 600)      # the GIF's (which counts time in 10 ms): 30 s at 20 fps
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,13 @@ OVERLAY_AT, OVERLAY_FONT_SIZE = (8, 6), 11   # pixels
 
 class GifWriter(AbstractMovieWriter):
     """A GIF of the frames its caller draws on the figure's canvas (``grab_frame`` reads
-    the canvas as it is and writes ``overlay``'s lines at its top left), quantised to the
-    palette of the first frame."""
+    the canvas as it is and writes ``overlay``'s lines at its top left), quantised to one
+    palette: the first frame's, with ``colours`` (RGB, 0 to 1) given room in it, so that an
+    arrow absent from the first frame keeps its colour."""
+
+    def __init__(self, fps: float, colours=()):
+        super().__init__(fps=fps)
+        self.colours = [tuple(round(255 * c) for c in colour) for colour in colours]
 
     def setup(self, fig, outfile, dpi=None):
         super().setup(fig, outfile, dpi)
@@ -56,12 +61,19 @@ class GifWriter(AbstractMovieWriter):
             draw.rectangle((box[0] - 4, box[1] - 3, box[2] + 4, box[3] + 3), fill="white")
             draw.multiline_text(OVERLAY_AT, overlay, fill="black", font=self._font)
         if self._palette is None:
-            self._palette = image.quantize(PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT)
+            swatches = Image.new("RGB", (image.width, image.height // 4), "white")
+            width = image.width // max(len(self.colours), 1)
+            for k, colour in enumerate(self.colours):
+                swatches.paste(colour, (k * width, 0, (k + 1) * width, swatches.height))
+            source = Image.new("RGB", (image.width, image.height + swatches.height))
+            source.paste(image)
+            source.paste(swatches, (0, image.height))
+            self._palette = source.quantize(PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT)
         self._frames.append(image.quantize(palette=self._palette, dither=Image.Dither.NONE))
 
     def finish(self):
         self._frames[0].save(self.outfile, save_all=True, append_images=self._frames[1:],
-                             duration=round(1000 / self.fps), loop=0)
+                             duration=round(1000 / self.fps), loop=0, optimize=False)
 
 
 def _points_per_metre() -> float:
@@ -110,7 +122,8 @@ def write_video(scene: Scene, path: str | Path) -> Path:
     background = canvas.copy_from_bbox(figure.bbox)
 
     names = [style.name for style in scene.arrow_styles]
-    writer = GifWriter(fps=scene.playback.fps)
+    writer = GifWriter(scene.playback.fps, [shape.colour for shape in scene.shapes]
+                       + [style.colour for style in scene.arrow_styles])
     with writer.saving(figure, str(path), DPI):
         for k in range(len(scene.playback)):
             x0 = scene.follow_x[k]
