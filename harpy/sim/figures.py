@@ -35,7 +35,7 @@ CAPTIONS_FILE = "figures.md"
 # Margins around the axes (inches): fixed, since measuring every label to fit them
 # (``tight_layout``) took half the drawing time. Legends take the right margin.
 MARGINS = {"left": 0.85, "right": 0.25, "legend": 2.7, "bottom": 0.55, "top": 0.4,
-           "between": 0.75, "suptitle": 0.3}
+           "between": 0.95, "suptitle": 0.3}
 
 
 def _save(figure, out: Path, name: str, legend: bool = True) -> Path:

@@ -1,11 +1,12 @@
 """The walk as a GIF for papers and slides: the side view of the planar robot (its visual
 shapes projected on the x-z plane), with the replay's arrows, overlay and legend, from the
-same ``harpy.sim.scene.Scene``.
+same ``harpy.sim.scene.Scene`` at ``harpy.sim.scene.VIDEO_RATE``.
 
-Written with matplotlib's animation writer protocol. Each frame draws only what moves
-over a background drawn once (blitting), and all frames share one palette, taken from the
-first (whose legend holds every arrow's colour): a five-step walk takes about half a
-second, where a frame drawn and quantised whole takes ten times as long.
+Written with matplotlib's movie-writer protocol (``AbstractMovieWriter``), for speed
+(the video is drawn while ``harpy walk`` waits): each frame draws only what moves over a
+background drawn once (blitting); Pillow writes the overlay's lines, which change every
+frame, in under a millisecond where matplotlib took over twenty here; and every frame is
+quantised to one palette, where ``PillowWriter`` finds a palette for each.
 """
 
 from __future__ import annotations
@@ -47,7 +48,6 @@ class GifWriter(AbstractMovieWriter):
         super().setup(fig, outfile, dpi)
         self._frames: list[Image.Image] = []
         self._palette: Image.Image | None = None
-        # Pillow draws the text that changes every frame: 30 times faster than matplotlib.
         self._font = ImageFont.truetype(font_manager.findfont(
             font_manager.FontProperties(family="monospace")), OVERLAY_FONT_SIZE)
 
