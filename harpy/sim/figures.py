@@ -2,7 +2,7 @@
 caption in ``figures.md`` beside them.
 
 Time plots mark the walk (``harpy.sim.timeline``): DS phases shaded, the step numbers
-along the top, the push and the fall. Forces and friction are shown over the whole walk,
+above the axes, the push and the fall. Forces and friction are shown over the whole walk,
 SS and DS, and over the DS phases stitched together (10 ms each, invisible at the scale
 of the walk) with their boundaries and steps. Every limit line is labelled; a limit far
 outside the data is left off the scale, and its label says so. Legends sit beside the
@@ -26,7 +26,7 @@ from harpy.sim.timeline import Timeline, runs
 # The legs in the replay's colours (the URDF's: left blue, right orange).
 LEG_COLOURS = {"left": "tab:blue", "right": "tab:orange"}
 DS_COLOUR, PUSH_COLOUR, LIMIT_COLOUR = "tab:red", "goldenrod", "0.35"
-MAX_STEP_LABELS = 30   # more steps than this: no step numbers along the top
+MAX_STEP_LABELS = 30   # more steps than this: no step numbers above the axes
 # The controllers' labels of the legs (R_s^d relabels them at every impact): the stance
 # leg is "right" in every step.
 CANONICAL_LEG = {"left": "swing", "right": "stance"}
@@ -95,18 +95,26 @@ def _limit_lines(axis, data: np.ndarray, limits, label: str, ls: str = "--") -> 
     return off
 
 
+def _number_steps(axis, starts, ends, steps) -> None:
+    """The step numbers above the axes, each over its span (x from ``starts`` to ``ends``)."""
+    if len(steps) > MAX_STEP_LABELS:
+        return
+    top = blended_transform_factory(axis.transData, axis.transAxes)
+    for k, (start, end, step) in enumerate(zip(starts, ends, steps, strict=True)):
+        axis.text(0.5 * (start + end), 1.01, f"step {step}" if k == 0 else str(step),
+                  transform=top, ha="center", va="bottom", fontsize=7, color="0.35")
+
+
 def _mark_walk(axis, timeline: Timeline, fall_cause: str | None, steps: bool = True) -> None:
     """DS phases shaded, the push and the fall; with ``steps``, the step numbers above."""
     for k, (start, end) in enumerate(timeline.ds):
         axis.axvspan(start, end, color=DS_COLOUR, alpha=0.25, lw=0,
-                     label="DS (10 ms, ends its step)" if k == 0 else None)
-    if steps and len(timeline.step_starts) <= MAX_STEP_LABELS:
-        top = blended_transform_factory(axis.transData, axis.transAxes)
-        ends = [start for _, start in timeline.step_starts[1:]] + [timeline.end]
-        for k, ((index, start), end) in enumerate(zip(timeline.step_starts, ends,
-                                                      strict=True)):
-            axis.text(0.5 * (start + end), 1.01, f"step {index}" if k == 0 else str(index),
-                      transform=top, ha="center", va="bottom", fontsize=7, color="0.35")
+                     label=f"DS ({(end - start) * 1e3:.3g} ms, ends its step)" if k == 0
+                     else None)
+    if steps:
+        starts = [start for _, start in timeline.step_starts]
+        _number_steps(axis, starts, [*starts[1:], timeline.end],
+                      [index for index, _ in timeline.step_starts])
     push = timeline.push
     if push is not None and push.instant:
         axis.axvline(push.start, color=PUSH_COLOUR, lw=2, label=push.label)
@@ -130,16 +138,12 @@ class _Stitched:
         self.steps = steps[self.starts]
 
     def mark(self, axis) -> None:
-        top = blended_transform_factory(axis.transData, axis.transAxes)
-        ends = np.append(self.ms[self.starts[1:]], self.ms[-1] if len(self.ms) else 0.0)
-        for k, (start, step) in enumerate(zip(self.starts, self.steps, strict=True)):
-            if k:
-                axis.axvline(self.ms[start], color="0.5", lw=0.8, ls=":",
-                             label="between two DS phases" if k == 1 else None)
-            if len(self.steps) <= MAX_STEP_LABELS:
-                axis.text(0.5 * (self.ms[start] + ends[k]), 1.01,
-                          f"step {step}" if k == 0 else str(step), transform=top,
-                          ha="center", va="bottom", fontsize=7, color="0.35")
+        starts = self.ms[self.starts]
+        for k, start in enumerate(starts[1:]):
+            axis.axvline(start, color="0.5", lw=0.8, ls=":",
+                         label="between two DS phases" if k == 0 else None)
+        _number_steps(axis, starts, [*starts[1:], self.ms[-1] if len(self.ms) else 0.0],
+                      self.steps)
 
 
 def _ratio(tangential, normal):

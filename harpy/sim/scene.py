@@ -24,7 +24,6 @@ from harpy.sim.timeline import Playback, Timeline
 
 ARROW_SCALE = 0.02    # m of arrow per N, for thrust and ground forces alike
 PUSH_ARROW = 0.15     # m, the push arrow's length (an impulse has no force to scale by)
-
 GROUND_MARGIN = 1.0   # m of ground before the first and after the last hip position
 
 
@@ -52,6 +51,8 @@ class Shape:
 
 @dataclass(frozen=True)
 class ArrowStyle:
+    """An arrow of the scene: its name in ``Scene.arrows``, colour (RGB, 0 to 1), label."""
+
     name: str
     colour: tuple[float, float, float]
     label: str

@@ -23,7 +23,8 @@ from harpy.control.gait import Gait, check_gait_fits
 from harpy.control.vlip_erg import VlipErgController
 from harpy.errors import InputError
 from harpy.sim import storage
-from harpy.sim.hybrid import PHASE_DS, PHASE_SS, FallError, HybridSimulator, StepReport, WalkLog
+from harpy.sim.hybrid import FallError, HybridSimulator, StepReport, WalkLog
+from harpy.sim.records import PHASE_DS, PHASE_SS
 
 # Summary fields that measure the computer, not the walk (left out of determinism checks).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "mpc_step_us_median", "mpc_step_us_max")
@@ -391,8 +392,8 @@ def _peak_torques(log: WalkLog) -> dict[int, dict[str, float]]:
     """Per step, the largest joint torque applied in SS and in DS (N m)."""
     if not log.u:
         return {}
-    peak, phase, step = np.abs(np.array(log.u)).max(axis=1), np.array(log.phase), \
-        np.array(log.step)
+    peak = np.abs(np.array(log.u)).max(axis=1)
+    phase, step = np.array(log.phase), np.array(log.step)
     peaks: dict[int, dict[str, float]] = {}
     for name, code in (("ss", PHASE_SS), ("ds", PHASE_DS)):
         for index in np.unique(step[phase == code]):
