@@ -20,7 +20,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
 from PIL import Image, ImageDraw, ImageFont
 
 from harpy.sim.scene import Scene
@@ -92,28 +91,35 @@ def write_video(scene: Scene, path: str | Path) -> Path:
     axis.set_ylim(scene.follow_z - height / 2, scene.follow_z + height / 2)
     axis.axhspan(scene.follow_z - height, 0.0, color="#d4d4cc", zorder=0)
     tiles = LineCollection([], colors="#a8a89e", linewidths=GROUND_DEPTH * _points_per_metre(),
-                           animated=True, zorder=1)
+                           animated=True)
     axis.add_collection(tiles)
     # The tiles' x in the world, the view's x from the hip.
     edges = np.arange(np.floor(scene.ground[0] / (2 * GROUND_TILE)) * 2 * GROUND_TILE,
                       scene.ground[1], 2 * GROUND_TILE)
 
+    # The shapes on the x-z plane, every frame at once: a segment per cylinder, a dot per
+    # sphere, each kind one artist.
     scale = _points_per_metre()
-    shapes = []
-    for shape in scene.shapes:
-        if shape.kind == "cylinder":
-            artist = Line2D([], [], color=shape.colour, lw=2 * shape.radius * scale,
-                            solid_capstyle="round", animated=True, zorder=3)
-            axis.add_line(artist)
-        else:
-            artist = axis.add_patch(Circle((0, 0), shape.radius, color=shape.colour,
-                                           animated=True, zorder=4))
-        shapes.append(artist)
+    kinds = np.array([shape.kind for shape in scene.shapes])
+    centres = scene.placements[:, :, [0, 2], 3] - np.stack(
+        [scene.follow_x, np.zeros_like(scene.follow_x)], axis=1)[:, None, :]
+    half = (0.5 * np.array([shape.length for shape in scene.shapes])[None, :, None]
+            * scene.placements[:, :, [0, 2], 2])
+    segments = np.stack([centres - half, centres + half], axis=2)[:, kinds == "cylinder"]
+    cylinders = [shape for shape in scene.shapes if shape.kind == "cylinder"]
+    spheres = [shape for shape in scene.shapes if shape.kind == "sphere"]
+    links = LineCollection([], colors=[shape.colour for shape in cylinders],
+                           linewidths=[2 * shape.radius * scale for shape in cylinders],
+                           capstyle="round", animated=True)
+    axis.add_collection(links)
+    joints = axis.scatter(np.zeros(len(spheres)), np.zeros(len(spheres)),
+                          s=[(2 * shape.radius * scale) ** 2 for shape in spheres],
+                          c=[shape.colour for shape in spheres], linewidths=0, animated=True)
     arrows = axis.quiver(np.zeros(len(scene.arrow_styles)), np.zeros(len(scene.arrow_styles)),
                          np.zeros(len(scene.arrow_styles)), np.zeros(len(scene.arrow_styles)),
                          color=[style.colour for style in scene.arrow_styles], angles="xy",
                          scale_units="xy", scale=1.0, width=0.004, minlength=0,
-                         animated=True, zorder=5)
+                         animated=True)
     axis.legend(handles=[Line2D([], [], color=style.colour, lw=2.5, label=style.label)
                          for style in scene.arrow_styles], loc="upper right", fontsize=7,
                 title=scene.legend, title_fontsize=6.5, framealpha=0.85)
@@ -131,19 +137,13 @@ def write_video(scene: Scene, path: str | Path) -> Path:
             shown = edges[(edges > x0 - VIEW_WIDTH) & (edges < x0 + VIEW_WIDTH)] - x0
             tiles.set_segments([((e, -GROUND_DEPTH / 2), (e + GROUND_TILE, -GROUND_DEPTH / 2))
                                 for e in shown])
-            for shape, artist, placement in zip(scene.shapes, shapes, scene.placements[k],
-                                                strict=True):
-                centre = placement[[0, 2], 3] - (x0, 0.0)
-                if shape.kind == "cylinder":
-                    half = 0.5 * shape.length * placement[[0, 2], 2]
-                    artist.set_data(*np.transpose([centre - half, centre + half]))
-                else:
-                    artist.center = centre
+            links.set_segments(segments[k])
+            joints.set_offsets(centres[k, kinds == "sphere"])
             starts = np.array([scene.arrows[name][k, 0, [0, 2]] for name in names])
             vectors = np.array([scene.arrows[name][k, 1, [0, 2]] for name in names])
             arrows.set_offsets(starts - (x0, 0.0))
             arrows.set_UVC(vectors[:, 0], vectors[:, 1])
-            for artist in (tiles, *shapes, arrows):
+            for artist in (tiles, links, joints, arrows):
                 axis.draw_artist(artist)
             writer.grab_frame(overlay="\n".join(scene.overlay[k]))
     return path
