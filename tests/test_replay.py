@@ -19,11 +19,12 @@ from PIL import Image
 
 from harpy.cli import _walk_table, main
 from harpy.control.gait import load_gait
-from harpy.sim.figures import CAPTIONS_FILE, _limit_lines
+from harpy.sim.figures import CAPTIONS_FILE, _limit_lines, write_figures
 from harpy.sim.records import PHASE_DS
 from harpy.sim.replay import write_replay
-from harpy.sim.scene import VIDEO_RATE, visual_model
+from harpy.sim.scene import VIDEO_RATE, build_scene, visual_model
 from harpy.sim.timeline import DS_PLAYBACK, FALL_HOLD, runs
+from harpy.sim.video import write_video
 from harpy.sim.walk import Push, WalkOptions, WalkResult, contact_verdict, run_walk
 
 
@@ -102,25 +103,46 @@ def test_a_fall_and_its_push_are_marked_in_the_replay(robot, tmp_path):
     assert f"fell in step {result.summary['fall_step']}" in end and "end" in end
 
 
-def test_the_video_shows_the_robot_for_the_walks_duration(ten_steps, robot):
-    out, result = ten_steps
+def test_a_walk_that_falls_before_its_first_ds_has_every_output(robot, tmp_path):
+    result = run_walk(robot, load_gait(), WalkOptions(push=Push.parse(
+        "impulse=0.8,step=0,phase=0.2")))
     summary, trajectory = result.summary, result.trajectory
-    with Image.open(out / "walk.gif") as gif:
-        count = gif.n_frames
+    assert summary["fell"] and not np.any(trajectory["phase"] == PHASE_DS)
+    paths = write_figures(trajectory, summary, robot.params.limits, tmp_path)
+    assert len(paths) == 8 and all(path.stat().st_size > 0 for path in paths)
+    write_replay(robot, trajectory, summary, tmp_path / "replay.html")
+    write_video(build_scene(robot, trajectory, summary, VIDEO_RATE), tmp_path / "walk.gif")
+    frame = 1.0 / VIDEO_RATE.fps
+    # The fall held at the end: Pillow writes identical frames as one, as long as them all.
+    assert abs(_frames(tmp_path / "walk.gif")[1] - trajectory["t"][-1] - FALL_HOLD) <= frame
+
+
+def _frames(path) -> tuple[list, float, np.ndarray, np.ndarray]:
+    """The frame durations of a GIF (ms), their sum (s), its first and last frames (RGB)."""
+    with Image.open(path) as gif:
         first = np.asarray(gif.convert("RGB"), dtype=float) / 255
         durations = []
-        for k in range(count):
+        for k in range(gif.n_frames):
             gif.seek(k)
             durations.append(gif.info["duration"])
         last = np.asarray(gif.convert("RGB"), dtype=float) / 255
+    return durations, sum(durations) / 1e3, first, last
+
+
+def test_the_video_shows_the_robot_for_the_walks_duration(ten_steps, robot):
+    out, result = ten_steps
+    summary, trajectory = result.summary, result.trajectory
+    durations, duration, first, last = _frames(out / "walk.gif")
     # The walk's time at the frame rate, each DS played DS_PLAYBACK s long.
     ds_phases = len(runs(trajectory["phase"] == PHASE_DS))
     period = 1.0 / robot.params.control.rate
     playback = (summary["simulated_time_s"] + period
                 + ds_phases * (DS_PLAYBACK - robot.params.double_support.duration)
                 + (FALL_HOLD if summary["fell"] else 0.0))
-    assert ds_phases == 10 and durations == [round(1000 / VIDEO_RATE.fps)] * count
-    assert abs(count / VIDEO_RATE.fps - playback) <= 1.0 / VIDEO_RATE.fps
+    frame = round(1000 / VIDEO_RATE.fps)  # ms
+    assert ds_phases == 10 and all(d % frame == 0 for d in durations)
+    assert len(durations) > 0.9 * playback * VIDEO_RATE.fps  # the robot moves in every one
+    assert abs(duration - playback) <= 1.0 / VIDEO_RATE.fps
     legs = {tuple(item.meshColor[:3]) for item in visual_model(robot).geometryObjects
             if np.ptp(item.meshColor[:3]) > 0.3}  # the coloured ones: the two legs
     assert len(legs) == 2

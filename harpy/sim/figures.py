@@ -142,8 +142,7 @@ class _Stitched:
         for k, start in enumerate(starts[1:]):
             axis.axvline(start, color="0.5", lw=0.8, ls=":",
                          label="between two DS phases" if k == 0 else None)
-        _number_steps(axis, starts, [*starts[1:], self.ms[-1] if len(self.ms) else 0.0],
-                      self.steps)
+        _number_steps(axis, starts, np.append(starts[1:], self.ms[-1:]), self.steps)
 
 
 def _ratio(tangential, normal):
