@@ -233,8 +233,10 @@ def test_walk_writes_the_folder_and_the_replay_draws_the_robot(tmp_path, capsys)
     html = (out / "replay.html").read_text()
     assert "http" not in html.split("<script")[0]  # nothing fetched before the scene loads
 
-    early = screenshot(f"file://{out / 'replay.html'}", tmp_path / "a.png", 600)
-    late = screenshot(f"file://{out / 'replay.html'}", tmp_path / "b.png", 1300)
+    # Slowed, so that neither is at the end: the page's clock follows the real time its
+    # frames take, which in a headless browser may run ahead of the virtual time.
+    early = screenshot(f"file://{out / 'replay.html'}#speed=0.1", tmp_path / "a.png", 600)
+    late = screenshot(f"file://{out / 'replay.html'}#speed=0.1", tmp_path / "b.png", 1300)
     # A WebGL scene was drawn (not a blank page) and it moved between the two times.
     assert early.std() > 0.05 and late.std() > 0.05
     assert np.abs(early - late).mean() > 1e-3
