@@ -3,10 +3,11 @@ thruster's role under a push, falls as results, the output folder, and the repla
 headless browser."""
 
 import json
+import re
 
 import numpy as np
 import pytest
-from browser import screenshot
+from browser import dom, screenshot
 from make_reference import PUSH  # late in step 2: an early, fast touchdown; a foot slides
 
 from harpy.cli import main
@@ -233,10 +234,12 @@ def test_walk_writes_the_folder_and_the_replay_draws_the_robot(tmp_path, capsys)
     html = (out / "replay.html").read_text()
     assert "http" not in html.split("<script")[0]  # nothing fetched before the scene loads
 
-    # Slowed, so that neither is at the end: the page's clock follows the real time its
-    # frames take, which in a headless browser may run ahead of the virtual time.
-    early = screenshot(f"file://{out / 'replay.html'}#speed=0.1", tmp_path / "a.png", 600)
-    late = screenshot(f"file://{out / 'replay.html'}#speed=0.1", tmp_path / "b.png", 1300)
+    url = f"file://{out / 'replay.html'}"
+    early = screenshot(f"{url}#t=0.2", tmp_path / "a.png")
+    late = screenshot(f"{url}#t=0.9", tmp_path / "b.png")
     # A WebGL scene was drawn (not a blank page) and it moved between the two times.
     assert early.std() > 0.05 and late.std() > 0.05
     assert np.abs(early - late).mean() > 1e-3
+    # Opened without a time, it plays: its clock has left 0. (How far it gets depends on
+    # how fast the headless browser draws frames, not on its virtual time.)
+    assert float(re.search(r'<span id="clock">([0-9.]+) /', dom(url, 1000))[1]) > 0
