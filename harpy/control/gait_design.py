@@ -48,6 +48,7 @@ from harpy.dynamics.kernel import compiled_all
 from harpy.dynamics.robot import CANONICAL_STANCE, CANONICAL_SWING, Robot
 from harpy.dynamics.symbolic import HarpySymbolic
 from harpy.errors import InputError, SolverError
+from harpy.params import DesignSettings
 
 STANCE, SWING = CANONICAL_STANCE, CANONICAL_SWING
 # The NLP differentiates each node function in as many directions as its Jacobian or
@@ -389,12 +390,11 @@ def ensemble_members(robot) -> tuple[DesignMember, ...]:
 
 class _Shared(NamedTuple):
     """The NLP's variables that every member of the ensemble shares: the virtual
-    constraints and the SS start's phase rate, so that x_s0 is one state for all."""
+    constraints (and so x_s0's configuration; each member's orbit has its own rates)."""
 
     alpha: ca.MX
     theta_start: ca.MX
     theta_end: ca.MX
-    start_rate: ca.MX
 
 
 class _Block(NamedTuple):
@@ -415,9 +415,31 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
                 initial: Gait | None = None) -> Gait:
     """Solve the gait NLP; raise SolverError if IPOPT does not converge. With ``members``
     (``ensemble_members``; the first the nominal plant, whose gait is returned), one set of
-    virtual constraints and one x_s0 for every member, each with its own SS, impact and DS,
-    all admissible. ``initial``: a gait to start from (of the same nodes), else a crouched
-    walk guessed by inverse kinematics."""
+    virtual constraints for every member, each with its own periodic orbit (SS, impact and
+    DS), all admissible: the zero dynamics the controllers impose are periodic for each
+    plant of the ensemble. ``initial``: a gait to start from (of the same nodes). Without
+    one, a continuation: the nominal plant's gait without the reserves and the stall margin
+    (the thruster's and the torques' whole range), from a crouched walk guessed by inverse
+    kinematics; then with the reserves; then this design, each from the one before: the
+    tight reserves make the feasible set narrow, which IPOPT rarely finds from the guess."""
+    started = time.perf_counter()
+    reserve = robot.params.design
+    without_stall = replace(reserve, stall_margin=0.0)
+    relaxed = replace(without_stall, thrust_fraction=1.0, ss_torque_fraction=1.0,
+                      ds_torque_fraction=1.0)
+    if initial is None:
+        for stage in dict.fromkeys((relaxed, without_stall)):
+            if stage != reserve:
+                initial = _solve_gait(robot, targets, verbose, max_iterations, None, initial,
+                                      stage)
+    gait = _solve_gait(robot, targets, verbose, max_iterations, members, initial, reserve)
+    return replace(gait, design={**gait.design, "wall_time_s": time.perf_counter() - started})
+
+
+def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iterations: int,
+                members: tuple[DesignMember, ...] | None, initial: Gait | None,
+                reserve: DesignSettings) -> Gait:
+    """``design_gait`` with the margins of ``reserve``."""
     targets = targets or GaitTargets()
     members = members or (DesignMember("nominal", robot, robot.params.limits.mu_s),)
     params = robot.params
@@ -434,10 +456,9 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     shared = _Shared(
         alpha=nlp.variable("alpha", (4, degree + 1), -np.inf, np.inf, guess.alpha),
         theta_start=nlp.variable("theta_start", (1, 1), -step, 0.0, guess.theta[0]),
-        theta_end=nlp.variable("theta_end", (1, 1), 0.0, step, guess.theta[1]),
-        start_rate=nlp.variable("start_rate", (1, 1), 0.05, np.inf, guess.ds[0]))
+        theta_end=nlp.variable("theta_end", (1, 1), 0.0, step, guess.theta[1]))
     blocks = [_member_block(nlp, member, shared, targets, guess,
-                            ss_duration if k == 0 else None)
+                            ss_duration if k == 0 else None, reserve)
               for k, member in enumerate(members)]
     # The nominal plant's torques, and the others' at a tenth: the ensemble bounds the
     # gait, the nominal cycle sets its cost.
@@ -483,7 +504,7 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
         design={"cost": float(solution["f"]), "cost_of_transport": float(cost_of_transport),
                 "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
                 "ipopt_status": stats["return_status"], "targets": targets.__dict__,
-                "reserve": dataclasses.asdict(params.design),
+                "reserve": dataclasses.asdict(reserve),
                 "members": {member.name: {"mu_s": member.mu_s,
                                           "ss_duration_s": float(duration)}
                             for member, duration in zip(members, durations.ravel(),
@@ -491,15 +512,15 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
 
 
 def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets: GaitTargets,
-                  guess: _Guess, ss_duration: float | None) -> _Block:
-    """One member's SS, impact and DS in the NLP, through the ``shared`` virtual constraints
-    and x_s0; its SS lasts ``ss_duration`` (the nominal plant's, from the targets) or what
-    its own zero dynamics take (a variable). The nominal plant keeps the torque reserve of
+                  guess: _Guess, ss_duration: float | None, reserve: DesignSettings) -> _Block:
+    """One member's SS, impact and DS in the NLP, periodic, through the ``shared`` virtual
+    constraints; its SS lasts ``ss_duration`` (the nominal plant's, from the targets) or
+    what its own zero dynamics take (a variable). The nominal plant keeps the torque reserve of
     [design]; another member must walk within the plant's torque limit (its errors are
     what the reserve is for), with the nominal's thrust range (a design without the
     thruster is one for every member), friction, joint and stall margins."""
     robot, params = member.robot, member.robot.params
-    limits, reserve, ds_duration = params.limits, params.design, params.double_support.duration
+    limits, ds_duration = params.limits, params.double_support.duration
     step = targets.step_length
     n = targets.ss_intervals
     m = targets.ds_intervals or round(ds_duration * params.control.rate)
@@ -526,13 +547,11 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     q_high = np.array([targets.torso_pitch_bound, hip_max, knee_max, hip_max, knee_max])
     v_bound = min(limits.joint_velocity_limit, targets.joint_speed_bound)
 
-    # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques;
-    # the phase rate at the start is the shared one, so that x_s0 is every member's.
+    # SS nodes, one column each: phase s (fixed at both ends), its rates, torso, torques.
     s_low, s_high = np.zeros((1, n + 1)), np.ones((1, n + 1))
     s_high[0, 0], s_low[0, n] = 0.0, 1.0
     s = nlp.variable("s", (1, n + 1), s_low, s_high, guess.s[None, :])
-    rate = nlp.variable("ds", (1, n), 0.05, np.inf, guess.ds[None, 1:])
-    ds = ca.horzcat(shared.start_rate, rate)
+    ds = nlp.variable("ds", (1, n + 1), 0.05, np.inf, guess.ds[None, :])
     dds = nlp.variable("dds", (1, n + 1), -np.inf, np.inf, guess.dds[None, :])
     torso = nlp.variable("torso", (1, n + 1), q_low[0], q_high[0],
                          np.clip(guess.torso, q_low[0], q_high[0])[None, :])

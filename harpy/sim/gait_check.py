@@ -121,6 +121,11 @@ def _ratio_text(impulse: np.ndarray) -> str:
     return f"{_ratio(impulse):.3f}" if impulse[1] > 0 else "pulls"
 
 
+def designed_with_thrust(gait: Gait) -> bool:
+    """Whether the gait's nominal DS uses the thruster (a design without it does not)."""
+    return bool(np.any(gait.ds_thrust != 0.0))
+
+
 def design_impact(robot, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (3)'s impulses (rear, arriving) at the gait's designed touchdown state."""
     impact = robot.impact(gait.ss_q[-1], gait.ss_v[-1])
@@ -144,9 +149,11 @@ def stall_margin(robot, log: WalkLog) -> float:
 
 
 def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> GaitCheck:
+    """The gait walked ``steps`` steps by the paper's loop, its DS MPC with the thruster
+    unless the gait was designed without it, and its margins."""
     check_gait_fits(robot, gait)
     simulator = HybridSimulator(robot, gait, HzdController(robot, gait),
-                                LinearizedMpc(robot, gait))
+                                LinearizedMpc(robot, gait, use_thrust=designed_with_thrust(gait)))
     log = simulator.run(steps)
     limits = robot.params.limits
     # Margins over every step begun, the one that fell included; periodicity needs one step.
