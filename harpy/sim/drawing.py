@@ -1,5 +1,5 @@
-"""The walk's figures drawn in a process of their own: it imports matplotlib while
-the walk runs, and draws while the main process writes the data and the replay.
+"""The walk's figures and video drawn in a process of their own: it imports matplotlib
+while the walk runs, and draws while the main process writes the data and the replay.
 
 The process leaves Ctrl-C and SIGTERM to the walk in the main process, and ends when that
 process does, however it ends (``harpy.children``); leaving the ``with`` block waits for
@@ -16,7 +16,10 @@ from harpy.children import start_child
 
 
 def _import_figures() -> None:
-    import harpy.sim.figures  # noqa: F401  (matplotlib: the slow import)
+    import harpy.sim.video  # noqa: F401  (matplotlib: the slow import)
+    from harpy.sim.figures import warm_up
+
+    warm_up()
 
 
 def _write_figures(*args):
@@ -25,9 +28,16 @@ def _write_figures(*args):
     return write_figures(*args)
 
 
+def _write_video(*args):
+    from harpy.sim.video import write_video
+
+    return write_video(*args)
+
+
 class FigureProcess:
     """``with FigureProcess() as figures: ... figures.write(...).result()``: ``write`` takes
-    the arguments of ``harpy.sim.figures.write_figures`` and returns its future."""
+    the arguments of ``harpy.sim.figures.write_figures``, ``write_video`` those of
+    ``harpy.sim.video.write_video``; each returns its future."""
 
     def __enter__(self) -> FigureProcess:
         self._pool = ProcessPoolExecutor(1, initializer=start_child, initargs=(os.getpid(),))
@@ -36,6 +46,9 @@ class FigureProcess:
 
     def write(self, *args) -> Future:
         return self._pool.submit(_write_figures, *args)
+
+    def write_video(self, *args) -> Future:
+        return self._pool.submit(_write_video, *args)
 
     def __exit__(self, *exc) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
