@@ -414,8 +414,8 @@ class MujocoSettings:
         1e-3, "s", "solref[0]: the time constant of the contact's spring and damper",
         "Four integration steps; the stance foot sinks 4 um under the robot (MuJoCo's default"
         " of 20 ms is a thick rubber sole). The packaged gait walks 20 steps from 0.5 to 1.25"
-        " ms and stalls within 5 at 1.5 and 2 ms: its DS, at its thrust bound, cannot also"
-        " take up a landing spread over several of its 10 ms.")
+        " ms and falls after 5 and 4 at 1.5 and 2 ms: its DS, at its thrust bound, cannot"
+        " also take up a landing spread over several of its 10 ms.")
     contact_damping_ratio: float = _param(
         1.0, "-", "solref[1]: the damping ratio of the contact's spring and damper",
         "Critical damping, MuJoCo's default: a landing foot neither bounces nor rings.")
