@@ -186,10 +186,15 @@ def test_an_unknown_plant_is_one_line():
 
 
 @pytest.fixture(scope="module")
-def walks(robot, gait):
+def walked(robot, gait):
     """Five steps of the packaged gait with thrust on each plant, in the default settings."""
-    return {plant: run_walk(robot, gait, WalkOptions(steps=5, plant=plant)).summary
+    return {plant: run_walk(robot, gait, WalkOptions(steps=5, plant=plant))
             for plant in ("rigid", "mujoco")}
+
+
+@pytest.fixture(scope="module")
+def walks(walked):
+    return {plant: result.summary for plant, result in walked.items()}
 
 
 def rear_and_front(step):
@@ -238,6 +243,16 @@ def test_a_soft_walk_has_the_same_summary_and_null_where_it_has_no_meaning(walks
                for step in mujoco["steps"])
     assert all(step["impact"] is not None for step in rigid["steps"])
     assert mujoco["options"]["plant"] == "mujoco"
+
+
+@needs_mujoco
+def test_a_soft_walks_figures_draw_no_kinetic_friction(robot, walked, tmp_path):
+    from harpy.sim.figures import CAPTIONS_FILE, write_figures
+
+    result = walked["mujoco"]
+    write_figures(result.trajectory, result.summary, robot.params.limits, tmp_path)
+    captions = (tmp_path / CAPTIONS_FILE).read_text()
+    assert "against mu_s." in captions and "mu_k" not in captions
 
 
 @needs_mujoco

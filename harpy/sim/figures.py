@@ -277,15 +277,17 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
 
     stitched = _Stitched(trajectory, timeline)
     forces = trajectory["forces"]
+    cones = [(limits.mu_s, f"mu_s = {limits.mu_s:g} (static friction)", "--")]
+    if summary["mu_k"] is not None:  # null on a plant with one coefficient (MuJoCo)
+        cones.append((limits.mu_k, f"mu_k = {limits.mu_k:g} (kinetic friction)", ":"))
     figure = _contact_figure(
-        t, forces, stitched, timeline, cause, _ratio,
-        [(limits.mu_s, f"mu_s = {limits.mu_s:g} (static friction)", "--"),
-         (limits.mu_k, f"mu_k = {limits.mu_k:g} (kinetic friction)", ":")],
+        t, forces, stitched, timeline, cause, _ratio, cones,
         "|lambda_T / lambda_N|", "Friction used at each foot: tangential over normal force")
     paths.append(_save(figure, out, "friction_ratio"))
     captions["friction_ratio"] = (
         "Friction ratio |lambda_T / lambda_N| of each foot on the ground over the whole walk"
-        " (gaps: the foot in the air) and over the DS phases stitched, against mu_s and mu_k.")
+        " (gaps: the foot in the air) and over the DS phases stitched, against mu_s"
+        + (" and mu_k." if summary["mu_k"] is not None else "."))
 
     figure = _contact_figure(
         t, forces, stitched, timeline, cause, lambda tangential, normal: normal,
