@@ -25,7 +25,7 @@ if TYPE_CHECKING:  # the commands import what they use when they run
     from harpy.control.gait import Gait
     from harpy.control.gait_library import GaitLibrary
     from harpy.dynamics.robot import Robot
-    from harpy.sim.walk import WalkOptions
+    from harpy.sim.walk import Push, WalkOptions
 
 DESCRIPTION = ("Thruster-assisted walking of the planar biped Harpy: walk, design and check"
                " gaits, compare SS controllers, inspect the model.")
@@ -51,6 +51,54 @@ def _finite(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
     return value
+
+
+def parse_push(spec: str) -> Push:
+    """The push of ``--push``: from ``impulse=0.2,at=1.0`` or
+    ``force=3,duration=0.1,step=2,phase=0.3,angle=0``."""
+    from harpy.sim.walk import Push
+
+    fields: dict[str, float] = {}
+    for item in spec.split(","):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in ("impulse", "force", "angle", "at", "step", "phase",
+                                  "duration"):
+            raise InputError(
+                f"bad push {spec!r}: write key=value pairs from impulse (N s) or force (N),"
+                " angle (deg), at (s) or step and phase, duration (s); e.g."
+                " 'impulse=0.2,at=1.0' or 'force=3,duration=0.1,step=2,phase=0.3'")
+        if key in fields:
+            raise InputError(f"bad push {spec!r}: {key} is given twice")
+        try:
+            fields[key] = float(value)
+        except ValueError:
+            raise InputError(f"bad push {spec!r}: {key}={value!r} is not a number") from None
+        if not math.isfinite(fields[key]):
+            raise InputError(f"bad push {spec!r}: {key}={value!r} is not finite")
+    if "step" in fields and not fields["step"].is_integer():
+        raise InputError(f"bad push {spec!r}: step={fields['step']:g} is not a whole"
+                         " number; steps count 0, 1, 2, ...")
+    kinds = [k for k in ("impulse", "force") if k in fields]
+    if len(kinds) != 1:
+        raise InputError(f"bad push {spec!r}: give exactly one of impulse=N_s or force=N")
+    timed_by_step = "step" in fields or "phase" in fields
+    if "at" in fields and timed_by_step:
+        raise InputError(f"bad push {spec!r}: time it with at=SECONDS or with step=K and"
+                         " phase=S (0 to 1), not both")
+    if "at" not in fields and not timed_by_step:
+        raise InputError(f"bad push {spec!r}: say when: add at=SECONDS or step=K,phase=S"
+                         " (0 to 1), e.g. 'impulse=0.2,step=1,phase=0.3'")
+    if ("step" in fields and "phase" not in fields) or ("phase" in fields and \
+            "step" not in fields):
+        raise InputError(f"bad push {spec!r}: step and phase go together")
+    push = Push(kind=kinds[0], magnitude=fields[kinds[0]], angle=fields.get("angle", 0.0),
+               at=fields.get("at"),
+               step=int(fields["step"]) if "step" in fields else None,
+               phase=fields.get("phase"), duration=fields.get("duration", 0.1))
+    if push.duration <= 0:
+        raise InputError(f"bad push {spec!r}: duration must be positive")
+    return push
 
 
 def _load_params(path: str | None):
@@ -120,18 +168,21 @@ def _urdf(args: argparse.Namespace) -> int:
 def _gait_design(args: argparse.Namespace) -> int:
     import time
 
+    from harpy.control.gait import load_gait
     from harpy.control.gait_design import design_gait, ensemble_members
     from harpy.sim.gait_check import check_gait
     from harpy.sim.outputs import OutputFile
 
     robot, targets = _design_setup(args)
+    initial = load_gait(args.initial, robot.params) if args.initial is not None else None
     out = OutputFile(args.out)
     try:
         members = ensemble_members(robot)
+        start = "from a guess" if initial is None else f"from {args.initial}"
         print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s,"
-              f" {_plants(members)} (CasADi + IPOPT) ...", flush=True)
+              f" {_plants(members)}, {start} (CasADi + IPOPT) ...", flush=True)
         started = time.perf_counter()
-        gait = design_gait(robot, targets, members=members)
+        gait = design_gait(robot, targets, members=members, initial=initial)
         design = gait.design
         print(f"solved in {time.perf_counter() - started:.1f} s, {design['ipopt_iterations']}"
               f" IPOPT iterations; cost {design['cost']:.4g} (N m)^2 s, cost of transport"
@@ -325,7 +376,7 @@ def _replay_folder(campaign: str, sample: int, variant: str) -> str:
 def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
     import harpy
     from harpy.control.gait_library import load_walking_gait, nominal_gait
-    from harpy.sim.walk import Push, WalkOptions
+    from harpy.sim.walk import WalkOptions
 
     if args.campaign is None:
         if args.sample is not None or args.variant is not None:
@@ -339,7 +390,7 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
         robot = harpy.load(params=params)
         gait = load_walking_gait(args.gait, params)
         options = WalkOptions(mpc=args.mpc, erg=not args.no_erg, thrust=not args.no_thrust,
-                              push=Push.parse(args.push) if args.push is not None else None,
+                              push=parse_push(args.push) if args.push is not None else None,
                               ss_thrust=args.ss_thrust,
                               step_to_step=not args.no_step_to_step, **given)
         options.validate(nominal_gait(gait))
@@ -613,6 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--out", required=True, help="gait JSON file to write")
     design.add_argument("--params", help="TOML file of parameter overrides ([design]: the"
                         " margins and the ensemble)")
+    design.add_argument("--initial", help="gait JSON or packaged gait name to start from"
+                        " (default: a continuation from an inverse-kinematics guess)")
     design.set_defaults(run=_gait_design)
     library = gait_commands.add_parser(
         "library", help="gaits of one step length at several speeds, for step-to-step control")

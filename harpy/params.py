@@ -331,14 +331,14 @@ class DesignSettings:
         " the rear knee sat at its limit in every DS sample of the full-bound design.",
         at_most=(1.0, "a fraction above 1 designs beyond the torque limit"))
     friction_fraction: float = _param(
-        0.8, "-", "friction ratio of the nominal cycle at most this fraction of mu_s",
-        "A fifth of the cone is left for the corrections of the DS MPC and for a floor a"
-        " little more slippery than planned (0.48 of mu_s = 0.6).",
+        0.9, "-", "friction ratio of the nominal cycle at most this fraction of mu_s",
+        "A tenth of the cone is left for the corrections of the DS MPC (0.54 of mu_s = 0.6);"
+        " with 0.8 and the other reserves no gait was found at 0.55 m/s.",
         at_most=(1.0, "a fraction above 1 designs outside the friction cone"))
     joint_margin: float = _param(
-        0.05, "-", "fraction of each joint's range the nominal cycle keeps free at each end",
-        "0.18 rad at the hips and 0.13 rad at the knees: a swing hip that touched down"
-        " 0.05 rad from its stop met it at the first disturbance.",
+        0.0139, "-", "fraction of each joint's range the nominal cycle keeps free at each end",
+        "0.05 rad at the hips (range 3.6 rad): the full-bound design touched down with its"
+        " swing hip on that margin; 0.035 with the other reserves left no gait at 0.55 m/s.",
         at_most=(0.4, "a margin of 0.4 at each end leaves a fifth of the range"))
     stall_margin: float = _param(
         0.15, "-", "least fraction of the SS start's zero-dynamics energy left on the way",
@@ -364,7 +364,7 @@ class DesignSettings:
     ensemble_mu_s: float = _param(
         0.4, "-", "static friction of the ensemble's slippery floor",
         "The lowest mu_s of the default campaign (uniform 0.4 to 1.0).",
-        at_most=(2.0, "as limits.mu_s"))
+        at_most=(2.0, "a floor with more grip than limits.mu_s's bound is not a test"))
 
     def _validate(self) -> None:
         # Zero is a design choice here: a gait designed without the thruster, or with no

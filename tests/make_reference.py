@@ -37,8 +37,9 @@ from pathlib import Path
 import numpy as np
 
 import harpy
+from harpy.cli import parse_push
 from harpy.control.gait import load_gait
-from harpy.sim.walk import Push, WalkOptions, run_walk
+from harpy.sim.walk import WalkOptions, run_walk
 
 # N s forward on the torso COM late in step 2 (0.21 m/s for 0.7 kg): its touchdown comes
 # early and fast, and a foot slides.
@@ -46,7 +47,7 @@ PUSH = "impulse=0.15,step=2,phase=0.9"
 # name -> options
 REFERENCE_WALKS = {
     "default_walk": WalkOptions(steps=5),
-    "pushed_walk": WalkOptions(push=Push.parse(PUSH)),
+    "pushed_walk": WalkOptions(push=parse_push(PUSH)),
 }
 # Every this many control samples (and the last) are kept in the reference.
 EVERY = 10
@@ -84,7 +85,7 @@ def main() -> None:
                               cwd=Path(harpy.__file__).parent).stdout
 
     tree = {"commit": git("rev-parse", "HEAD").strip(), "patch_sha256": patch_sha256(git(*DIFF))}
-    robot, gait = harpy.load(), load_gait()
+    robot, gait = harpy.load(), load_gait("paper")
     for name, options in REFERENCE_WALKS.items():
         result = run_walk(robot, gait, options)
         (out / f"{name}.json").write_text(json.dumps({"tree": tree, "summary": result.summary}))

@@ -113,10 +113,14 @@ def one_worker(tmp_path_factory):
 
 # ----------------------------------------------------------------- the spec
 def test_default_spec_is_a_thousand_paired_samples_and_reads_back():
+    """The paper's claim against the design made for zero thrust; the ablation beside it."""
     spec = load_spec()
-    assert spec.samples >= 1000 and len(spec.variants) >= 2
-    assert {v.thrust for v in spec.variants} == {True, False}
-    assert {v.erg for v in spec.variants} == {True, False}
+    assert spec.samples >= 1000 and len(spec.variants) >= 3
+    walked = {(v.gait, v.thrust) for v in spec.variants}
+    assert {("thrust", True), ("no-thrust", False), ("thrust", False)} <= walked
+    names = {v.name: (v.gait, v.thrust) for v in spec.variants}
+    assert {(names[c.better], names[c.baseline]) for c in spec.comparisons} >= {
+        (("thrust", True), ("no-thrust", False)), (("thrust", True), ("thrust", False))}
     assert parse_spec(spec.to_toml(), "round trip") == spec
     # A TOML literal string: a backslash, quotes and a character outside the BMP, as named.
     named = parse_spec(TINY.replace('"no thrust"', r"""'sans poussée \ "😀"'"""), "names")

@@ -56,7 +56,7 @@ def test_gait_design_from_scratch_is_the_packaged_gait(robot, tmp_path, capsys):
                                atol=1e-5)
     np.testing.assert_allclose(gait.q0, packaged.q0, atol=1e-6)
     targets = GaitTargets()
-    cone = robot.params.limits.mu_s * targets.friction_margin
+    cone = robot.params.limits.mu_s * robot.params.design.friction_fraction
     for impulse in design_impact(robot, gait):  # eq. (3) recomputed outside the NLP
         assert impulse[1] >= targets.impulse_margin - 1e-7  # IPOPT meets bounds to 1e-8
         assert abs(impulse[0]) <= cone * impulse[1] + 1e-7

@@ -103,9 +103,11 @@ def test_infeasible_qp_falls_back_and_is_counted(gait):
 
 
 @pytest.mark.parametrize("torso_rate", [0.0, -2.0])
-def test_no_thrust_means_zero_thrust(robot, gait, torso_rate):
-    """The packaged gait's DS needs the thruster: from its own post-impact state, and from one
-    whose torso turns 2 rad/s faster backward, thrust ends DS nearer x_s0."""
+def test_no_thrust_means_zero_thrust(robot, torso_rate):
+    """The DS of the paper's gait (designed at the thruster's bound) needs the thruster: from
+    its own post-impact state, and from one whose torso turns 2 rad/s faster backward, thrust
+    ends DS nearer x_s0."""
+    gait = load_gait("paper")
     q, v = perturbed_post_impact(robot, gait, torso_rate=torso_rate)
     _, _, report, log = ds_phase(robot, gait, LinearizedMpc(robot, gait, use_thrust=False), q, v)
     np.testing.assert_array_equal(log.arrays()["thrust"], 0.0)

@@ -66,7 +66,8 @@ def cached_library(compiled_cache, cache):
 
 def assert_virtual_machines_numbers(made, monkeypatch):
     gait = load_gait()
-    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.full(4, 0.2), np.zeros(2), 5e-4)
+    inputs = (gait.ss_q[10][2:], gait.ss_v[10][2:], np.full(4, 0.2), np.zeros(2), 0.0,
+              5e-4, harpy.load().inertia)
     with monkeypatch.context() as vm:
         vm.setenv("HARPY_KERNELS", "vm")
         interpreted = steps_kernel()

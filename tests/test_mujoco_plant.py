@@ -122,8 +122,9 @@ def test_feet_carry_the_static_forces_of_the_rigid_model(robot):
 @needs_mujoco
 def test_the_armed_foot_ends_the_period_at_its_touchdown(robot, gait):
     """From the gait's last SS samples (the swing foot 3 mm up, coming down): armed, the
-    period ends at the MuJoCo step where its switch closes, not after it; unarmed, the
-    period runs whole with the foot landed."""
+    period ends at the MuJoCo step where its switch closes, not after it; unarmed, a period
+    two MuJoCo steps longer runs whole, the foot landed (held SS torques bounce it off
+    the soft floor a few ms later: the DS controller is what keeps it down)."""
     q, v, u = gait.ss_q[-2], gait.ss_v[-2], gait.ss_u[-2]
     period = 0.010
     plant = mujoco_plant(robot)
@@ -137,8 +138,9 @@ def test_the_armed_foot_ends_the_period_at_its_touchdown(robot, gait):
     assert [(e.before, e.t) for e in landing] == [("air", armed.duration)]
     assert not armed.impacts  # a soft contact has none
     plant.reset(q, v)
-    whole = plant.advance(Command(u, 0.0), period)
-    assert not whole.touchdown and whole.duration == pytest.approx(period)
+    longer = armed.duration + 2 * timestep
+    whole = plant.advance(Command(u, 0.0), longer)
+    assert not whole.touchdown and whole.duration == pytest.approx(longer)
     assert whole.measurement.contact[0] and "left" in whole.state.ground
 
 
@@ -210,11 +212,11 @@ def test_the_packaged_gait_walks_on_mujoco_as_on_the_rigid_plant(robot, walks):
     constraints at touchdown: the feet's sink (4 um) and creep (<= 30 um a step) move it by
     1e-4; 1e-3 is 0.3 mm. Speed and SS duration: the soft landing spreads over a few ms of
     the 10 ms DS and the touchdown falls on a 0.25 ms MuJoCo step, so the soft walk's speed
-    wanders step to step (1.2% between two timesteps, 0.8% from the rigid plant's over 20
-    steps): 2%. Peak thrust: at its 7 N bound on both plants, within 0.1 N over 20 steps:
-    0.25 N. DS normal forces: the rear foot's within 0.2 N of its 15.7 N: 0.5 N; the light
-    front foot still carries part of its landing's transient at the DS end, which leaves it
-    up to 0.6 N lighter: 1 N, and it stays loaded."""
+    wanders step to step (1.3% from the rigid plant's over 20 steps): 2%. Peak thrust: 3.5 N,
+    half its bound as designed, within 0.18 N over 20 steps: 0.25 N. DS normal forces: the
+    rear foot's within 0.53 N of its 13 N over 20 steps: 0.75 N; the light front foot still
+    carries part of its landing's transient at the DS end, which leaves it up to 0.71 N
+    lighter: 1 N, and it stays loaded (0.26 N at least over 20 steps)."""
     rigid, mujoco = walks["rigid"], walks["mujoco"]
     assert not mujoco["fell"] and mujoco["steps_completed"] == 5
     mu_s = robot.params.limits.mu_s
@@ -224,8 +226,8 @@ def test_the_packaged_gait_walks_on_mujoco_as_on_the_rigid_plant(robot, walks):
         assert ours["ss_duration_s"] == pytest.approx(theirs["ss_duration_s"], rel=0.02)
         assert ours["peak_thrust_n"] == pytest.approx(theirs["peak_thrust_n"], abs=0.25)
         (rear, front), (rigid_rear, rigid_front) = rear_and_front(ours), rear_and_front(theirs)
-        assert rear == pytest.approx(rigid_rear, abs=0.5)
-        assert front == pytest.approx(rigid_front, abs=1.0) and front > 0.5
+        assert rear == pytest.approx(rigid_rear, abs=0.75)
+        assert front == pytest.approx(rigid_front, abs=1.0) and front > 0.1
         # MuJoCo's elliptic cone is Coulomb's: no foot needs more than mu_s.
         assert ours["max_friction_ratio"]["overall"] <= mu_s * (1 + 1e-9)
 
@@ -257,16 +259,17 @@ def test_a_soft_walks_figures_draw_no_kinetic_friction(robot, walked, tmp_path):
 
 @needs_mujoco
 def test_without_thrust_it_falls_on_mujoco_as_on_the_rigid_plant(robot, gait):
-    """The packaged gait's impact adds momentum that only the thruster removes: without it
-    the body stalls in step 1 and a hip reaches its stop, on either plant."""
-    falls = {plant: run_walk(robot, gait, WalkOptions(steps=3, plant=plant,
+    """The packaged gait's DS plans half the thruster's bound: without it each DS leaves the
+    body a little slower, until a step stalls before its touchdown (step 4 of the rigid
+    plant, 5 of MuJoCo's, measured), on either plant."""
+    falls = {plant: run_walk(robot, gait, WalkOptions(steps=7, plant=plant,
                                                       thrust=False)).summary
              for plant in ("rigid", "mujoco")}
     for summary in falls.values():
-        assert summary["fell"] and summary["fall_step"] == 1
-        assert summary["fall_cause"] == "joint stop"
-    assert falls["mujoco"]["simulated_time_s"] == pytest.approx(
-        falls["rigid"]["simulated_time_s"], rel=0.02)
+        assert summary["fell"] and 3 <= summary["fall_step"] <= 6
+        assert summary["fall_cause"] == "no touchdown"
+        speeds = [step["speed_mps"] for step in summary["steps"][:summary["fall_step"]]]
+        assert np.all(np.diff(speeds) < 0)  # slower step by step
 
 
 @needs_mujoco

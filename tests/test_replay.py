@@ -17,15 +17,15 @@ from browser import WINDOW, dom, screenshot
 from matplotlib.figure import Figure
 from PIL import Image
 
-from harpy.cli import _walk_table, main
+from harpy.cli import _walk_table, main, parse_push
 from harpy.control.gait import load_gait
 from harpy.sim.figures import CAPTIONS_FILE, _limit_lines, write_figures
 from harpy.sim.records import PHASE_DS
 from harpy.sim.replay import write_replay
 from harpy.sim.scene import VIDEO_RATE, build_scene, visual_model
-from harpy.sim.timeline import DS_PLAYBACK, FALL_HOLD, runs
+from harpy.sim.timeline import DS_PLAYBACK, FALL_HOLD, IMPULSE_MARK, runs
 from harpy.sim.video import write_video
-from harpy.sim.walk import Push, WalkOptions, WalkResult, contact_verdict, run_walk
+from harpy.sim.walk import WalkOptions, WalkResult, contact_verdict, run_walk
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_the_overlay_reads_the_step_and_thrust_at_a_ds_instant(ten_steps, tmp_pa
     assert trajectory["phase"][sample] == PHASE_DS
     assert "step 6 (0 to 9)" in text and re.search(r"DS, shown \d+x slower", text)
     thrust = trajectory["thrust"][sample]
-    assert thrust > 5.0 and f"thrust {thrust:.2f} N" in text  # the thruster at work
+    assert thrust > 2.0 and f"thrust {thrust:.2f} N" in text  # the thruster at work (3.5 N)
     forces = trajectory["forces"][sample]
     assert f"left {forces[1]:.2f} N, right {forces[3]:.2f} N" in text
 
@@ -92,19 +92,23 @@ def test_the_controls_are_on_screen_without_a_panel(ten_steps, tmp_path):
 
 
 def test_a_fall_and_its_push_are_marked_in_the_replay(robot, tmp_path):
-    result = run_walk(robot, load_gait(), WalkOptions(push=Push.parse(
+    result = run_walk(robot, load_gait(), WalkOptions(push=parse_push(
         "impulse=0.4,step=1,phase=0.3")))
     assert result.summary["fell"]
     path = write_replay(robot, result.trajectory, result.summary, tmp_path / "fall.html")
     t = result.trajectory["t"]
     pushed = t[(result.trajectory["step"] == 1) & (result.trajectory["s"] >= 0.3)][0]
-    assert "push 0.4 N s" in _overlay(dom(f"file://{path}#t={pushed + 0.01}"))
+    before = _overlay(dom(f"file://{path}#t={pushed - 0.05}"))
+    assert "push" not in before and "fell" not in before
+    # The fall comes 23 ms after the push, inside the push's mark (IMPULSE_MARK): both show.
+    assert t[-1] < pushed + IMPULSE_MARK
     end = _overlay(dom(f"file://{path}#t={t[-1]}"))
+    assert "push 0.4 N s" in end
     assert f"fell in step {result.summary['fall_step']}" in end and "end" in end
 
 
 def test_a_walk_that_falls_before_its_first_ds_has_every_output(robot, tmp_path):
-    result = run_walk(robot, load_gait(), WalkOptions(push=Push.parse(
+    result = run_walk(robot, load_gait(), WalkOptions(push=parse_push(
         "impulse=0.8,step=0,phase=0.2")))
     summary, trajectory = result.summary, result.trajectory
     assert summary["fell"] and not np.any(trajectory["phase"] == PHASE_DS)
@@ -178,7 +182,8 @@ def test_the_console_lines_read_as_they_should(ten_steps):
     summary = result.summary
     step = summary["steps"][0]
     assert step["peak_ss_torque_nm"] <= step["peak_requested_torque_nm"] + 1e-12
-    assert step["saturated_samples"] == 0 and step["peak_ds_torque_nm"] > 1.9
+    # The design's reserve: DS torques up to 0.8 of the 2 N m limit on the nominal cycle.
+    assert step["saturated_samples"] == 0 and 1.2 < step["peak_ds_torque_nm"] < 1.9
     slow = {**summary, "steps": [{**step, "mpc_step_us_median": 548715.0}]}
     table = _walk_table(slow)
     assert "548715" not in table and " 549 " in table and "MPC ms" in table

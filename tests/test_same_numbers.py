@@ -72,7 +72,7 @@ WALKS = {"default_walk": [REFERENCE_WALKS["default_walk"],
                                                for options in WALKS[name]])
 def test_the_walk_computes_the_reference_numbers(robot, name, options):
     tolerance = TOLERANCE[name]
-    result = run_walk(robot, load_gait(), options)
+    result = run_walk(robot, load_gait("paper"), options)
     # JSON's round trip: tuples as lists, inf as Infinity, exactly as the reference was kept.
     summary = json.loads(json.dumps(without_timing(result.summary)))
     reference = without_timing(json.loads((DATA / f"{name}.json").read_text())["summary"])

@@ -10,11 +10,11 @@ import pytest
 from browser import dom, screenshot
 from make_reference import PUSH  # late in step 2: an early, fast touchdown; a foot slides
 
-from harpy.cli import main
+from harpy.cli import main, parse_push
 from harpy.control.gait import load_gait
 from harpy.dynamics.contact_model import MODE_CODES
 from harpy.sim.records import PHASE_DS
-from harpy.sim.walk import Push, WalkOptions, WalkResult, run_walk, without_timing
+from harpy.sim.walk import WalkOptions, WalkResult, run_walk, without_timing
 
 
 @pytest.fixture(scope="module")
@@ -113,20 +113,22 @@ def test_same_seed_same_numbers(robot, gait):
 
 
 def test_the_thruster_decides_the_packaged_walk(robot, default_walk, gait):
-    """The packaged gait's 10 ms DS cannot bring the state back without the thruster: with
-    it the walk goes on (thrust near the weight in every DS), without it the robot falls."""
+    """The packaged gait's DS plans half the thruster's bound (``[design] thrust_fraction``):
+    with it every DS uses about that and the walk goes on; without it each DS leaves the body
+    slower until a step stalls before its touchdown."""
+    half = robot.params.design.thrust_fraction * robot.params.limits.thrust_max
     for step in default_walk.summary["steps"]:
-        assert step["peak_thrust_n"] > 5.0
-    without = run_walk(robot, gait, WalkOptions(thrust=False)).summary
-    assert without["fell"] and without["fall_step"] <= 1
-    assert without["steps"][0]["peak_thrust_n"] == 0.0
-    assert "stop" in without["fall_reason"] or "hip height" in without["fall_reason"]
+        assert 0.8 * half < step["peak_thrust_n"] < robot.params.limits.thrust_max
+    without = run_walk(robot, gait, WalkOptions(steps=7, thrust=False)).summary
+    assert without["fell"] and without["fall_step"] <= 6
+    assert all(step["peak_thrust_n"] == 0.0 for step in without["steps"])
+    assert without["fall_cause"] == "no touchdown"
 
 
 def test_a_push_the_feet_answer_physically(robot, gait):
     """0.15 N s forward late in step 2: its touchdown is one eq. (3) cannot hold (the
     summary says which), a foot slides, as the logged modes show, and the walk goes on."""
-    pushed = run_walk(robot, gait, WalkOptions(push=Push.parse(PUSH)))
+    pushed = run_walk(robot, gait, WalkOptions(push=parse_push(PUSH)))
     summary, trajectory = pushed.summary, pushed.trajectory
     assert not summary["fell"] and summary["steps_completed"] == 5
     assert summary["inadmissible_impact_steps"] == [2]
@@ -140,7 +142,7 @@ def test_a_foot_that_lands_again_is_held_on_the_ground(robot, gait):
     """A light push early in the first step lifts the stance foot for a sample (both feet in
     the air); it lands again a little below the floor (a landing is located to GROUND_SLACK)
     and must then carry its force on the floor, not below it."""
-    pushed = run_walk(robot, gait, WalkOptions(push=Push.parse(
+    pushed = run_walk(robot, gait, WalkOptions(push=parse_push(
         "impulse=0.05,angle=-45,step=0,phase=0.1")))
     modes = pushed.trajectory["modes"]
     assert np.any(np.all(modes == MODE_CODES["air"], axis=1))
@@ -149,7 +151,7 @@ def test_a_foot_that_lands_again_is_held_on_the_ground(robot, gait):
 
 
 def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):
-    result = run_walk(robot, gait, WalkOptions(push=Push.parse("impulse=0.4,step=1,phase=0.3")))
+    result = run_walk(robot, gait, WalkOptions(push=parse_push("impulse=0.4,step=1,phase=0.3")))
     summary = result.summary
     assert summary["fell"] and summary["fall_step"] >= 1 and summary["fall_reason"]
     assert summary["steps_completed"] == summary["fall_step"]
@@ -208,11 +210,13 @@ def test_ds_duration_off_the_control_grid_is_a_parameter_error(robot, gait):
 def test_push_specs_are_checked():
     from harpy.errors import InputError
 
-    assert Push.parse("force=2,duration=0.05,at=1.0,angle=90").vector()[1] == pytest.approx(2)
+    assert parse_push("force=2,duration=0.05,at=1.0,angle=90").vector()[1] == pytest.approx(2)
     for bad in ("impulse=1", "impulse=1,force=2,at=1", "kick=1,at=1", "impulse=x,at=1",
                 "impulse=1,at=1,step=2,phase=0.5", "impulse=1,step=2"):
         with pytest.raises(InputError):
-            Push.parse(bad)
+            parse_push(bad)
+    with pytest.raises(InputError, match="say when"):  # not "not both": neither was given
+        parse_push("impulse=0.1")
 
 
 def test_cli_bad_push_is_a_user_error(tmp_path, capsys):

@@ -244,7 +244,7 @@ def check_gait_fits(robot, gait: Gait) -> None:
 
 # The packaged gaits, by name: harpy/control/gaits/NAME.json.
 GAITS = files("harpy.control") / "gaits"
-DEFAULT_GAIT = "paper"
+DEFAULT_GAIT = "thrust"
 
 
 def packaged_gaits() -> tuple[str, ...]:

@@ -59,6 +59,10 @@ NODE_OPTIONS = {"cse": True, "enable_forward": False,
                 "reverse_options": {"enable_forward": False}}
 IMPULSE_SCALE = 1e-3  # N s, impact impulses and momenta: the NLP sees them in mN s
 MOMENTUM_SCALE = 0.1  # kg m^2/s, the angular momentum about the stance foot (~0.25)
+# m/s, where design_gait's continuation starts: from the inverse-kinematics guess, IPOPT
+# finds the gait without reserves at 0.45 m/s in 60 iterations and fails at 0.55 (restoration
+# failed after 2900).
+GUESS_SPEED = 0.45
 
 
 @dataclass(frozen=True)
@@ -67,8 +71,10 @@ class GaitTargets:
 
     step_length: float = 0.30   # m: admissible two-point impacts need a long step and a
     #                             crouched posture (DESIGN.md, "Contact physics")
-    speed: float = 0.45         # m/s: Froude number v^2 / (g l) = 0.05 for l = 0.44 m; at
-    #                             0.40 m/s the peak requested torque of the check exceeds 2 N m
+    speed: float = 0.55         # m/s: Froude number v^2 / (g l) = 0.07 for l = 0.44 m. With
+    #                             [design]'s reserves no gait was found at 0.45 m/s (the torques
+    #                             of its crouched stance hit 0.8 of the limit); at 0.55 the
+    #                             same margins leave a stall margin of 0.15
     clearance: float = 0.02     # m, swing-foot height at mid-step (at least)
     touchdown_speed: float = 0.05  # m/s, least downward foot speed at touchdown
     torso_pitch_bound: float = 0.2  # rad, |torso pitch| during the step: an upright torso
@@ -419,19 +425,23 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     DS), all admissible: the zero dynamics the controllers impose are periodic for each
     plant of the ensemble. ``initial``: a gait to start from (of the same nodes). Without
     one, a continuation: the nominal plant's gait without the reserves and the stall margin
-    (the thruster's and the torques' whole range), from a crouched walk guessed by inverse
-    kinematics; then with the reserves; then this design, each from the one before: the
-    tight reserves make the feasible set narrow, which IPOPT rarely finds from the guess."""
+    (the thruster's and the torques' whole range) at GUESS_SPEED, from a crouched walk
+    guessed by inverse kinematics; the same at the targets' speed; then with the reserves;
+    then this design, each from the one before: the tight reserves make the feasible set
+    narrow, which IPOPT rarely finds from the guess."""
     started = time.perf_counter()
+    targets = targets or GaitTargets()
     reserve = robot.params.design
     without_stall = replace(reserve, stall_margin=0.0)
     relaxed = replace(without_stall, thrust_fraction=1.0, ss_torque_fraction=1.0,
                       ds_torque_fraction=1.0)
     if initial is None:
-        for stage in dict.fromkeys((relaxed, without_stall)):
-            if stage != reserve:
-                initial = _solve_gait(robot, targets, verbose, max_iterations, None, initial,
-                                      stage)
+        stages = ((replace(targets, speed=GUESS_SPEED), relaxed), (targets, relaxed),
+                  (targets, without_stall))
+        for stage_targets, stage_reserve in dict.fromkeys(stages):
+            if (stage_targets, stage_reserve) != (targets, reserve):
+                initial = _solve_gait(robot, stage_targets, verbose, max_iterations, None,
+                                      initial, stage_reserve)
     gait = _solve_gait(robot, targets, verbose, max_iterations, members, initial, reserve)
     return replace(gait, design={**gait.design, "wall_time_s": time.perf_counter() - started})
 
@@ -467,8 +477,10 @@ def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iteration
     x = ca.vertcat(*nlp.variables)
     problem = {"x": x, "f": cost, "g": ca.vertcat(*nlp.constraints)}
     # No gradient-based scaling: the NLP is scaled by hand (units, rows divided by h), and
-    # IPOPT's factors only slow it down.
+    # IPOPT's factors only slow it down. A trial point whose constraints are NaN (a torso
+    # rate divided by a vanishing phase rate) is one IPOPT backs off from: no warning.
     options = {"ipopt.max_iter": max_iterations, "ipopt.tol": 1e-8,
+               "show_eval_warnings": verbose,
                "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
                "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none",
                "ipopt.sb": "yes"}

@@ -183,8 +183,8 @@ class SingleSupportModel:
     def steps_kernel(self, steps: int) -> Kernel:
         """``steps`` RK4 steps of eq. (1) with the inputs held, as one CasADi evaluation:
         ``(q_s, v_s, u, push, thrust, h, inertia) -> (q_s, v_s after each step of h s
-        (steps, 5), the stance
-        force at each step's start (steps, 2; N, tangential and normal), the swing-foot
+        (steps, 5), the stance force at each step's start (steps, 2; N, tangential and
+        normal), the swing-foot
         height above the stance foot at the start and after each step (steps + 1,; m),
         q_e and v_e after the last step with the stance foot at the origin)``; ``push`` is
         a world force (x, z) in N at the torso COM, ``thrust`` (N) along the torso axis.

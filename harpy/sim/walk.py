@@ -55,47 +55,6 @@ class Push:
     phase: float | None = None
     duration: float = 0.1
 
-    @classmethod
-    def parse(cls, spec: str) -> Push:
-        """From ``impulse=0.2,at=1.0`` or ``force=3,duration=0.1,step=2,phase=0.3,angle=0``."""
-        fields: dict[str, float] = {}
-        for item in spec.split(","):
-            key, sep, value = item.partition("=")
-            key = key.strip()
-            if not sep or key not in ("impulse", "force", "angle", "at", "step", "phase",
-                                      "duration"):
-                raise InputError(
-                    f"bad push {spec!r}: write key=value pairs from impulse (N s) or force (N),"
-                    " angle (deg), at (s) or step and phase, duration (s); e.g."
-                    " 'impulse=0.2,at=1.0' or 'force=3,duration=0.1,step=2,phase=0.3'")
-            if key in fields:
-                raise InputError(f"bad push {spec!r}: {key} is given twice")
-            try:
-                fields[key] = float(value)
-            except ValueError:
-                raise InputError(f"bad push {spec!r}: {key}={value!r} is not a number") from None
-            if not math.isfinite(fields[key]):
-                raise InputError(f"bad push {spec!r}: {key}={value!r} is not finite")
-        if "step" in fields and not fields["step"].is_integer():
-            raise InputError(f"bad push {spec!r}: step={fields['step']:g} is not a whole"
-                             " number; steps count 0, 1, 2, ...")
-        kinds = [k for k in ("impulse", "force") if k in fields]
-        if len(kinds) != 1:
-            raise InputError(f"bad push {spec!r}: give exactly one of impulse=N_s or force=N")
-        if ("at" in fields) == ("step" in fields or "phase" in fields):
-            raise InputError(f"bad push {spec!r}: time it with at=SECONDS or with step=K and"
-                             " phase=S (0 to 1), not both")
-        if ("step" in fields and "phase" not in fields) or ("phase" in fields and \
-                "step" not in fields):
-            raise InputError(f"bad push {spec!r}: step and phase go together")
-        push = cls(kind=kinds[0], magnitude=fields[kinds[0]], angle=fields.get("angle", 0.0),
-                   at=fields.get("at"),
-                   step=int(fields["step"]) if "step" in fields else None,
-                   phase=fields.get("phase"), duration=fields.get("duration", 0.1))
-        if push.duration <= 0:
-            raise InputError(f"bad push {spec!r}: duration must be positive")
-        return push
-
     def validate(self, steps: int, step_duration: float | None = None) -> None:
         """InputError unless the push happens in a walk of ``steps`` steps of nominal
         ``step_duration`` (s): phase in [0, 1], step in 0..steps-1, time within the walk."""
