@@ -669,9 +669,10 @@ def build_parser() -> argparse.ArgumentParser:
     design.set_defaults(run=_gait_design)
     library = gait_commands.add_parser(
         "library", help="gaits of one step length at several speeds, for step-to-step control")
-    library.add_argument("--speeds", default="0.40,0.45,0.50",
-                         help="m/s, separated by commas (default 0.40,0.45,0.50); the"
-                         " nominal --speed is one of them")
+    library.add_argument("--speeds", default="0.55,0.575,0.60",
+                         help="m/s, separated by commas (default 0.55,0.575,0.60: with the"
+                         " default reserves no gait exists below 0.55); the nominal --speed"
+                         " is one of them")
     library.add_argument("--step-length", type=_finite,
                          help="m (default: the default targets, GaitTargets.step_length)")
     library.add_argument("--speed", type=_finite,

@@ -298,11 +298,11 @@ class StepToStepSettings:
     (``harpy.control.step_to_step``)."""
 
     gain: float = _param(
-        0.5, "-", "share of the momentum's deviation from the nominal that the next gait takes",
+        0.5, "-", "share of the measured speed's deviation from the nominal the next gait takes",
         "Half: the next step walks halfway between the nominal gait and the library's gait"
-        " for the momentum the touchdown left, so that the speed returns to the nominal"
-        " in a few steps while the DS MPC corrects only the other half.",
-        at_most=(1.0, "above 1 the next gait would overshoot the momentum measured"))
+        " for the speed the last step walked, so that the speed returns to the nominal in a"
+        " few steps while the DS MPC corrects only the other half.",
+        at_most=(1.0, "above 1 the next gait would overshoot the speed measured"))
 
     def _validate(self) -> None:
         _require_all_positive(self, "step_to_step")

@@ -1,5 +1,5 @@
 """Gait libraries and step-to-step control: interpolation between members, the library
-file, and the speed regulator's choice of the next gait from the state at touchdown."""
+file, and the speed regulator's choice of the next gait from the step walked before a touchdown."""
 
 import dataclasses
 
@@ -10,7 +10,6 @@ from harpy.control.gait import GaitFileError, load_gait
 from harpy.control.gait_library import GaitLibrary, interpolate, load_walking_gait
 from harpy.control.interface import Measurement
 from harpy.control.step_to_step import SpeedRegulator
-from harpy.dynamics.touchdown import touchdown_reset
 
 
 @pytest.fixture(scope="module")
@@ -65,21 +64,34 @@ def test_a_library_of_mixed_gaits_is_refused(library):
         GaitLibrary(gaits=(slow, nominal, other), nominal=1)
 
 
-def test_the_regulator_walks_the_gait_of_the_speed_the_robot_arrived_with(robot, library):
-    """At the nominal gait's own post-impact state, the nominal gait; arriving as fast as
-    the fast gait does, the fast gait with gain 1 and halfway with gain 0.5; gain 0 keeps
-    the nominal gait whatever the arrival."""
-    def arrival(gait):
-        touchdown = touchdown_reset(robot, gait.ss_q[-1], gait.ss_v[-1])
-        return Measurement(touchdown.q, touchdown.v, (True, True))
-
+def test_the_regulator_walks_the_gait_of_the_speed_the_robot_walked(robot, library):
+    """The first touchdown has no whole step behind it: the nominal gait. After a step
+    walked at the fast gait's speed, the fast gait with gain 1 and halfway with gain 0.5;
+    gain 0 keeps the nominal gait whatever the speed."""
     slow, nominal, fast = library.gaits
-    full, half, none = (SpeedRegulator(robot, library, gain) for gain in (1.0, 0.5, 0.0))
-    assert full.next_gait(arrival(nominal)).speed == pytest.approx(nominal.speed, abs=1e-12)
-    assert full.next_gait(arrival(fast)).speed == pytest.approx(fast.speed, abs=1e-12)
-    assert half.next_gait(arrival(fast)).speed == pytest.approx(
+    hip_x = robot.index("hip_x")
+
+    def touchdowns(regulator, speed):
+        """Two touchdowns one nominal step period apart, the hip travelling at speed."""
+        period = nominal.ss_duration + nominal.ds_duration
+        chosen = []
+        for k in range(2):
+            q = nominal.q0.copy()
+            q[hip_x] = 1.0 + k * speed * period
+            chosen.append(regulator.next_gait(2.0 + k * period,
+                                              Measurement(q, nominal.v0, (True, True))))
+        return chosen
+
+    def regulator(gain):
+        return SpeedRegulator(robot, library, gain)
+
+    first, second = touchdowns(regulator(1.0), fast.speed)
+    assert first is nominal and second.speed == pytest.approx(fast.speed, abs=1e-12)
+    assert touchdowns(regulator(1.0), nominal.speed)[1].speed == pytest.approx(
+        nominal.speed, abs=1e-12)
+    assert touchdowns(regulator(0.5), fast.speed)[1].speed == pytest.approx(
         0.5 * (nominal.speed + fast.speed), abs=1e-12)
-    assert half.next_gait(arrival(slow)).speed < nominal.speed
-    assert none.next_gait(arrival(fast)).speed == nominal.speed
+    assert touchdowns(regulator(0.5), slow.speed)[1].speed < nominal.speed
+    assert touchdowns(regulator(0.0), fast.speed)[1].speed == nominal.speed
     with pytest.raises(Exception, match="gain"):
         SpeedRegulator(robot, library, 1.5)

@@ -142,14 +142,18 @@ def design_library(robot, targets, speeds: tuple[float, ...], members=None,
     if targets.speed not in speeds:
         raise GaitFileError(f"the library's speeds {list(speeds)} must include the targets'"
                             f" speed {targets.speed} m/s, its nominal gait")
-    gaits = []
-    for speed in speeds:
-        gait = design_gait(robot, with_speed(targets, speed=speed), members=members)
-        gait = replace(gait, source=f"the library's gait at {speed} m/s")
-        gaits.append(gait)
+    # A continuation in speed: the nominal gait first, then outward, each from the designed
+    # gait nearest in speed (IPOPT finds a neighbour in a few dozen iterations).
+    designed: dict[float, Gait] = {}
+    for speed in sorted(speeds, key=lambda speed: (abs(speed - targets.speed), speed)):
+        nearest = min(designed, key=lambda done: abs(done - speed), default=None)
+        gait = design_gait(robot, with_speed(targets, speed=speed), members=members,
+                           initial=designed.get(nearest))
+        designed[speed] = replace(gait, source=f"the library's gait at {speed} m/s")
         if progress is not None:
-            progress(speed, gait)
-    return GaitLibrary(gaits=tuple(gaits), nominal=speeds.index(targets.speed))
+            progress(speed, designed[speed])
+    return GaitLibrary(gaits=tuple(designed[speed] for speed in speeds),
+                       nominal=speeds.index(targets.speed))
 
 
 def interpolate(a: Gait, b: Gait, weight: float) -> Gait:

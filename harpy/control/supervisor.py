@@ -65,8 +65,9 @@ class SupervisorSettings:
 class StepToStep(Protocol):
     """The event-based update of the next step (``harpy.control.step_to_step``)."""
 
-    def next_gait(self, measurement: Measurement) -> Gait:
-        """The gait of the step that starts with this relabelled post-impact measurement."""
+    def next_gait(self, t: float, measurement: Measurement) -> Gait:
+        """The gait of the step that starts with the touchdown at ``t`` (s), measured in the
+        world frame and the physical legs' coordinates."""
         ...
 
 
@@ -192,7 +193,7 @@ class Supervisor:
                 self.phase, self.stance = PHASE_DS, swing
                 self.stance_x = self._contact_point(measurement, swing)
                 if self.step_to_step is not None:
-                    self._use_gait(self.step_to_step.next_gait(self.canonical(measurement)))
+                    self._use_gait(self.step_to_step.next_gait(t, measurement))
                 self._start(t, measurement)
         elif self._ds_sample == self.ds_samples:
             self.phase, self.step = PHASE_SS, self.step + 1
