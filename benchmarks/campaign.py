@@ -3,7 +3,7 @@ efficiency) and on a Dask LocalCluster of 2 (its overhead against the local pool
 
     python benchmarks/campaign.py [--samples 24] [--repeat 3]
 
-The samples are the packaged default campaign's first ones (3 variants, 4 steps each).
+The samples are the packaged default campaign's first ones (each walked by its variants).
 Each run starts its workers afresh, as a campaign does; the table gives the median over
 ``--repeat`` runs. Baseline of the ratios: the local pool of 1 worker.
 """

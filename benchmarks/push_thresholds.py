@@ -57,7 +57,9 @@ def main() -> None:
     warnings.simplefilter("ignore")  # a gait made for other DS settings warns once each
     robot = harpy.load()
     base = WalkOptions(steps=4, ss_thrust=args.ss_thrust, thrust=not args.no_thrust)
-    print(f"{'gait':<12}{'push':<10}" + "".join(f"{'phase ' + str(p):>18}" for p in args.phases))
+    width = max(len(name) for name in args.gaits) + 2
+    print(f"{'gait':<{width}}{'push':<10}" + "".join(f"{'phase ' + str(p):>18}"
+                                                    for p in args.phases))
     for name in args.gaits:
         walking = load_walking_gait(name)
         for label, angle in (("forward", 0.0), ("backward", 180.0)):
@@ -67,7 +69,7 @@ def main() -> None:
                                       args.tolerance)
                 cells.append(f"{low:.3f}-{high:.3f}" if high != float("inf")
                              else f">= {low:.3f}")
-            print(f"{name:<12}{label:<10}" + "".join(f"{cell:>18}" for cell in cells),
+            print(f"{name:<{width}}{label:<10}" + "".join(f"{cell:>18}" for cell in cells),
                   flush=True)
 
 

@@ -575,6 +575,7 @@ def _erg_compare(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     import harpy
+    from harpy.control.gait import DEFAULT_GAIT, packaged_gaits
 
     parser = _Parser(prog="harpy", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"harpy {harpy.__version__}")
@@ -602,7 +603,8 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument("--initial-noise", type=_finite,
                       help="random perturbation of x_s0's rates, in MPC tracking scales"
                       " (default 0: start on the orbit)")
-    walk.add_argument("--gait", help="gait JSON (default: the packaged gait)")
+    walk.add_argument("--gait", help="gait or gait library JSON, or a packaged one by name:"
+                      f" {', '.join(packaged_gaits())} (default: {DEFAULT_GAIT})")
     walk.add_argument("--params", help="TOML file of parameter overrides")
     walk.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     walk.add_argument("--no-video", action="store_true",

@@ -338,7 +338,7 @@ class DesignSettings:
     joint_margin: float = _param(
         0.0139, "-", "fraction of each joint's range the nominal cycle keeps free at each end",
         "0.05 rad at the hips (range 3.6 rad): the full-bound design touched down with its"
-        " swing hip on that margin; 0.035 with the other reserves left no gait at 0.55 m/s.",
+        " swing hip on that margin; 0.025 with the other reserves left no gait at 0.55 m/s.",
         at_most=(0.4, "a margin of 0.4 at each end leaves a fifth of the range"))
     stall_margin: float = _param(
         0.15, "-", "least fraction of the SS start's zero-dynamics energy left on the way",

@@ -95,3 +95,26 @@ def test_the_regulator_walks_the_gait_of_the_speed_the_robot_walked(robot, libra
     assert touchdowns(regulator(0.0), fast.speed)[1].speed == nominal.speed
     with pytest.raises(Exception, match="gain"):
         SpeedRegulator(robot, library, 1.5)
+
+
+def test_a_walk_over_the_packaged_library_follows_the_speed_it_walked(robot):
+    """A forward push in step 1 speeds that step up: the touchdown ending it chooses a
+    faster gait of the library for step 2 (a DS target and virtual constraints of that
+    speed); unpushed, every step stays within 1% of the nominal speed's gait."""
+    from harpy.cli import parse_push
+    from harpy.sim.walk import WalkOptions, run_walk
+
+    library = load_walking_gait("thrust-library")
+    nominal = library.nominal_gait.speed
+    calm = run_walk(robot, library, WalkOptions(steps=4)).summary
+    assert not calm["fell"]
+    assert all(abs(step["gait_speed_mps"] - nominal) < 0.01 * nominal
+               for step in calm["steps"])
+    pushed = run_walk(robot, library, WalkOptions(steps=4, push=parse_push(
+        "impulse=0.1,angle=0,step=1,phase=0.5"))).summary
+    steps = pushed["steps"]
+    assert steps[1]["speed_mps"] > calm["steps"][1]["speed_mps"] + 0.02
+    assert steps[2]["gait_speed_mps"] > calm["steps"][2]["gait_speed_mps"] + 0.01
+    fixed = run_walk(robot, library, WalkOptions(steps=4, step_to_step=False, push=parse_push(
+        "impulse=0.1,angle=0,step=1,phase=0.5"))).summary
+    assert all(step["gait_speed_mps"] == nominal for step in fixed["steps"])
