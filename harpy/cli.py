@@ -171,29 +171,24 @@ def _gait_design(args: argparse.Namespace) -> int:
     from harpy.control.gait import load_gait
     from harpy.control.gait_design import design_gait, ensemble_members
     from harpy.sim.gait_check import check_gait
-    from harpy.sim.outputs import OutputFile
 
     robot, targets = _design_setup(args)
     initial = load_gait(args.initial, robot.params) if args.initial is not None else None
-    out = OutputFile(args.out)
-    try:
+
+    def design():
         members = ensemble_members(robot)
         start = "from a guess" if initial is None else f"from {args.initial}"
         print(f"designing a gait: step {targets.step_length} m at {targets.speed} m/s,"
               f" {_plants(members)}, {start} (CasADi + IPOPT) ...", flush=True)
         started = time.perf_counter()
         gait = design_gait(robot, targets, members=members, initial=initial)
-        design = gait.design
-        print(f"solved in {time.perf_counter() - started:.1f} s, {design['ipopt_iterations']}"
-              f" IPOPT iterations; cost {design['cost']:.4g} (N m)^2 s, cost of transport"
-              f" {design['cost_of_transport']:.3f}")
-        gait.save(out.path)
-        path = out.commit()
-    except KeyboardInterrupt:
-        raise UserInterruptError(f"interrupted while designing; {args.out} was not"
-                                 " written") from None
-    finally:
-        out.discard()
+        record = gait.design
+        print(f"solved in {time.perf_counter() - started:.1f} s, {record['ipopt_iterations']}"
+              f" IPOPT iterations; cost {record['cost']:.4g} (N m)^2 s, cost of transport"
+              f" {record['cost_of_transport']:.3f}")
+        return gait
+
+    gait, path = _designed_into(args.out, design)
     print(f"wrote {path}; checking it by simulation ...", flush=True)
     try:
         check = check_gait(robot, gait)
@@ -202,6 +197,23 @@ def _gait_design(args: argparse.Namespace) -> int:
                           f" (check it with `harpy gait check {path}`)") from None
     print(check.format())
     return 0 if check.passed else 1
+
+
+def _designed_into(out_path: str, design):
+    """``design()``'s gait or library, written to ``out_path`` whole or not at all (Ctrl-C
+    while designing writes nothing), and the path written."""
+    from harpy.sim.outputs import OutputFile
+
+    out = OutputFile(out_path)
+    try:
+        made = design()
+        made.save(out.path)
+        return made, out.commit()
+    except KeyboardInterrupt:
+        raise UserInterruptError(f"interrupted while designing; {out_path} was not"
+                                 " written") from None
+    finally:
+        out.discard()
 
 
 def _design_setup(args: argparse.Namespace):
@@ -228,18 +240,16 @@ def _gait_library(args: argparse.Namespace) -> int:
     from harpy.control.gait_design import ensemble_members
     from harpy.control.gait_library import design_library
     from harpy.sim.gait_check import check_gait
-    from harpy.sim.outputs import OutputFile
 
     robot, targets = _design_setup(args)
     try:
         speeds = tuple(float(text) for text in args.speeds.split(","))
     except ValueError:
         raise InputError(f"--speeds {args.speeds!r}: give speeds in m/s separated by commas,"
-                         " e.g. 0.40,0.45,0.50") from None
+                         " e.g. 0.55,0.575,0.60") from None
     speeds = tuple(sorted(set(speeds) | {targets.speed}))
     for speed in speeds:
         replace(targets, speed=speed).validate(robot.params.double_support.duration)
-    out = OutputFile(args.out)
     members = ensemble_members(robot)
     started = time.perf_counter()
 
@@ -247,18 +257,13 @@ def _gait_library(args: argparse.Namespace) -> int:
         print(f"  {speed:.3f} m/s: solved in {gait.design['wall_time_s']:.1f} s,"
               f" {gait.design['ipopt_iterations']} IPOPT iterations", flush=True)
 
-    try:
+    def design():
         print(f"designing a library of {len(speeds)} gaits (step {targets.step_length} m;"
               f" {', '.join(f'{v:g}' for v in speeds)} m/s), {_plants(members)} ...",
               flush=True)
-        library = design_library(robot, targets, speeds, members, progress)
-        library.save(out.path)
-        path = out.commit()
-    except KeyboardInterrupt:
-        raise UserInterruptError(f"interrupted while designing; {args.out} was not"
-                                 " written") from None
-    finally:
-        out.discard()
+        return design_library(robot, targets, speeds, members, progress)
+
+    library, path = _designed_into(args.out, design)
     print(f"wrote {path} in {time.perf_counter() - started:.1f} s; checking each gait by"
           " simulation ...", flush=True)
     passed = True
@@ -311,7 +316,7 @@ TABLE_LEGEND = (
     " largest |tangential / normal| force; min N: smallest normal force (N); SS |u|, DS |u|:"
     " largest joint torque applied (N m) in SS, where a larger request is clipped at the"
     " limit (saturated_samples in summary.json), and in DS, where the MPC plans within the"
-    " limit and often reaches it; MPC ms: median time of a DS MPC step; fallb: DS samples"
+    " limit; MPC ms: median time of a DS MPC step; fallb: DS samples"
     " solved by the fallback QP; ERG: fraction of SS samples it governed")
 
 

@@ -345,13 +345,16 @@ class DesignSettings:
         "The zero dynamics keep sigma^2 / 2 (sigma, the angular momentum about the stance"
         " foot) above this fraction of its start value: a step then survives losing"
         " 1 - sqrt(1 - 0.15) = 8% of its starting sigma, about a 0.05 N s backward push"
-        " early in SS; the full-bound design kept 7% (0.02 N s).",
+        " early in SS (measured: 0.042 N s at phase 0.1); the full-bound design kept 7%"
+        " and fell after 0.007 N s. 0.2 left no gait at 0.55 m/s.",
         at_most=(0.9, "the walk has to pass over the stance foot, which costs energy"))
 
     ensemble_size: int = _param(
         1, "plants", "members of the design's ensemble (1: the nominal plant alone)",
         "See harpy.control.gait_design.ensemble_members: the nominal plant, a top-heavy and"
-        " a leg-heavy body, the nominal body on the most slippery floor.",
+        " a leg-heavy body, the nominal body on the most slippery floor. 1: with the"
+        " reserves above no larger ensemble of the campaign's spread admits a gait (the"
+        " torso COM +-5 mm alone does: 3 members, ensemble_mass_error 0).",
         at_most=(4, "the ensemble has four members"))
     ensemble_mass_error: float = _param(
         0.1, "-", "relative mass error of the ensemble's bodies",

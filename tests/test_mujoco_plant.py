@@ -316,3 +316,24 @@ def test_the_engine_settings_are_parameters():
                          ({"cone": "round"}, "one of")):
         with pytest.raises(ParameterError, match=match):
             Parameters.from_dict({"mujoco": wrong})
+
+
+@needs_mujoco
+def test_a_soft_walks_replay_spans_the_walk(robot, walked, tmp_path):
+    """The replay of a MuJoCo walk: one offline file whose frames run from the start to the
+    walk's end, as a rigid walk's do."""
+    import json
+    import re
+
+    from harpy.sim.replay import write_replay
+
+    frames = {}
+    for plant, result in walked.items():
+        path = write_replay(robot, result.trajectory, result.summary, tmp_path / f"{plant}.html")
+        page = path.read_text()
+        frames[plant] = json.loads(re.search(
+            r'<script type="application/json" id="frames">(.*?)</script>', page, re.S)[1])
+        assert frames[plant]["t"][0] == pytest.approx(0.0, abs=1e-9)
+        assert frames[plant]["t"][-1] == pytest.approx(result.trajectory["t"][-1], abs=0.05)
+    assert abs(len(frames["mujoco"]["t"]) - len(frames["rigid"]["t"])) < 0.05 * len(
+        frames["rigid"]["t"])

@@ -101,10 +101,7 @@ class Gait:
         }
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=1))
-        return path
+        return write_json(path, self.to_json())
 
     @classmethod
     def from_json(cls, data: dict[str, Any], source: str = "gait") -> Gait:
@@ -240,6 +237,14 @@ def check_gait_fits(robot, gait: Gait) -> None:
             raise GaitFileError(f"{gait.source} starts (v0) with the {foot} foot moving at"
                                 f" {speed:.4f} m/s: both feet must be at rest; redesign it"
                                 " with `harpy gait design`")
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """``data`` as the JSON of a gait or gait library file at ``path`` (folders made)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1))
+    return path
 
 
 # The packaged gaits, by name: harpy/control/gaits/NAME.json.

@@ -12,7 +12,6 @@ Saved as versioned JSON holding the member gaits, slowest first.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from harpy.control.gait import (
     GaitFileError,
     read_gait_file,
     warn_if_made_for_other_parameters,
+    write_json,
 )
 from harpy.params import Parameters
 
@@ -84,10 +84,7 @@ class GaitLibrary:
                 "gaits": [gait.to_json() for gait in self.gaits]}
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=1))
-        return path
+        return write_json(path, self.to_json())
 
     @classmethod
     def from_json(cls, data: object, source: str) -> GaitLibrary:
