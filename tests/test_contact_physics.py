@@ -407,3 +407,31 @@ def test_a_joint_at_its_range_is_a_stop_named_in_the_fall(robot):
     assert log.fell and "knee joint at" in log.fall_reason and "mechanical stop" in log.fall_reason
     event = log.steps[0].joint_limit_events[0]
     assert event.value > event.limit == pytest.approx(0.9 * knee)
+
+
+def test_a_foot_at_its_cones_edge_with_mu_k_equal_to_mu_s_does_not_stall_the_plant():
+    """With mu_k = mu_s a foot at its cone's edge can neither stick nor slide consistently:
+    put to rest, the next decision slid it again at once, 1e-12 s at a time, and the walk
+    never ended (a two-plant campaign's sample 132 with the rigid plant's mu_k = mu_s).
+    A velocity-level step settles such a foot; the walk ends, whichever way."""
+    import re
+    import signal
+
+    from harpy.campaign.sample import SampleSetup
+    from harpy.campaign.spec import DEFAULT_SPEC, parse_spec
+
+    text = re.sub(r"mu_k_ratio = .*", "mu_k_ratio = 1.0", DEFAULT_SPEC.read_text())
+    spec = parse_spec(text, "the default campaign with mu_k = mu_s")
+    variant = next(v for v in spec.variants if v.name == "thrust")
+
+    def hung(signum, frame):
+        raise TimeoutError("the walk did not end within 60 s")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(60)
+    try:
+        result = SampleSetup.draw(spec, 132).walk(variant)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    assert result.summary["steps_completed"] >= 1

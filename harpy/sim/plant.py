@@ -56,6 +56,12 @@ from harpy.dynamics.coulomb import SLIDE, STICK, ContactMode
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.robot import FEET, Robot
 
+# A mode step this short made no progress: a foot put to rest that the next decision slides
+# again at once, neither mode consistent (a foot at its cone's edge with mu_k = mu_s). After
+# ZENO_STEPS of them in a row a velocity-level step settles the modes by impulses.
+ZENO_SPAN = 1e-9  # s
+ZENO_STEPS = 3
+
 
 @dataclass
 class PlantState:
@@ -207,6 +213,7 @@ class ContactPlant:
             return result
         t, h = 0.0, dt / self.substeps
         needs_decision = False  # the pinned SS model found its stance force out of the cone
+        stalled = 0  # mode steps in a row shorter than ZENO_SPAN
         while t < dt * (1.0 - 1e-12) and not result.touchdown:
             decision = None
             stance = self._single_stick(state)
@@ -225,11 +232,14 @@ class ContactPlant:
             if decision is None:
                 decision = self._decision(state, u, thrust, push, t, result)
             step = min(h, dt - t)
-            if decision is False:
+            if decision is False or stalled >= ZENO_STEPS:
                 t += self._velocity_step(state, u, thrust, step, push, t, result)
+                stalled = 0
             else:
-                t += self._mode_step(state, *decision, u, thrust, step, push, t, result,
-                                     stop_foot)
+                span = self._mode_step(state, *decision, u, thrust, step, push, t, result,
+                                       stop_foot)
+                t += span
+                stalled = stalled + 1 if span < ZENO_SPAN else 0
             needs_decision = False
         result.state, result.duration = state, t
         return result
