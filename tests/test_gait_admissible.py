@@ -63,3 +63,35 @@ def test_check_passes_the_impact_of_an_admissible_gait(robot):
     for _, rear, arriving in check.impacts:
         assert rear[1] > 0 and arriving[1] > 0
     np.testing.assert_allclose(check.impacts[1][1], check.impacts[0][1], rtol=0.3)
+
+
+def test_an_ensemble_shares_its_virtual_constraints_each_member_admissible(robot):
+    """``[design] ensemble_size = 3`` with nominal masses: the nominal body and its torso COM
+    5 mm forward and back, one set of virtual constraints, each member its own periodic
+    orbit. Checked outside the NLP on each member's own model: its touchdown state lies on
+    the shared virtual constraints at s = 1, and its two-point impact (eq. 3) pushes both
+    feet with at least the margin, inside the member's cone."""
+    from harpy.control.gait_design import design_gait, ensemble_members
+    from harpy.params import Parameters
+
+    params = Parameters.from_dict({"design": {"ensemble_size": 3, "ensemble_mass_error": 0.0}})
+    designer = harpy.load(params=params)
+    members = ensemble_members(designer)
+    assert len(members) == 3 and members[0].robot is designer
+    gait = design_gait(designer, GaitTargets(), members=members, initial=load_gait())
+    record = gait.design["members"]
+    assert list(record) == [member.name for member in members]
+    durations = [record[member.name]["ss_duration_s"] for member in members]
+    assert min(abs(a - b) for a, b in zip(durations, durations[1:] + durations[:1],
+                                        strict=True)) > 1e-4  # an orbit each
+    joints = [robot.index(name) for name in robot.actuated_joint_names]
+    at_touchdown = gait.bezier.value(np.array([1.0]))[:, 0]
+    margin, cone = GaitTargets().impulse_margin, params.design.friction_fraction
+    for member in members:
+        q = np.array(record[member.name]["touchdown_q"])
+        v = np.array(record[member.name]["touchdown_v"])
+        np.testing.assert_allclose(q[joints], at_touchdown, atol=1e-6)
+        impact = member.robot.impact(q, v)
+        for impulse in impact.impulses.values():
+            assert impulse[1] >= margin - SOLVER_SLACK
+            assert abs(impulse[0]) <= member.mu_s * cone * impulse[1] + SOLVER_SLACK

@@ -498,9 +498,11 @@ def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iteration
     values = ca.Function("values", [x], [
         shared.alpha, nominal.q_e, nominal.v_e, nominal.u, nominal.u_ds, nominal.thrust,
         ca.vertcat(shared.theta_start, shared.theta_end),
-        ca.vertcat(*(block.ss_duration for block in blocks))])(solution["x"])
-    alpha_value, ss_q, ss_v, ss_u, ds_u, ds_thrust, theta_range, durations = map(np.array,
-                                                                                 values)
+        ca.vertcat(*(block.ss_duration for block in blocks)),
+        ca.horzcat(*(block.q_e[:, -1] for block in blocks)),
+        ca.horzcat(*(block.v_e[:, -1] for block in blocks))])(solution["x"])
+    (alpha_value, ss_q, ss_v, ss_u, ds_u, ds_thrust, theta_range, durations, touchdown_q,
+     touchdown_v) = map(np.array, values)
     ss_q, ss_v, ss_u = ss_q.T, ss_v.T, ss_u.T
     h_ss, m = ss_duration / n, ds_u.shape[1]
     ss_times = np.linspace(0.0, ss_duration, n + 1)
@@ -517,10 +519,14 @@ def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iteration
                 "ipopt_iterations": int(stats["iter_count"]), "wall_time_s": wall,
                 "ipopt_status": stats["return_status"], "targets": targets.__dict__,
                 "reserve": dataclasses.asdict(reserve),
+                # Each member's state at touchdown, before its impact (canonical labels):
+                # what checks its orbit's impact outside the NLP.
                 "members": {member.name: {"mu_s": member.mu_s,
-                                          "ss_duration_s": float(duration)}
-                            for member, duration in zip(members, durations.ravel(),
-                                                        strict=True)}})
+                                          "ss_duration_s": float(duration),
+                                          "touchdown_q": q.tolist(), "touchdown_v": v.tolist()}
+                            for member, duration, q, v in zip(
+                                members, durations.ravel(), touchdown_q.T, touchdown_v.T,
+                                strict=True)}})
 
 
 def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets: GaitTargets,
