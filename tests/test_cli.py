@@ -62,6 +62,43 @@ def test_gait_design_from_scratch_is_the_packaged_gait(robot, tmp_path, capsys):
         assert abs(impulse[0]) <= cone * impulse[1] + 1e-7
 
 
+def test_gait_design_from_a_gait_and_a_library_of_speeds(tmp_path, capsys):
+    """`--initial` starts IPOPT at a gait (the packaged one solves back to itself); `harpy
+    gait library` designs each speed from its neighbour and checks every member; a walk
+    over the library with --no-step-to-step keeps its nominal gait."""
+    import json
+
+    from harpy.control.gait import load_gait
+    from harpy.control.gait_library import load_walking_gait
+
+    again = tmp_path / "again.json"
+    assert main(["gait", "design", "--initial", "thrust", "--out", str(again)]) == 0
+    assert "from thrust" in capsys.readouterr().out
+    np.testing.assert_allclose(load_gait(again).bezier.coefficients,
+                               load_gait("thrust").bezier.coefficients, atol=1e-5)
+    out = tmp_path / "library.json"
+    assert main(["gait", "library", "--speeds", "0.575", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("PASS") == 2 and "FAIL" not in printed
+    library = load_walking_gait(out)
+    assert [gait.speed for gait in library.gaits] == [0.55, 0.575]
+    assert library.nominal_gait.speed == 0.55
+    walk = tmp_path / "walk"
+    assert main(["walk", "--gait", str(out), "--steps", "2", "--no-step-to-step",
+                 "--ss-thrust", "--quiet", "--no-video", "--out", str(walk)]) == 0
+    summary = json.loads((walk / "summary.json").read_text())
+    assert summary["options"]["step_to_step"] is False and summary["options"]["ss_thrust"]
+    assert {step["gait_speed_mps"] for step in summary["steps"]} == {0.55}
+
+
+def test_a_library_of_unreadable_speeds_is_one_line(tmp_path, capsys):
+    assert main(["gait", "library", "--speeds", "0.5,fast", "--out",
+                 str(tmp_path / "l.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--speeds '0.5,fast'" in err[0]
+    assert not (tmp_path / "l.json").exists()
+
+
 def test_erg_compare_writes_the_table_figures_and_data(tmp_path, capsys):
     from pathlib import Path
 
