@@ -282,7 +282,7 @@ def _gait_check(args: argparse.Namespace) -> int:
     from harpy.sim.gait_check import check_gait
     from harpy.sim.walk import check_step_count
 
-    check_step_count(args.steps)
+    check_step_count(args.steps, "--steps")
     params = _load_params(args.params)
     gait = load_gait(args.file, params)
     print(f"checking {args.file or 'the packaged default gait'} by simulation ...", flush=True)

@@ -183,7 +183,7 @@ def test_a_walk_on_mujoco_without_mujoco_is_one_line(monkeypatch):
 
 
 def test_an_unknown_plant_is_one_line():
-    with pytest.raises(InputError, match="--plant 'bullet': choose rigid or mujoco"):
+    with pytest.raises(InputError, match="plant = 'bullet': choose rigid or mujoco"):
         WalkOptions(plant="bullet").validate()
 
 

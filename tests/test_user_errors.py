@@ -114,7 +114,7 @@ def test_parameter_files_are_checked_across_fields(tmp_path, toml, match):
 
 
 @pytest.mark.parametrize(("argv", "match"), [
-    (["walk", "--seed", "-5", "--initial-noise", "0.5"], "--seed -5"),
+    (["walk", "--seed", "-5", "--initial-noise", "0.5"], "seed = -5"),
     (["walk", "--gait", "/"], "is a directory"),
     (["walk", "--params", "/"], "is a directory"),
     (["walk", "--gait", sys.executable], "not text"),

@@ -333,7 +333,7 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
         axis.grid(alpha=0.3)
         _legend(axis)
         paths.append(_save(figure, out, "vlip_force"))
-        erg = "on" if summary["options"]["erg"] else "off (--no-erg)"
+        erg = "on" if summary["options"]["erg"] else "off"
         captions["vlip_force"] = (
             f"The VLIP leg force u_v applied in SS (ERG {erg}) over what the standard control"
             " asks (grey, under it where the ERG leaves the reference alone; shaded where it"

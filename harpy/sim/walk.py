@@ -77,7 +77,7 @@ class Push:
                                     and not self.at < steps * step_duration):
             walk = f"0 to {steps * step_duration:.2f} s" if step_duration else "from 0 s"
             raise InputError(f"push at={self.at:g} s is not within the walk ({walk} for"
-                             f" {steps} step(s)); push earlier or walk more --steps")
+                             f" {steps} step(s)); push earlier or walk more steps")
 
     def vector(self) -> np.ndarray:
         angle = math.radians(self.angle)
@@ -117,7 +117,7 @@ def require_mujoco() -> None:
     try:
         import mujoco  # noqa: F401
     except ImportError:
-        raise InputError("--plant mujoco needs MuJoCo, which is not installed: pip install"
+        raise InputError("the plant mujoco needs MuJoCo, which is not installed: pip install"
                          " 'harpy[mujoco]' (or pip install mujoco)") from None
 
 
@@ -128,7 +128,7 @@ MAX_STEPS = 10_000
 MAX_INITIAL_NOISE = 100.0
 
 
-def check_step_count(steps: object, option: str = "--steps") -> None:
+def check_step_count(steps: object, option: str = "steps") -> None:
     """InputError unless ``steps`` is a whole number from 1 to MAX_STEPS."""
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
         estimate = (f" ({steps} steps would take about {steps / 3600:.3g} hours to simulate)"
@@ -155,20 +155,20 @@ class WalkOptions:
         would not happen in this walk of it."""
         check_step_count(self.steps)
         if self.mpc not in ("qp", "nmpc"):
-            raise InputError(f"--mpc {self.mpc!r}: choose qp or nmpc")
+            raise InputError(f"mpc = {self.mpc!r}: choose qp or nmpc")
         if self.plant not in PLANTS:
-            raise InputError(f"--plant {self.plant!r}: choose {' or '.join(PLANTS)}")
+            raise InputError(f"plant = {self.plant!r}: choose {' or '.join(PLANTS)}")
         if self.plant == "mujoco":
             require_mujoco()
         for name in ("erg", "thrust", "phase_from_legs", "ss_thrust", "step_to_step"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} = {getattr(self, name)!r}: give True or False")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise InputError(f"--seed {self.seed!r}: give a whole number >= 0")
+            raise InputError(f"seed = {self.seed!r}: give a whole number >= 0")
         if (isinstance(self.initial_noise, bool) or not isinstance(self.initial_noise,
                                                                    int | float)
                 or not 0.0 <= self.initial_noise <= MAX_INITIAL_NOISE):
-            raise InputError(f"--initial-noise {self.initial_noise!r}: give 0 to"
+            raise InputError(f"initial_noise = {self.initial_noise!r}: give 0 to"
                              f" {MAX_INITIAL_NOISE:g} tracking scales")
         if self.push is not None:
             step_duration = gait.ss_duration + gait.ds_duration if gait is not None else None
