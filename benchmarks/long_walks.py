@@ -5,7 +5,7 @@ largest friction ratio of the walk.
 
     python benchmarks/long_walks.py [--steps 100] [--gaits thrust no-thrust ...]
 
-A gait designed for zero thrust (its name has ``no-thrust``) is walked without thrust.
+A gait designed for zero thrust is walked without thrust, as ``harpy gait check`` walks it.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import warnings
 def main() -> None:
     import harpy
     from harpy.control.gait import packaged_gaits
-    from harpy.control.gait_library import load_walking_gait
+    from harpy.control.gait_library import load_walking_gait, nominal_gait
+    from harpy.sim.gait_check import designed_with_thrust
     from harpy.sim.walk import WalkOptions, run_walk
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -28,10 +29,10 @@ def main() -> None:
     warnings.simplefilter("ignore")  # a gait made for other DS settings warns once each
     robot = harpy.load()
     for name in args.gaits:
-        thrust = "no-thrust" not in name
+        walking = load_walking_gait(name)
+        thrust = designed_with_thrust(nominal_gait(walking))
         started = time.perf_counter()
-        summary = run_walk(robot, load_walking_gait(name),
-                           WalkOptions(steps=args.steps, thrust=thrust)).summary
+        summary = run_walk(robot, walking, WalkOptions(steps=args.steps, thrust=thrust)).summary
         steps = summary["steps"]
         stops = sum(len(step["joint_limit_events"]) for step in steps)
         rates = sum(len(step["joint_rate_events"]) for step in steps)

@@ -89,8 +89,7 @@ def parse_push(spec: str) -> Push:
     if "at" not in fields and not timed_by_step:
         raise InputError(f"bad push {spec!r}: say when: add at=SECONDS or step=K,phase=S"
                          " (0 to 1), e.g. 'impulse=0.2,step=1,phase=0.3'")
-    if ("step" in fields and "phase" not in fields) or ("phase" in fields and \
-            "step" not in fields):
+    if ("step" in fields) != ("phase" in fields):
         raise InputError(f"bad push {spec!r}: step and phase go together")
     push = Push(kind=kinds[0], magnitude=fields[kinds[0]], angle=fields.get("angle", 0.0),
                at=fields.get("at"),

@@ -96,6 +96,10 @@ class GaitTargets:
     #                               the arriving foot's velocity: a foot moving down and back
     #                               loads the rear foot at the impact (DESIGN.md)
 
+    def ds_interval_count(self, params) -> int:
+        """The DS's intervals: ``ds_intervals``, else one per control period."""
+        return self.ds_intervals or round(params.double_support.duration * params.control.rate)
+
     def validate(self, ds_duration: float) -> None:
         for name in ("step_length", "speed", "clearance", "touchdown_speed"):
             if not getattr(self, name) > 0:
@@ -446,11 +450,10 @@ def design_gait(robot, targets: GaitTargets | None = None, verbose: bool = False
     return replace(gait, design={**gait.design, "wall_time_s": time.perf_counter() - started})
 
 
-def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iterations: int,
+def _solve_gait(robot, targets: GaitTargets, verbose: bool, max_iterations: int,
                 members: tuple[DesignMember, ...] | None, initial: Gait | None,
                 reserve: DesignSettings) -> Gait:
     """``design_gait`` with the margins of ``reserve``."""
-    targets = targets or GaitTargets()
     members = members or (DesignMember("nominal", robot, robot.params.limits.mu_s),)
     params = robot.params
     ds_duration = params.double_support.duration
@@ -460,7 +463,7 @@ def _solve_gait(robot, targets: GaitTargets | None, verbose: bool, max_iteration
     ss_duration = step / targets.speed - ds_duration
     n, degree = targets.ss_intervals, targets.bezier_degree
     nlp = _Problem()
-    m = targets.ds_intervals or round(ds_duration * params.control.rate)
+    m = targets.ds_interval_count(params)
     guess = ((initial is not None and _gait_guess(robot, initial, targets, n, m))
              or _heuristic_guess(robot, targets, n, m, ss_duration))
     shared = _Shared(
@@ -541,7 +544,7 @@ def _member_block(nlp: _Problem, member: DesignMember, shared: _Shared, targets:
     limits, ds_duration = params.limits, params.double_support.duration
     step = targets.step_length
     n = targets.ss_intervals
-    m = targets.ds_intervals or round(ds_duration * params.control.rate)
+    m = targets.ds_interval_count(params)
     h_ds = ds_duration / m
     model = _Model(robot, step, targets.bezier_degree, h_ds)
     alpha, theta_start, theta_end = shared.alpha, shared.theta_start, shared.theta_end

@@ -113,14 +113,13 @@ class ThrustRecovery:
         force = terms.force_offset + terms.force_per_torque @ u
         (t0, n0), (t1, n1) = force, per_thrust
         limit = self.torque_limit
+        # |u_j + F per_j| <= limit: two rows a joint.
+        torque_rows = (row for torque, per in zip(u.tolist(), terms.thrust_torques.tolist(),
+                                                  strict=True)
+                       for row in ((limit - torque, -per), (limit + torque, per)))
         rows = ((n0 - self.settings.min_normal_force, n1),
                 (self.mu * n0 - t0, self.mu * n1 - t1), (self.mu * n0 + t0, self.mu * n1 + t1),
-                *((limit - torque, -per) for torque, per in zip(u.tolist(),
-                                                                  terms.thrust_torques.tolist(),
-                                                                  strict=True)),
-                *((limit + torque, per) for torque, per in zip(u.tolist(),
-                                                                 terms.thrust_torques.tolist(),
-                                                                 strict=True)))
+                *torque_rows)
         low, high = self.thrust_bounds
         for a, b in rows:
             if b > 0.0:

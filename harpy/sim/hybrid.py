@@ -317,6 +317,8 @@ class HybridSimulator:
                     if sample.phase == PHASE_DS:
                         current.report.post_impact_error = supervisor.invariance(
                             measurement).error
+                    else:  # a step's gait is chosen at the touchdown before its SS
+                        current.report.gait_speed = sample.gait.speed
                 if sample.phase == PHASE_SS:
                     self._check_state(current.report, t, measurement.q, measurement.v)
                 q, v, ground = measurement.q, measurement.v, self.plant.state.ground
@@ -381,7 +383,6 @@ class HybridSimulator:
             report.slid = True
         if sample.phase == PHASE_SS:
             output = sample.controller.output
-            report.gait_speed = sample.gait.speed
             if sample.controller.vlip is not None:
                 log.vlip.append(VlipRecord(log.t[-1], sample.controller.vlip, output.u))
             report.peak_torque = max(report.peak_torque, *map(abs, u.tolist()))
