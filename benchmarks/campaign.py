@@ -1,52 +1,121 @@
 """Campaign throughput: samples per second on a local pool of 1 and 2 workers (parallel
-efficiency) and on a Dask LocalCluster of 2 (its overhead against the local pool).
+efficiency), on a Dask LocalCluster of 2 against the local pool of 2, and a worker's peak
+resident memory; optionally how a worker's memory grows over many samples.
 
-    python benchmarks/campaign.py [--samples 24] [--repeat 3]
+    python benchmarks/campaign.py [--samples 40] [--dask-samples 200] [--rounds 2]
+                                  [--baseline PATH] [--memory 1000]
 
-The samples are the packaged default campaign's first ones (each walked by its variants).
-Each run starts its workers afresh, as a campaign does; the table gives the median over
-``--repeat`` runs. Baseline of the ratios: the local pool of 1 worker.
+The workload is the same in every tree: the packaged default campaign's disturbances
+(pushes, floors, body errors, perturbed starts), 4 steps, walked by one variant, the paper's
+gait with DS thrust and the ERG (the packaged gait before the reserved designs). Each
+campaign starts its workers afresh, as ``harpy campaign`` does, so the rates include their
+start. A worker's peak memory is the largest child's peak resident set
+(``RUSAGE_CHILDREN``), the same measure in every tree. ``--memory N`` walks N samples in
+one process, as a worker does, and prints its resident memory as it goes (this tree only).
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import resource
 import tempfile
 import time
 from pathlib import Path
 
-from harpy.campaign.campaign import run_campaign
-from harpy.campaign.spec import load_spec
+from compare import print_table, run
+
+ROWS = {"local pool, 1 worker": "", "local pool, 2 workers": "",
+        "Dask LocalCluster, 2 workers": "", "local pool, 2 workers (Dask's samples)": ""}
+EFFICIENCY_ROW, DASK_ROW, MEMORY_ROW = ("2 workers' parallel efficiency",
+                                        "Dask / local pool (time per sample)",
+                                        "worker peak memory (MiB)")
+# The one variant: the paper's gait, named by a field that trees before the packaged
+# gaits' names (0a5d256) did not have, whose packaged gait it was.
+VARIANT = '[[variant]]\nname = "thrust"\n'
+PAPER_GAIT = 'gait = "paper"\n'
+
+
+def workload(samples: int):
+    """The default campaign's disturbances with the one variant, ``samples`` samples."""
+    from dataclasses import fields
+
+    from harpy.campaign.spec import DEFAULT_SPEC, Variant, parse_spec
+
+    text = DEFAULT_SPEC.read_text()
+    text = text[:text.index("[[variant]]")] + VARIANT
+    if "gait" in {f.name for f in fields(Variant)}:
+        text += PAPER_GAIT
+    return parse_spec(text, "the benchmark's campaign").with_overrides(samples=samples)
+
+
+def campaign_rate(samples: int, workers: int, scheduler: str | None) -> float:
+    from harpy.campaign.campaign import run_campaign
+
+    spec = workload(samples)
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        run_campaign(spec, Path(folder) / "campaign", workers=workers, scheduler=scheduler)
+        return samples / (time.perf_counter() - started)
+
+
+def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+    rates = {"local pool, 1 worker": campaign_rate(args.samples, 1, None),
+             "local pool, 2 workers": campaign_rate(args.samples, 2, None)}
+    if args.dask_samples:
+        rates["Dask LocalCluster, 2 workers"] = campaign_rate(args.dask_samples, 2, "local")
+        rates["local pool, 2 workers (Dask's samples)"] = campaign_rate(args.dask_samples, 2,
+                                                                        None)
+    samples = {row: [rate] for row, rate in rates.items()}
+    samples[EFFICIENCY_ROW] = [rates["local pool, 2 workers"]
+                               / (2 * rates["local pool, 1 worker"])]
+    if args.dask_samples:
+        samples[DASK_ROW] = [rates["local pool, 2 workers (Dask's samples)"]
+                             / rates["Dask LocalCluster, 2 workers"]]
+    # ru_maxrss is in KiB on Linux.
+    samples[MEMORY_ROW] = [resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024]
+    return samples
+
+
+def resident_mib() -> float:
+    """This process's resident memory now (Linux: /proc/self/statm)."""
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
+def memory_growth(samples: int) -> None:
+    """Walk ``samples`` samples in this process as a worker does; print its memory."""
+    from harpy.campaign.sample import run_sample
+
+    spec = workload(samples)
+    marks = sorted({1, 10, *range(0, samples + 1, max(samples // 10, 1))} - {0})
+    print(f"{'samples':>8}{'resident MiB':>14}{'peak MiB':>10}{'s/sample':>10}")
+    started = time.perf_counter()
+    for index in range(samples):
+        run_sample(spec, index)
+        if index + 1 in marks:
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            rate = (time.perf_counter() - started) / (index + 1)
+            print(f"{index + 1:>8}{resident_mib():>14.1f}{peak:>10.1f}{rate:>10.3f}",
+                  flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=24)
-    parser.add_argument("--repeat", type=int, default=3)
-    args = parser.parse_args()
-    spec = load_spec().with_overrides(samples=args.samples)
-    engines = (("local pool, 1 worker", 1, None), ("local pool, 2 workers", 2, None),
-               ("Dask LocalCluster, 2 workers", 2, "local"))
-    rates: dict[str, float] = {}
-    for label, workers, scheduler in engines:
-        runs = []
-        for _ in range(args.repeat):
-            with tempfile.TemporaryDirectory() as folder:
-                started = time.perf_counter()
-                run_campaign(spec, Path(folder) / "campaign", workers=workers,
-                             scheduler=scheduler)
-                runs.append(args.samples / (time.perf_counter() - started))
-        rates[label] = statistics.median(runs)
-    baseline = rates["local pool, 1 worker"]
-    print(f"{args.samples} samples x {len(spec.variants)} variants, {spec.steps} steps;"
-          f" median of {args.repeat} runs")
-    print(f"{'engine':<30}{'samples/s':>10}{'vs 1 worker':>13}{'efficiency':>12}")
-    for label, workers, _ in engines:
-        ratio = rates[label] / baseline
-        print(f"{label:<30}{rates[label]:>10.3f}{ratio:>13.2f}{ratio / workers:>12.2f}")
-    overhead = rates["local pool, 2 workers"] / rates["Dask LocalCluster, 2 workers"] - 1.0
-    print(f"Dask against the local pool (2 workers): {100 * overhead:+.1f}% time per sample")
+    parser.add_argument("--samples", type=int, default=40,
+                        help="samples of the 1- and 2-worker rows (default 40)")
+    parser.add_argument("--dask-samples", type=int, default=200,
+                        help="samples of the Dask row and its local pool (0: none)")
+    parser.add_argument("--memory", type=int, default=0, metavar="N",
+                        help="then walk N samples in one process and print its memory")
+    args, samples = run(parser, measure)
+    print(f"{args.samples} samples ({args.dask_samples} for Dask) of the default campaign's"
+          " disturbances, 4 steps, one variant (the paper's gait)")
+    print_table("campaign", "samples/s", samples, ROWS, higher_is_better=True)
+    print_table("ratios", "", samples, {EFFICIENCY_ROW: ">= 0.9", DASK_ROW: "<= 1.1"},
+                higher_is_better=True)
+    print_table("memory", "MiB", samples, {MEMORY_ROW: ""})
+    if args.memory:
+        memory_growth(args.memory)
 
 
 if __name__ == "__main__":

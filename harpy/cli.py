@@ -495,7 +495,7 @@ def _campaign_spec(args: argparse.Namespace):
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from harpy.campaign.campaign import headline, run_campaign
+    from harpy.campaign.campaign import cost_line, headline, run_campaign
 
     spec = _campaign_spec(args)
     if args.workers is not None and args.workers < 1:
@@ -530,6 +530,8 @@ def _campaign(args: argparse.Namespace) -> int:
             bar.close()
     summary = result.summary
     print(headline(summary))
+    if summary["run"] is not None:
+        print(cost_line(summary["run"]))
     print(f"{summary['samples_done']}/{spec.samples} samples done; wrote {result.folder}/"
           " (results.parquet, summary.json, "
           f"{', '.join(p.name for p in result.figures) or 'no figures yet'})")

@@ -15,11 +15,13 @@ from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from harpy.campaign import engine as engine_module
 from harpy.campaign.campaign import run_campaign
 from harpy.campaign.engine import run_samples
 from harpy.campaign.results import (
@@ -31,12 +33,14 @@ from harpy.campaign.results import (
     done_samples,
     error_samples,
     read_rows,
+    rows_table,
 )
 from harpy.campaign.sample import (
     CampaignRow,
     Outcome,
     SampleSetup,
     nominal_robot,
+    run_chunk,
     run_sample,
     variant_gait,
 )
@@ -316,12 +320,12 @@ class _Engine:
     workers = 1
     description = "a test engine"
 
-    def submit(self, spec, index):
+    def submit(self, spec, indices):
         future = Future()
-        if index == 1:
+        if 1 in indices:
             future.set_exception(RuntimeError("the worker process died"))
         else:
-            future.set_result(run_sample(spec, index))
+            future.set_result(run_chunk(spec, indices))
         return future
 
     def wait(self, futures, timeout):
@@ -343,6 +347,49 @@ def test_a_lost_worker_ends_the_run_with_what_finished_kept(tmp_path):
     assert not end.stopped
     rows = read_rows(tmp_path)
     assert sorted(set(rows["sample"].to_pylist())) == [0]
+
+
+class _Recording(_Engine):
+    """Runs every chunk in this process, and keeps what it was given."""
+
+    def __init__(self):
+        self.submitted = []
+
+    def submit(self, spec, indices):
+        self.submitted.append(indices)
+        future = Future()
+        future.set_result(run_chunk(spec, indices))
+        return future
+
+
+def test_samples_go_in_chunks_each_journalled_and_counted_as_its_own(tmp_path, monkeypatch):
+    monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)  # 5 samples: chunks of 4, 1
+    spec, engine, advanced = tiny_spec(), _Recording(), []
+    end = run_samples(engine, spec, [0, 1, 2, 3, 5], Journal(tmp_path),
+                      lambda: advanced.append(1), lambda: False)
+    assert engine.submitted == [(0, 1, 2, 3), (5,)] and end.cost.chunk_size == 4
+    assert end.finished == len(advanced) == 5 and end.failure is None
+    table = read_rows(tmp_path)
+    assert sorted(set(table["sample"].to_pylist())) == [0, 1, 2, 3, 5]
+    # Each sample's rows are its own whichever chunk walked it.
+    alone = rows_table(run_sample(spec, 2)).drop_columns(list(TIMING_COLUMNS))
+    mine = table.filter(pc.equal(table["sample"], 2)).drop_columns(list(TIMING_COLUMNS))
+    assert_same_table(mine, alone)
+    # The cost adds up: the walks are within the workers' busy time, that within the wall.
+    cost = end.cost
+    assert cost.walk_s == pytest.approx(sum(table["wall_time_s"].to_pylist()), rel=1e-12)
+    assert 0.0 < cost.walk_s <= cost.busy_s <= cost.workers * cost.wall_s
+    assert cost.peak_rss_mib > 50.0  # a Python process with numpy and pinocchio loaded
+    report = cost.to_dict(end.finished)
+    assert report["samples_per_s"] == pytest.approx(5 / cost.wall_s)
+    assert report["engine_overhead_s_per_sample"] >= 0.0
+
+
+def test_a_lost_chunk_names_its_samples(tmp_path, monkeypatch):
+    monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)
+    end = run_samples(_Engine(), tiny_spec(), range(3), Journal(tmp_path), lambda: None,
+                      lambda: False)
+    assert "samples 0 to 2 were lost" in end.failure and end.finished == 0
 
 
 def test_a_walk_that_raised_is_walked_again_by_resume(tmp_path):

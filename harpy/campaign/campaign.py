@@ -128,7 +128,8 @@ def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignRes
     table = consolidate(folder, spec)
     results = CampaignTable(table, spec)
     summary = summarise(results)
-    summary.update(stopped=end.stopped, failure=end.failure)
+    summary.update(stopped=end.stopped, failure=end.failure,
+                   run=end.cost.to_dict(end.finished) if end.cost and end.finished else None)
     with replaced(folder / SUMMARY_FILE) as file:
         file.write(json.dumps(summary, indent=1).encode())
     figures = write_campaign_figures(results, folder) if len(results.samples) else []
@@ -176,6 +177,16 @@ def _same(a, b) -> bool:
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
     return a == b
+
+
+def cost_line(run: dict) -> str:
+    """What this run's samples cost, in one line (``summary.json``'s ``run``)."""
+    engine = run["engine_overhead_s_per_sample"]
+    return (f"{run['samples_per_s']:.2f} samples/s on {run['workers']} worker(s), chunks of"
+            f" {run['chunk_size']}: {run['walk_s_per_sample']:.2f} s walking a sample,"
+            f" {1e3 * run['sample_overhead_s']:.0f} ms setting it up, {1e3 * engine:.0f} ms"
+            " of engine (workers' start, tasks, idle at the end); a worker's peak memory"
+            f" {run['worker_peak_rss_mib']:.0f} MiB")
 
 
 def headline(summary: dict) -> str:

@@ -1,20 +1,22 @@
 """Where campaign samples run: a local process pool (``LocalPool``, the default) or a Dask
 distributed cluster (``DaskCluster``, the ``cluster`` extra), and the loop that feeds either.
 
-A sample is a task: ``run_sample(spec, index)``, which draws it from its own seed and builds
-every solver inside the worker, so the rows do not depend on the engine, the number of
-workers or the order in which samples finish.
+A task is a chunk of samples: ``run_chunk(spec, indices)`` walks them one after the other
+in a worker that keeps its robots, gaits and kernels; each sample is drawn from its own seed
+and its solvers built inside the worker, so the rows do not depend on the engine, the
+number of workers, the chunks or the order in which samples finish.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from harpy.campaign.results import Journal
-from harpy.campaign.sample import run_sample
+from harpy.campaign.sample import ChunkResult, run_chunk
 from harpy.campaign.spec import CampaignSpec
 from harpy.children import start_child
 from harpy.errors import InputError
@@ -23,9 +25,14 @@ from harpy.errors import InputError
 POLL_INTERVAL = 0.5
 # How long a scheduler may take to answer before the run is refused (s).
 SCHEDULER_TIMEOUT = 10.0
-# Samples submitted ahead of the workers: enough to keep each busy, few enough that a stop
+# Chunks submitted ahead of the workers: enough to keep each busy, few enough that a stop
 # leaves little to cancel.
 QUEUE_PER_WORKER = 2
+# Samples per chunk, at most: a task's round trip is paid once a chunk, and a stop waits for
+# the chunks running (a sample of the default campaign walks 1-3 s).
+MAX_CHUNK = 4
+# Chunks per worker, at least, so that the last ones end close together.
+CHUNKS_PER_WORKER = 8
 
 
 class Engine(Protocol):
@@ -33,7 +40,9 @@ class Engine(Protocol):
 
     workers: int
 
-    def submit(self, spec: CampaignSpec, index: int) -> Any: ...
+    def submit(self, spec: CampaignSpec, indices: tuple[int, ...]) -> Any:
+        """A future of ``run_chunk(spec, indices)``."""
+        ...
 
     def wait(self, futures: set, timeout: float) -> set:
         """The futures of ``futures`` that are done, after at most ``timeout`` s."""
@@ -59,8 +68,8 @@ class LocalPool:
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=start_child, initargs=(os.getpid(),))
 
-    def submit(self, spec: CampaignSpec, index: int):
-        return self._pool.submit(run_sample, spec, index)
+    def submit(self, spec: CampaignSpec, indices: tuple[int, ...]):
+        return self._pool.submit(run_chunk, spec, indices)
 
     def wait(self, futures: set, timeout: float) -> set:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -104,8 +113,8 @@ class DaskCluster:
                 from None
         self.workers = max(1, sum(self._client.nthreads().values()))
 
-    def submit(self, spec: CampaignSpec, index: int):
-        return self._client.submit(run_sample, spec, index, pure=False)
+    def submit(self, spec: CampaignSpec, indices: tuple[int, ...]):
+        return self._client.submit(run_chunk, spec, indices, pure=False)
 
     def wait(self, futures: set, timeout: float) -> set:
         from distributed import wait
@@ -161,48 +170,96 @@ def make_engine(workers: int, scheduler: str | None) -> Engine:
 
 @dataclass(frozen=True)
 class RunEnd:
-    """How the loop ended: ``stopped`` by the user, or a ``failure`` (a worker that died)."""
+    """How the loop ended: ``stopped`` by the user, or a ``failure`` (a worker that died);
+    and what the run cost (``RunCost``)."""
 
     finished: int
     stopped: bool
     failure: str | None
+    cost: RunCost | None = None
+
+
+@dataclass(frozen=True)
+class RunCost:
+    """Where the time of a run went, for the samples it finished: the workers' time less
+    their busy time is the engine's (starting the workers, sending tasks and rows, a worker
+    idle at the end)."""
+
+    workers: int
+    chunk_size: int
+    wall_s: float
+    busy_s: float             # the workers' time in their chunks
+    walk_s: float             # of which in the walks themselves
+    peak_rss_mib: float       # the largest worker's peak resident memory
+
+    def to_dict(self, samples: int) -> dict[str, float]:
+        per = 1.0 / max(samples, 1)
+        return {"workers": self.workers, "chunk_size": self.chunk_size,
+                "wall_s": self.wall_s, "samples_per_s": samples / self.wall_s,
+                "walk_s_per_sample": self.walk_s * per,
+                "sample_overhead_s": (self.busy_s - self.walk_s) * per,
+                "engine_overhead_s_per_sample": (self.workers * self.wall_s - self.busy_s) * per,
+                "worker_peak_rss_mib": self.peak_rss_mib}
+
+
+def chunk_size(samples: int, workers: int) -> int:
+    """Samples per chunk: up to ``MAX_CHUNK``, at least ``CHUNKS_PER_WORKER`` chunks each."""
+    return max(1, min(MAX_CHUNK, samples // (CHUNKS_PER_WORKER * workers)))
+
+
+def chunks(todo: list[int], size: int) -> Iterator[tuple[int, ...]]:
+    for start in range(0, len(todo), size):
+        yield tuple(todo[start:start + size])
 
 
 def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal: Journal,
                 advance: Callable[[], None], stop: Callable[[], bool]) -> RunEnd:
-    """Run the samples ``todo`` on ``engine``, each finished sample's rows into ``journal``
-    at once. Once ``stop()`` is true, nothing more is submitted and what the engine can
-    cancel is cancelled (the local pool: what has not started; Dask: all); the rest is
-    finished and kept."""
-    queue = iter(todo)
-    running: dict[Any, int] = {}
+    """Run the samples ``todo`` on ``engine`` in chunks, each finished sample's rows into
+    ``journal`` as its chunk ends. Once ``stop()`` is true, nothing more is submitted and
+    what the engine can cancel is cancelled (the local pool: what has not started; Dask:
+    all); the rest is finished and kept."""
+    todo = list(todo)
+    size = chunk_size(len(todo), engine.workers)
+    queue = chunks(todo, size)
+    running: dict[Any, tuple[int, ...]] = {}
     finished, failure, stopping = 0, None, False
+    started, busy, walk, peak = time.perf_counter(), 0.0, 0.0, 0.0
     while True:
         if not stopping and stop():
             stopping = True
             for future in [f for f in running if engine.cancel(f)]:
                 del running[future]
         while not stopping and len(running) < QUEUE_PER_WORKER * engine.workers:
-            index = next(queue, None)
-            if index is None:
+            indices = next(queue, None)
+            if indices is None:
                 break
-            running[engine.submit(spec, index)] = index
+            running[engine.submit(spec, indices)] = indices
         if not running:
             break
         for future in engine.wait(set(running), POLL_INTERVAL):
-            index = running.pop(future)
+            indices = running.pop(future)
             try:
-                rows = future.result()
+                chunk: ChunkResult = future.result()
             except Exception as error:  # a worker died, or the cluster went away
-                failure = failure or f"sample {index} was lost: {type(error).__name__}: {error}"
+                lost = (f"sample {indices[0]} was" if len(indices) == 1
+                        else f"samples {indices[0]} to {indices[-1]} were")
+                failure = failure or f"{lost} lost: {type(error).__name__}: {error}"
                 continue
-            journal.add(rows)
-            finished += 1
-            advance()
+            for rows in chunk.rows:
+                journal.add(rows)
+                finished += 1
+                advance()
+            busy += chunk.busy_s
+            walk += sum(row.outcome.wall_time_s for rows in chunk.rows for row in rows)
+            peak = max(peak, chunk.peak_rss_mib)
         if failure is not None and not stopping:
             # What finished is kept; what still runs is given up, for a resume to redo.
             stopping = True
             for future in running:
                 engine.cancel(future)
             running.clear()
-    return RunEnd(finished=finished, stopped=stopping and failure is None, failure=failure)
+    cost = RunCost(workers=engine.workers, chunk_size=size,
+                   wall_s=time.perf_counter() - started, busy_s=busy, walk_s=walk,
+                   peak_rss_mib=peak)
+    return RunEnd(finished=finished, stopped=stopping and failure is None, failure=failure,
+                  cost=cost)

@@ -9,6 +9,7 @@ the walk, in whichever process runs it, so a sample gives the same row wherever 
 from __future__ import annotations
 
 import math
+import resource
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from functools import cache
@@ -197,3 +198,23 @@ def run_sample(spec: CampaignSpec, index: int) -> list[CampaignRow]:
         rows.append(CampaignRow(index, variant.name, variant.thrust, variant.erg,
                                 dict(setup.inputs), outcome))
     return rows
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """Samples walked one after the other in one worker: each sample's rows, in order, the
+    seconds the worker spent on them, and its peak resident memory so far."""
+
+    rows: list[list[CampaignRow]]
+    busy_s: float
+    peak_rss_mib: float
+
+
+def run_chunk(spec: CampaignSpec, indices: tuple[int, ...]) -> ChunkResult:
+    """Samples ``indices`` of ``spec`` (one task: a worker's robots, gaits and kernels serve
+    them all)."""
+    started = time.perf_counter()
+    rows = [run_sample(spec, index) for index in indices]
+    # ru_maxrss is in KiB on Linux.
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return ChunkResult(rows=rows, busy_s=time.perf_counter() - started, peak_rss_mib=peak)
