@@ -18,7 +18,6 @@ from pathlib import Path
 import pyarrow as pa
 
 from harpy.campaign.engine import RunEnd, check_scheduler, make_engine, run_samples
-from harpy.campaign.figures import write_campaign_figures
 from harpy.campaign.results import (
     RESULTS_FILE,
     TIMING_COLUMNS,
@@ -132,6 +131,9 @@ def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignRes
                    run=end.cost.to_dict(end.finished) if end.cost and end.finished else None)
     with replaced(folder / SUMMARY_FILE) as file:
         file.write(json.dumps(summary, indent=1).encode())
+    # Here, not at the top: a worker imports this package to walk samples, not matplotlib.
+    from harpy.campaign.figures import write_campaign_figures
+
     figures = write_campaign_figures(results, folder) if len(results.samples) else []
     return CampaignResult(folder=folder, table=table, summary=summary, figures=figures,
                           finished_now=end.finished, stopped=end.stopped, failure=end.failure)
