@@ -21,6 +21,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from harpy.campaign import campaign as campaign_module
 from harpy.campaign import engine as engine_module
 from harpy.campaign.campaign import run_campaign
 from harpy.campaign.engine import run_samples
@@ -390,6 +391,23 @@ def test_a_lost_chunk_names_its_samples(tmp_path, monkeypatch):
     end = run_samples(_Engine(), tiny_spec(), range(3), Journal(tmp_path), lambda: None,
                       lambda: False)
     assert "samples 0 to 2 were lost" in end.failure and end.finished == 0
+
+
+class _AllLost(_Engine):
+    """Every worker dies."""
+
+    def submit(self, spec, indices):
+        future = Future()
+        future.set_exception(RuntimeError("the worker process died"))
+        return future
+
+
+def test_a_run_that_finishes_nothing_says_so_with_an_empty_table(tmp_path, monkeypatch):
+    monkeypatch.setattr(campaign_module, "make_engine", lambda workers, scheduler: _AllLost())
+    result = run_campaign(tiny_spec(), tmp_path / "campaign")
+    assert "sample 0 was lost" in result.failure and result.finished_now == 0
+    assert result.summary["samples_done"] == 0 and result.summary["run"] is None
+    assert pq.read_table(tmp_path / "campaign" / RESULTS_FILE).num_rows == 0
 
 
 def test_a_walk_that_raised_is_walked_again_by_resume(tmp_path):

@@ -149,8 +149,9 @@ def consolidate(folder: Path, spec: CampaignSpec) -> pa.Table:
     table = read_rows(folder)
     order = {variant.name: k for k, variant in enumerate(spec.variants)}
     samples, variants = table.column("sample").to_pylist(), table.column("variant").to_pylist()
-    table = table.take(sorted(range(table.num_rows),
-                              key=lambda i: (samples[i], order.get(variants[i], -1))))
+    rows = sorted(range(table.num_rows), key=lambda i: (samples[i], order.get(variants[i], -1)))
+    # Typed: pyarrow has no take of an empty list's null type (a run that finished nothing).
+    table = table.take(pa.array(rows, type=pa.int64()))
     _write_whole(table, folder / RESULTS_FILE)
     # With the parts, any half-written one a killed run left (``.NAME.partial``).
     shutil.rmtree(folder / PARTS_FOLDER, ignore_errors=True)
