@@ -90,6 +90,7 @@ class DaskCluster:
 
     def __init__(self, address: str, workers: int):
         check_scheduler(address)
+        import dask
         from distributed import Client, LocalCluster
 
         self._cluster = None
@@ -98,8 +99,11 @@ class DaskCluster:
         self._environ = dict(os.environ)
         try:
             if address == "local":
-                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                             processes=True, dashboard_address=None)
+                # Without the workers' statistical profiler, which samples their stacks
+                # every 10 ms: it made each walk 25% slower here.
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                 processes=True, dashboard_address=None)
                 self._restore_environ()
                 self._client = Client(self._cluster)
             else:
