@@ -32,6 +32,19 @@ def near_orbit_states(gait, rng, count=8):
         yield q_e[2:] + rng.normal(0, 0.02, 5), v_e[2:] + rng.normal(0, 0.2, 5)
 
 
+def test_r_of_s_is_fitted_once_per_robot_and_gait_and_is_the_fit_made_anew(robot, gait):
+    first = VlipErgController(robot, gait)
+    assert VlipErgController(robot, gait, use_erg=False).nominal_length is first.nominal_length
+    # The same numbers in other objects: fitted anew, bit for bit the same.
+    anew = VlipErgController(harpy.load(), dataclasses.replace(gait)).nominal_length
+    assert anew is not first.nominal_length
+    np.testing.assert_array_equal(anew.coefficients, first.nominal_length.coefficients)
+    other = VlipErgController(robot, load_gait()).nominal_length
+    assert not np.array_equal(other.coefficients, first.nominal_length.coefficients)
+    with pytest.raises(ValueError, match="read-only"):
+        first.nominal_length.coefficients[0, 0] = 0.0
+
+
 @pytest.mark.parametrize("use_erg", [False, True])
 def test_vlip_force_is_the_ground_force_along_the_leg(robot, gait, rng, use_erg):
     """u_v = m (l'' - l phi'^2 + g cos phi) from the controller's l'' against the stance

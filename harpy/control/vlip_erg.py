@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import bisect
 import functools
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -84,6 +85,11 @@ from harpy.params import ControlSettings
 SINGULAR_PIVOTS = 1e-12
 _FIT_SAMPLES = 80
 _FIT_DEGREE = 12
+# r(s) by (robot, gait), by identity, the most recent ones: a campaign walks the same few
+# gaits thousands of times and a library walk changes gait at every step, and a fit takes
+# 20 ms here. An entry keeps its robot and gait, so that their ids stay theirs.
+_FITS_KEPT = 16
+_fits: OrderedDict[tuple[int, int], tuple[object, Gait, Bezier]] = OrderedDict()
 
 
 def vlip_constraints(mass: float, gains: Gains, control_force: tuple[float, float],
@@ -248,7 +254,20 @@ class VlipErgController(HzdController):
             self.recovery.use_gait(gait)
 
     def _fit_nominal_length(self) -> Bezier:
-        """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]."""
+        """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]
+        (a function of the robot and the gait alone: fitted once for both)."""
+        key = (id(self.robot), id(self.gait))
+        if key in _fits:
+            _fits.move_to_end(key)
+            return _fits[key][2]
+        fit = self._fit_nominal_length_anew()
+        fit.coefficients.flags.writeable = False  # shared by every controller of the pair
+        _fits[key] = (self.robot, self.gait, fit)
+        if len(_fits) > _FITS_KEPT:
+            _fits.popitem(last=False)
+        return fit
+
+    def _fit_nominal_length_anew(self) -> Bezier:
         gait = self.gait
         phases = np.linspace(0.0, 1.0, _FIT_SAMPLES)
         lengths = []
