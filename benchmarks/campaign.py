@@ -10,8 +10,11 @@ The workload is the same in every tree: the packaged default campaign's disturba
 gait with DS thrust and the ERG (the packaged gait before the reserved designs). Each
 campaign starts its workers afresh, as ``harpy campaign`` does, so the rates include their
 start. A worker's peak memory is the largest child's peak resident set
-(``RUSAGE_CHILDREN``), the same measure in every tree. ``--memory N`` walks N samples in
-one process, as a worker does, and prints its resident memory as it goes (this tree only).
+(``RUSAGE_CHILDREN``), the same measure in every tree, and an upper bound: Linux keeps
+ru_maxrss across the exec of a spawned worker, so it is at least the measuring process's
+size when it started them (its own peak is the row below it). ``--memory N`` walks N
+samples in one process, as a worker does, and prints its resident memory as it goes (this
+tree only).
 """
 
 from __future__ import annotations
@@ -26,9 +29,8 @@ from compare import print_table, run
 
 ROWS = {"local pool, 1 worker": "", "local pool, 2 workers": "",
         "Dask LocalCluster, 2 workers": "", "local pool, 2 workers (Dask's samples)": ""}
-EFFICIENCY_ROW, DASK_ROW, MEMORY_ROW = ("2 workers' parallel efficiency",
-                                        "Dask / local pool (time per sample)",
-                                        "worker peak memory (MiB)")
+EFFICIENCY_ROW, DASK_ROW = "2 workers' parallel efficiency", "Dask / local pool (time per sample)"
+MEMORY_ROW, MEASURING_ROW = "worker peak memory (MiB)", "the measuring process's peak (MiB)"
 # The one variant: the paper's gait, named by a field that trees before the packaged
 # gaits' names (0a5d256) did not have, whose packaged gait it was.
 VARIANT = '[[variant]]\nname = "thrust"\n'
@@ -73,6 +75,7 @@ def measure(args: argparse.Namespace) -> dict[str, list[float]]:
                              / rates["Dask LocalCluster, 2 workers"]]
     # ru_maxrss is in KiB on Linux.
     samples[MEMORY_ROW] = [resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024]
+    samples[MEASURING_ROW] = [resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024]
     return samples
 
 
@@ -113,7 +116,7 @@ def main() -> None:
     print_table("campaign", "samples/s", samples, ROWS, higher_is_better=True)
     print_table("ratios", "", samples, {EFFICIENCY_ROW: ">= 0.9", DASK_ROW: "<= 1.1"},
                 higher_is_better=True)
-    print_table("memory", "MiB", samples, {MEMORY_ROW: ""})
+    print_table("memory", "MiB", samples, {MEMORY_ROW: "", MEASURING_ROW: ""})
     if args.memory:
         memory_growth(args.memory)
 

@@ -6,6 +6,7 @@ import io
 import json
 import math
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -15,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
+import psutil
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
@@ -23,7 +25,7 @@ from hypothesis import strategies as st
 
 from harpy.campaign import campaign as campaign_module
 from harpy.campaign import engine as engine_module
-from harpy.campaign.campaign import run_campaign
+from harpy.campaign.campaign import cost_line, run_campaign
 from harpy.campaign.engine import run_samples
 from harpy.campaign.results import (
     RESULTS_FILE,
@@ -319,7 +321,6 @@ class _Engine:
     """Runs samples in this process; sample 1's worker dies."""
 
     workers = 1
-    description = "a test engine"
 
     def submit(self, spec, indices):
         future = Future()
@@ -364,11 +365,12 @@ class _Recording(_Engine):
 
 
 def test_samples_go_in_chunks_each_journalled_and_counted_as_its_own(tmp_path, monkeypatch):
-    monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)  # 5 samples: chunks of 4, 1
+    monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)  # 5 samples: chunks of 2
     spec, engine, advanced = tiny_spec(), _Recording(), []
+    resident_before = psutil.Process().memory_info().rss / 2**20
     end = run_samples(engine, spec, [0, 1, 2, 3, 5], Journal(tmp_path),
                       lambda: advanced.append(1), lambda: False)
-    assert engine.submitted == [(0, 1, 2, 3), (5,)] and end.cost.chunk_size == 4
+    assert engine.submitted == [(0, 1), (2, 3), (5,)] and end.cost.chunk_size == 2
     assert end.finished == len(advanced) == 5 and end.failure is None
     table = read_rows(tmp_path)
     assert sorted(set(table["sample"].to_pylist())) == [0, 1, 2, 3, 5]
@@ -380,17 +382,23 @@ def test_samples_go_in_chunks_each_journalled_and_counted_as_its_own(tmp_path, m
     cost = end.cost
     assert cost.walk_s == pytest.approx(sum(table["wall_time_s"].to_pylist()), rel=1e-12)
     assert 0.0 < cost.walk_s <= cost.busy_s <= cost.workers * cost.wall_s
-    assert cost.peak_rss_mib > 50.0  # a Python process with numpy and pinocchio loaded
+    # The chunks ran here: this process's peak, between its resident memory before (psutil)
+    # and the most it has ever held (getrusage, which counts the life before its exec too).
+    most = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    assert resident_before <= cost.peak_rss_mib <= most
     report = cost.to_dict(end.finished)
     assert report["samples_per_s"] == pytest.approx(5 / cost.wall_s)
-    assert report["engine_overhead_s_per_sample"] >= 0.0
+    assert report["walk_s_per_sample"] == pytest.approx(cost.walk_s / 5)
+    assert report["sample_overhead_s"] == pytest.approx((cost.busy_s - cost.walk_s) / 5)
+    assert cost_line(report).startswith(f"{report['samples_per_s']:.2f} samples/s on 1"
+                                        " worker(s), chunks of 2:")
 
 
 def test_a_lost_chunk_names_its_samples(tmp_path, monkeypatch):
     monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)
-    end = run_samples(_Engine(), tiny_spec(), range(3), Journal(tmp_path), lambda: None,
+    end = run_samples(_Engine(), tiny_spec(), [0, 1, 3, 5], Journal(tmp_path), lambda: None,
                       lambda: False)
-    assert "samples 0 to 2 were lost" in end.failure and end.finished == 0
+    assert "samples 0, 1 were lost" in end.failure and end.finished == 0
 
 
 class _AllLost(_Engine):

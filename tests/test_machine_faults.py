@@ -259,7 +259,9 @@ def test_sigterm_stops_a_walk_as_ctrl_c_does(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     try:
         wait_until(lambda: (tmp_path / ".walk.partial").exists(), 60, "the walk to start")
-        time.sleep(3.0)  # into the walk (200 steps take over 15 s)
+        # Past the set-up (imports, controllers: seconds when other tests share the cores),
+        # into the walk (200 steps take over 20 s).
+        time.sleep(8.0)
         walk.send_signal(signal.SIGTERM)
         _, stderr = walk.communicate(timeout=120)
     finally:

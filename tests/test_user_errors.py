@@ -312,7 +312,9 @@ def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_pa
         line = assert_one_line_error(["walk", "--steps", "1", "--out", str(out)],
                                      "another harpy run")
         assert f"pid {walk.pid}" in line
-        time.sleep(3.0)  # into the walk (200 steps take over 15 s)
+        # Past the set-up (imports, controllers: seconds when other tests share the cores),
+        # into the walk (200 steps take over 20 s).
+        time.sleep(8.0)
         walk.send_signal(signal.SIGINT)
         stdout, stderr = walk.communicate(timeout=120)
     finally:

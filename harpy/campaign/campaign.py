@@ -128,7 +128,8 @@ def _write_results(folder: Path, spec: CampaignSpec, end: RunEnd) -> CampaignRes
     results = CampaignTable(table, spec)
     summary = summarise(results)
     summary.update(stopped=end.stopped, failure=end.failure,
-                   run=end.cost.to_dict(end.finished) if end.cost and end.finished else None)
+                   run=(end.cost.to_dict(end.finished)
+                        if end.cost is not None and end.finished else None))
     with replaced(folder / SUMMARY_FILE) as file:
         file.write(json.dumps(summary, indent=1).encode())
     # Here, not at the top: a worker imports this package to walk samples, not matplotlib.
@@ -183,12 +184,12 @@ def _same(a, b) -> bool:
 
 def cost_line(run: dict) -> str:
     """What this run's samples cost, in one line (``summary.json``'s ``run``)."""
-    engine = run["engine_overhead_s_per_sample"]
+    engine, peak = run["engine_overhead_s_per_sample"], run["worker_peak_rss_mib"]
+    memory = f"; a worker's peak memory {peak:.0f} MiB" if peak is not None else ""
     return (f"{run['samples_per_s']:.2f} samples/s on {run['workers']} worker(s), chunks of"
             f" {run['chunk_size']}: {run['walk_s_per_sample']:.2f} s walking a sample,"
             f" {1e3 * run['sample_overhead_s']:.0f} ms setting it up, {1e3 * engine:.0f} ms"
-            " of engine (workers' start, tasks, idle at the end); a worker's peak memory"
-            f" {run['worker_peak_rss_mib']:.0f} MiB")
+            f" of engine overhead{memory}")
 
 
 def headline(summary: dict) -> str:

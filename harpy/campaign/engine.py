@@ -25,12 +25,13 @@ from harpy.errors import InputError
 POLL_INTERVAL = 0.5
 # How long a scheduler may take to answer before the run is refused (s).
 SCHEDULER_TIMEOUT = 10.0
-# Chunks submitted ahead of the workers: enough to keep each busy, few enough that a stop
-# leaves little to cancel.
-QUEUE_PER_WORKER = 2
+# Chunks submitted per worker: one, since the local pool's workers take what is submitted
+# into their queue, where it can no longer be cancelled; a worker waits for its next chunk
+# only for the loop to see the last one end.
+QUEUE_PER_WORKER = 1
 # Samples per chunk, at most: a task's round trip is paid once a chunk, and a stop waits for
 # the chunks running (a sample of the default campaign walks 1-3 s).
-MAX_CHUNK = 4
+MAX_CHUNK = 2
 # Chunks per worker, at least, so that the last ones end close together.
 CHUNKS_PER_WORKER = 8
 
@@ -186,18 +187,19 @@ class RunEnd:
 @dataclass(frozen=True)
 class RunCost:
     """Where the time of a run went, for the samples it finished: the workers' time less
-    their busy time is the engine's (starting the workers, sending tasks and rows, a worker
-    idle at the end)."""
+    their busy time is the engine's (sending chunks and rows, a worker idle at the end, and
+    the local pool's workers' start; a Dask cluster starts before the run's clock)."""
 
     workers: int
     chunk_size: int
     wall_s: float
-    busy_s: float             # the workers' time in their chunks
-    walk_s: float             # of which in the walks themselves
-    peak_rss_mib: float       # the largest worker's peak resident memory
+    busy_s: float               # the workers' time in their chunks
+    walk_s: float               # of which in the walks themselves
+    peak_rss_mib: float | None  # the largest worker's peak resident memory (None: unknown)
 
-    def to_dict(self, samples: int) -> dict[str, float]:
-        per = 1.0 / max(samples, 1)
+    def to_dict(self, samples: int) -> dict[str, float | None]:
+        """Per sample, over the ``samples`` finished (at least one)."""
+        per = 1.0 / samples
         return {"workers": self.workers, "chunk_size": self.chunk_size,
                 "wall_s": self.wall_s, "samples_per_s": samples / self.wall_s,
                 "walk_s_per_sample": self.walk_s * per,
@@ -212,6 +214,7 @@ def chunk_size(samples: int, workers: int) -> int:
 
 
 def chunks(todo: list[int], size: int) -> Iterator[tuple[int, ...]]:
+    """``todo`` in order, ``size`` samples a chunk (the last one shorter)."""
     for start in range(0, len(todo), size):
         yield tuple(todo[start:start + size])
 
@@ -227,7 +230,7 @@ def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal
     queue = chunks(todo, size)
     running: dict[Any, tuple[int, ...]] = {}
     finished, failure, stopping = 0, None, False
-    started, busy, walk, peak = time.perf_counter(), 0.0, 0.0, 0.0
+    started, busy, walk, peak = time.perf_counter(), 0.0, 0.0, None
     while True:
         if not stopping and stop():
             stopping = True
@@ -246,7 +249,7 @@ def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal
                 chunk: ChunkResult = future.result()
             except Exception as error:  # a worker died, or the cluster went away
                 lost = (f"sample {indices[0]} was" if len(indices) == 1
-                        else f"samples {indices[0]} to {indices[-1]} were")
+                        else f"samples {', '.join(map(str, indices))} were")
                 failure = failure or f"{lost} lost: {type(error).__name__}: {error}"
                 continue
             for rows in chunk.rows:
@@ -255,7 +258,8 @@ def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal
                 advance()
             busy += chunk.busy_s
             walk += sum(row.outcome.wall_time_s for rows in chunk.rows for row in rows)
-            peak = max(peak, chunk.peak_rss_mib)
+            if chunk.peak_rss_mib is not None:
+                peak = max(peak or 0.0, chunk.peak_rss_mib)
         if failure is not None and not stopping:
             # What finished is kept; what still runs is given up, for a resume to redo.
             stopping = True

@@ -9,10 +9,10 @@ the walk, in whichever process runs it, so a sample gives the same row wherever 
 from __future__ import annotations
 
 import math
-import resource
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 
@@ -203,11 +203,12 @@ def run_sample(spec: CampaignSpec, index: int) -> list[CampaignRow]:
 @dataclass(frozen=True)
 class ChunkResult:
     """Samples walked one after the other in one worker: each sample's rows, in order, the
-    seconds the worker spent on them, and its peak resident memory so far."""
+    seconds the worker spent on them, and its peak resident memory so far (MiB; None where
+    the system does not say)."""
 
     rows: list[list[CampaignRow]]
     busy_s: float
-    peak_rss_mib: float
+    peak_rss_mib: float | None
 
 
 def run_chunk(spec: CampaignSpec, indices: tuple[int, ...]) -> ChunkResult:
@@ -215,6 +216,18 @@ def run_chunk(spec: CampaignSpec, indices: tuple[int, ...]) -> ChunkResult:
     them all)."""
     started = time.perf_counter()
     rows = [run_sample(spec, index) for index in indices]
-    # ru_maxrss is in KiB on Linux.
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return ChunkResult(rows=rows, busy_s=time.perf_counter() - started, peak_rss_mib=peak)
+    return ChunkResult(rows=rows, busy_s=time.perf_counter() - started,
+                       peak_rss_mib=peak_resident_mib())
+
+
+def peak_resident_mib() -> float | None:
+    """This process's peak resident memory (Linux's VmHWM; not ru_maxrss, which a spawned
+    worker inherits from the process that started it across its exec)."""
+    try:
+        status = Path("/proc/self/status").read_text()
+    except OSError:
+        return None
+    for line in status.splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0  # kB
+    return None
