@@ -5,7 +5,9 @@
 
 Targets (issue 16): real-time factor at least 10 (goal 20) with the QP MPC and the ERG, 5
 and 20 steps; ``harpy walk`` at most 3 s (goal 2). The real-time factor is the simulated time
-over the wall time of ``run_walk`` (the controllers' set-up included).
+over the wall time of ``run_walk`` (the controllers' set-up included), walking the paper's
+gait in every tree (the packaged default before the reserved designs), so that trees are
+compared on one walk; ``harpy walk`` walks each tree's default gait, as a user's would.
 """
 
 from __future__ import annotations
@@ -24,12 +26,22 @@ RTF_ROWS = {"5 steps, QP MPC, ERG": ">= 10", "20 steps, QP MPC, ERG": ">= 10",
 COMMAND_ROW = "harpy walk (5 steps, files)"
 
 
+def paper_gait():
+    """The paper's gait, by name where the tree names its packaged gaits."""
+    from harpy.control.gait import load_gait
+
+    try:
+        from harpy.control.gait import packaged_gaits  # noqa: F401
+    except ImportError:  # a tree from before the names (0a5d256): its default is the paper's
+        return load_gait()
+    return load_gait("paper")
+
+
 def measure(args: argparse.Namespace) -> dict[str, list[float]]:
     import harpy
-    from harpy.control.gait import load_gait
     from harpy.sim.walk import WalkOptions, run_walk
 
-    robot, gait = harpy.load(), load_gait()
+    robot, gait = harpy.load(), paper_gait()
     samples: dict[str, list[float]] = {}
     for row, options in zip(RTF_ROWS, (WalkOptions(steps=5), WalkOptions(steps=20),
                                        WalkOptions(steps=1, mpc="nmpc")), strict=True):
