@@ -383,9 +383,12 @@ def test_samples_go_in_chunks_each_journalled_and_counted_as_its_own(tmp_path, m
     assert cost.walk_s == pytest.approx(sum(table["wall_time_s"].to_pylist()), rel=1e-12)
     assert 0.0 < cost.walk_s <= cost.busy_s <= cost.workers * cost.wall_s
     # The chunks ran here: this process's peak, between its resident memory before (psutil)
-    # and the most it has ever held (getrusage, which counts the life before its exec too).
+    # and the most it has ever held (getrusage, which counts the life before its exec too),
+    # each within the few hundred kB by which Linux's per-thread memory counters lag (a
+    # reading in other units would be 1000 times off).
     most = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    assert resident_before <= cost.peak_rss_mib <= most
+    lag = 4.0  # MiB
+    assert resident_before - lag <= cost.peak_rss_mib <= most + lag
     report = cost.to_dict(end.finished)
     assert report["samples_per_s"] == pytest.approx(5 / cost.wall_s)
     assert report["walk_s_per_sample"] == pytest.approx(cost.walk_s / 5)
