@@ -25,27 +25,25 @@ import tempfile
 import time
 from pathlib import Path
 
-from compare import print_table, run
+from compare import names_its_gaits, print_table, run
 
 ROWS = {"local pool, 1 worker": "", "local pool, 2 workers": "",
         "Dask LocalCluster, 2 workers": "", "local pool, 2 workers (Dask's samples)": ""}
 EFFICIENCY_ROW, DASK_ROW = "2 workers' parallel efficiency", "Dask / local pool (time per sample)"
 MEMORY_ROW, MEASURING_ROW = "worker peak memory (MiB)", "the measuring process's peak (MiB)"
-# The one variant: the paper's gait, named by a field that trees before the packaged
-# gaits' names (0a5d256) did not have, whose packaged gait it was.
+# The one variant: the paper's gait, by name where the tree names its gaits (before that
+# it was the packaged gait, and a variant had no gait field).
 VARIANT = '[[variant]]\nname = "thrust"\n'
 PAPER_GAIT = 'gait = "paper"\n'
 
 
 def workload(samples: int):
     """The default campaign's disturbances with the one variant, ``samples`` samples."""
-    from dataclasses import fields
-
-    from harpy.campaign.spec import DEFAULT_SPEC, Variant, parse_spec
+    from harpy.campaign.spec import DEFAULT_SPEC, parse_spec
 
     text = DEFAULT_SPEC.read_text()
     text = text[:text.index("[[variant]]")] + VARIANT
-    if "gait" in {f.name for f in fields(Variant)}:
+    if names_its_gaits():
         text += PAPER_GAIT
     return parse_spec(text, "the benchmark's campaign").with_overrides(samples=samples)
 
@@ -87,7 +85,7 @@ def resident_mib() -> float:
 
 def memory_growth(samples: int) -> None:
     """Walk ``samples`` samples in this process as a worker does; print its memory."""
-    from harpy.campaign.sample import run_sample
+    from harpy.campaign.sample import peak_resident_mib, run_sample
 
     spec = workload(samples)
     marks = sorted({1, 10, *range(0, samples + 1, max(samples // 10, 1))} - {0})
@@ -96,9 +94,9 @@ def memory_growth(samples: int) -> None:
     for index in range(samples):
         run_sample(spec, index)
         if index + 1 in marks:
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             rate = (time.perf_counter() - started) / (index + 1)
-            print(f"{index + 1:>8}{resident_mib():>14.1f}{peak:>10.1f}{rate:>10.3f}",
+            print(f"{index + 1:>8}{resident_mib():>14.1f}{peak_resident_mib():>10.1f}"
+                  f"{rate:>10.3f}",
                   flush=True)
 
 

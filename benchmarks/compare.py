@@ -74,6 +74,16 @@ else:
 """
 
 
+def names_its_gaits() -> bool:
+    """Whether the harpy imported names its packaged gaits (``load_gait("paper")``); trees
+    from before the names (0a5d256) had one, the paper's gait."""
+    try:
+        from harpy.control.gait import packaged_gaits  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _warm_up(tree: Path) -> None:
     subprocess.run([sys.executable, "-c", _WARM_UP], env=_importing(tree),
                    cwd=tempfile.gettempdir(), check=True, capture_output=True)

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from compare import print_table, run
+from compare import names_its_gaits, print_table, run
 
 RTF_ROWS = {"5 steps, QP MPC, ERG": ">= 10", "20 steps, QP MPC, ERG": ">= 10",
             "1 step, CasADi NMPC": ""}
@@ -27,14 +27,10 @@ COMMAND_ROW = "harpy walk (5 steps, files)"
 
 
 def paper_gait():
-    """The paper's gait, by name where the tree names its packaged gaits."""
+    """The paper's gait: by name where the tree names its gaits, else its default."""
     from harpy.control.gait import load_gait
 
-    try:
-        from harpy.control.gait import packaged_gaits  # noqa: F401
-    except ImportError:  # a tree from before the names (0a5d256): its default is the paper's
-        return load_gait()
-    return load_gait("paper")
+    return load_gait("paper") if names_its_gaits() else load_gait()
 
 
 def measure(args: argparse.Namespace) -> dict[str, list[float]]:
