@@ -318,13 +318,18 @@ def test_no_command_writes_into_another_command_s_folder(tmp_path):
 
 
 class _Engine:
-    """Runs samples in this process; sample 1's worker dies."""
+    """Runs chunks in this process, keeping what it was given; the worker of a chunk that
+    ``lost`` says dies (default: sample 1's)."""
 
     workers = 1
 
+    def __init__(self, lost=lambda indices: 1 in indices):
+        self.lost, self.submitted = lost, []
+
     def submit(self, spec, indices):
+        self.submitted.append(indices)
         future = Future()
-        if 1 in indices:
+        if self.lost(indices):
             future.set_exception(RuntimeError("the worker process died"))
         else:
             future.set_result(run_chunk(spec, indices))
@@ -351,22 +356,9 @@ def test_a_lost_worker_ends_the_run_with_what_finished_kept(tmp_path):
     assert sorted(set(rows["sample"].to_pylist())) == [0]
 
 
-class _Recording(_Engine):
-    """Runs every chunk in this process, and keeps what it was given."""
-
-    def __init__(self):
-        self.submitted = []
-
-    def submit(self, spec, indices):
-        self.submitted.append(indices)
-        future = Future()
-        future.set_result(run_chunk(spec, indices))
-        return future
-
-
 def test_samples_go_in_chunks_each_journalled_and_counted_as_its_own(tmp_path, monkeypatch):
     monkeypatch.setattr(engine_module, "CHUNKS_PER_WORKER", 1)  # 5 samples: chunks of 2
-    spec, engine, advanced = tiny_spec(), _Recording(), []
+    spec, engine, advanced = tiny_spec(), _Engine(lost=lambda indices: False), []
     resident_before = psutil.Process().memory_info().rss / 2**20
     end = run_samples(engine, spec, [0, 1, 2, 3, 5], Journal(tmp_path),
                       lambda: advanced.append(1), lambda: False)
@@ -404,17 +396,10 @@ def test_a_lost_chunk_names_its_samples(tmp_path, monkeypatch):
     assert "samples 0, 1 were lost" in end.failure and end.finished == 0
 
 
-class _AllLost(_Engine):
-    """Every worker dies."""
-
-    def submit(self, spec, indices):
-        future = Future()
-        future.set_exception(RuntimeError("the worker process died"))
-        return future
-
-
 def test_a_run_that_finishes_nothing_says_so_with_an_empty_table(tmp_path, monkeypatch):
-    monkeypatch.setattr(campaign_module, "make_engine", lambda workers, scheduler: _AllLost())
+    every_worker_dies = _Engine(lost=lambda indices: True)
+    monkeypatch.setattr(campaign_module, "make_engine", lambda workers, scheduler:
+                        every_worker_dies)
     result = run_campaign(tiny_spec(), tmp_path / "campaign")
     assert "sample 0 was lost" in result.failure and result.finished_now == 0
     assert result.summary["samples_done"] == 0 and result.summary["run"] is None
