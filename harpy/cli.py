@@ -447,10 +447,11 @@ def _walk(args: argparse.Namespace) -> int:
         try:
             result.save(folder.path)
             limits = (plant_robot or robot).params.limits
-            drawn = [figures.write(trajectory, summary, limits, folder.path)]
-            if not args.no_video:
-                drawn.append(figures.write_video(
-                    build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO))
+            # The video first: it is the longest to draw, and the figures' parts fill in
+            # beside it.
+            drawn = [] if args.no_video else [figures.write_video(
+                build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO)]
+            drawn += figures.write(trajectory, summary, limits, folder.path)
             # meshcat's import takes half a second: here it runs beside the drawing.
             from harpy.sim.replay import write_replay
 

@@ -150,6 +150,7 @@ class HzdController:
                              f" controller's kernels are for degree {self.degree}")
         self.gait = gait
         self._gait_values = constraint_values(gait)
+        self._gait_values.flags.writeable = False  # the kernel copies it in once
 
     def _controller_kernel(self, name: str, names: tuple[str, ...], outputs,
                            *depends_on, extra: int = 0) -> Kernel:

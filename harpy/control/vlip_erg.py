@@ -249,6 +249,7 @@ class VlipErgController(HzdController):
         self.nominal_length = self._fit_nominal_length()
         self._vlip_values = np.concatenate([constraint_values(gait),
                                             self.nominal_length.coefficients[0]])
+        self._vlip_values.flags.writeable = False  # the kernels copy it in once
         self.ahead = self._free_force_ahead()
         if self.recovery is not None:
             self.recovery.use_gait(gait)

@@ -404,6 +404,7 @@ class Kernel:
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self._shapes = tuple(shapes)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._held: list[np.ndarray | None] = [None] * len(self._inputs)  # in the buffers
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
         self._pending, self._owner = pending, os.getpid()
@@ -457,8 +458,17 @@ class Kernel:
     def __call__(self, *inputs) -> tuple:
         if self._pending is not None and self._pending.done():
             self._adopt()
-        for buffer, value in zip(self._inputs, inputs, strict=True):
-            buffer[:] = value
+        held = self._held
+        if len(inputs) != len(held):
+            raise InputError(f"the {self.function.name()} kernel takes {len(held)} inputs"
+                             f" ({', '.join(self.input_names)}), not {len(inputs)}")
+        for k, value in enumerate(inputs):
+            # A read-only array that owns its data and is in its buffer already (the body's
+            # parameters, the gait's values) is not copied again: it cannot have changed.
+            if value is not held[k]:
+                self._inputs[k][:] = value
+                held[k] = value if (type(value) is np.ndarray and not value.flags.writeable
+                                    and value.flags.owndata) else None
         self._evaluate()
         outputs = self._slice(self._result.copy())
         if not self._matrices:

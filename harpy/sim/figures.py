@@ -12,7 +12,9 @@ axes, never on the data.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -20,6 +22,7 @@ from matplotlib.lines import Line2D
 from matplotlib.transforms import blended_transform_factory
 
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, COORDINATE_NAMES
+from harpy.errors import InputError
 from harpy.sim.records import PHASE_DS, PHASE_SS, VlipLog
 from harpy.sim.timeline import Timeline, runs
 
@@ -203,47 +206,46 @@ def _contact_figure(t, forces, stitched, timeline, fall_cause, quantity, limits,
     return figure
 
 
-def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out: str | Path
-                  ) -> list[Path]:
-    """The walk's figures in ``out`` (PNG) and their captions (``figures.md``); ``limits``
-    are the plant's (``Parameters.limits``). Returns the PNG paths."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    t, q, v = trajectory["t"], trajectory["q"], trajectory["v"]
-    timeline = Timeline.of(trajectory, summary)
-    cause = summary["fall_cause"]
-    events = [event for step in summary["steps"] for event in step["joint_limit_events"]]
-    hips = ("left_hip", "right_hip")
-    knees = ("left_knee", "right_knee")
-    captions: dict[str, str] = {}
-    paths = []
+_HIPS, _KNEES = ("left_hip", "right_hip"), ("left_knee", "right_knee")
 
-    figure = _joint_figure(t, q, timeline, cause, events, (
-        ("torso pitch, hip angles", ("torso_pitch", *hips), (limits.hip_min, limits.hip_max),
+
+class _Walk:
+    """What the figures of one walk read, derived once."""
+
+    def __init__(self, trajectory: dict[str, np.ndarray], summary: dict, limits):
+        self.trajectory, self.summary, self.limits = trajectory, summary, limits
+        self.t, self.q, self.v = trajectory["t"], trajectory["q"], trajectory["v"]
+        self.timeline = Timeline.of(trajectory, summary)
+        self.cause = summary["fall_cause"]
+        self.stitched = _Stitched(trajectory, self.timeline)
+
+
+def _joint_angles(walk: _Walk):
+    limits = walk.limits
+    events = [event for step in walk.summary["steps"] for event in step["joint_limit_events"]]
+    return _joint_figure(walk.t, walk.q, walk.timeline, walk.cause, events, (
+        ("torso pitch, hip angles", ("torso_pitch", *_HIPS), (limits.hip_min, limits.hip_max),
          f"hip range {limits.hip_min:g} to {limits.hip_max:g} rad"),
-        ("knee angles", knees, (limits.knee_min, limits.knee_max),
+        ("knee angles", _KNEES, (limits.knee_min, limits.knee_max),
          f"knee range {limits.knee_min:g} to {limits.knee_max:g} rad")),
         "rad", "Joint angles: torso pitch (absolute), hips (to the torso), knees (to the femur)")
-    paths.append(_save(figure, out, "joint_angles"))
-    captions["joint_angles"] = (
-        "Torso pitch and joint angles over the walk, with the joints' ranges (mechanical"
-        " stops; a joint that met one is marked x), the DS phases, the push and the fall.")
 
-    rate = limits.joint_velocity_limit
-    figure = _joint_figure(t, v, timeline, cause, [], (
-        ("torso pitch rate, hip velocities", ("torso_pitch", *hips), (-rate, rate),
+
+def _joint_velocities(walk: _Walk):
+    rate = walk.limits.joint_velocity_limit
+    return _joint_figure(walk.t, walk.v, walk.timeline, walk.cause, [], (
+        ("torso pitch rate, hip velocities", ("torso_pitch", *_HIPS), (-rate, rate),
          f"joint rate limit ±{rate:g} rad/s"),
-        ("knee velocities", knees, (-rate, rate), f"joint rate limit ±{rate:g} rad/s")),
+        ("knee velocities", _KNEES, (-rate, rate), f"joint rate limit ±{rate:g} rad/s")),
         "rad/s", "Joint velocities")
-    paths.append(_save(figure, out, "joint_velocities"))
-    captions["joint_velocities"] = (
-        "Torso pitch rate and joint velocities over the walk, with the joint rate limit"
-        " (summary.json's joint_rate_events), the DS phases, the push and the fall.")
 
-    # Phase portrait of theta = hip x - stance foot x (the stance foot is where the
-    # foot of the stance leg is at that sample), SS black, DS red, impacts green.
+
+def _phase_portrait(walk: _Walk):
+    """theta = hip x - stance foot x (the stance foot is where the foot of the stance leg is
+    at that sample), SS black, DS red, impacts green."""
+    trajectory, timeline, t = walk.trajectory, walk.timeline, walk.t
     hip = COORDINATE_NAMES.index("hip_x")
-    theta, dtheta = q[:, hip] - trajectory["stance_foot_x"], v[:, hip]
+    theta, dtheta = walk.q[:, hip] - trajectory["stance_foot_x"], walk.v[:, hip]
     figure, axis = _subplots(figsize=(8.5, 5))
     phase = trajectory["phase"]
     for label, code, colour in (("SS", PHASE_SS, "black"), ("DS", PHASE_DS, "red")):
@@ -264,46 +266,42 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
         axis.plot(theta[at], dtheta[at], "*", color=PUSH_COLOUR, ms=14, mec="black",
                   label=timeline.push.label)
     if timeline.fall is not None:
-        axis.plot(theta[-1], dtheta[-1], "kX", ms=10, label=f"fall ({cause})")
+        axis.plot(theta[-1], dtheta[-1], "kX", ms=10, label=f"fall ({walk.cause})")
     axis.set_xlabel(r"$\theta$: hip x relative to the stance foot (m)")
     axis.set_ylabel(r"$\dot\theta$: hip x velocity (m/s)")
     axis.set_title("Phase portrait of the zero-dynamics states")
     axis.grid(alpha=0.3)
     _legend(axis)
-    paths.append(_save(figure, out, "phase_portrait"))
-    captions["phase_portrait"] = (
-        "Hip position relative to the stance foot against the hip velocity: SS black, DS"
-        " red, the impacts green; a periodic walk traces one closed loop.")
+    return figure
 
-    stitched = _Stitched(trajectory, timeline)
-    forces = trajectory["forces"]
+
+def _friction_ratio(walk: _Walk):
+    limits = walk.limits
     cones = [(limits.mu_s, f"mu_s = {limits.mu_s:g} (static friction)", "--")]
-    if summary["mu_k"] is not None:  # null on a plant with one coefficient (MuJoCo)
+    if walk.summary["mu_k"] is not None:  # null on a plant with one coefficient (MuJoCo)
         cones.append((limits.mu_k, f"mu_k = {limits.mu_k:g} (kinetic friction)", ":"))
-    figure = _contact_figure(
-        t, forces, stitched, timeline, cause, _ratio, cones,
-        "|lambda_T / lambda_N|", "Friction used at each foot: tangential over normal force")
-    paths.append(_save(figure, out, "friction_ratio"))
-    captions["friction_ratio"] = (
-        "Friction ratio |lambda_T / lambda_N| of each foot on the ground over the whole walk"
-        " (gaps: the foot in the air) and over the DS phases stitched, against mu_s"
-        + (" and mu_k." if summary["mu_k"] is not None else "."))
+    return _contact_figure(
+        walk.t, walk.trajectory["forces"], walk.stitched, walk.timeline, walk.cause, _ratio,
+        cones, "|lambda_T / lambda_N|",
+        "Friction used at each foot: tangential over normal force")
 
-    figure = _contact_figure(
-        t, forces, stitched, timeline, cause, lambda tangential, normal: normal,
-        [(limits.min_normal_force,
-          f"{limits.min_normal_force:g} N: least load in contact", "--")],
+
+def _normal_force(walk: _Walk):
+    least = walk.limits.min_normal_force
+    return _contact_figure(
+        walk.t, walk.trajectory["forces"], walk.stitched, walk.timeline, walk.cause,
+        lambda tangential, normal: normal,
+        [(least, f"{least:g} N: least load in contact", "--")],
         "lambda_N (N)", "Normal force at each foot")
-    paths.append(_save(figure, out, "normal_force"))
-    captions["normal_force"] = (
-        "Normal force of each foot over the whole walk (zero: in the air) and over the DS"
-        " phases stitched, where both feet share the load with the thrust.")
 
+
+def _thrust(walk: _Walk):
+    limits, stitched = walk.limits, walk.stitched
+    thrust = walk.trajectory["thrust"][stitched.mask]
     figure, axis = _subplots(figsize=(10, 4))
-    axis.step(stitched.ms, trajectory["thrust"][stitched.mask], where="post",
-              color="tab:purple", lw=1.2, label="thrust F_th")
-    _limit_lines(axis, trajectory["thrust"][stitched.mask],
-                 (limits.thrust_min, limits.thrust_max),
+    axis.step(stitched.ms, thrust, where="post", color="tab:purple", lw=1.2,
+              label="thrust F_th")
+    _limit_lines(axis, thrust, (limits.thrust_min, limits.thrust_max),
                  f"thrust limits {limits.thrust_min:g} to {limits.thrust_max:g} N")
     stitched.mark(axis)
     axis.set_xlabel("DS phases stitched together (ms)")
@@ -311,45 +309,103 @@ def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out:
     axis.set_title("Thruster action in the DS phases (zero in SS)", pad=14)
     axis.grid(alpha=0.3)
     _legend(axis)
-    paths.append(_save(figure, out, "thrust"))
-    captions["thrust"] = (
+    return figure
+
+
+def _vlip_force(walk: _Walk):
+    vlip = VlipLog.from_arrays(walk.trajectory)
+    figure, axis = _subplots(figsize=(10, 4.5))
+    axis.plot(vlip.t, vlip.standard_force, color="0.55", lw=2.4,
+              label="what the standard control (w = r) asks")
+    axis.plot(vlip.t, vlip.force, color="tab:blue", lw=1, label="applied")
+    axis.plot(vlip.t, vlip.force_high, color=LIMIT_COLOUR, ls="--", lw=0.9,
+              label="u_v bounds of the sample")
+    axis.plot(vlip.t, vlip.force_low, color=LIMIT_COLOUR, ls="--", lw=0.9)
+    _shade_erg(axis, vlip)
+    _mark_walk(axis, walk.timeline, walk.cause)
+    axis.set_xlabel("time (s), SS samples")
+    axis.set_ylabel("u_v (N)")
+    axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
+    axis.grid(alpha=0.3)
+    _legend(axis)
+    return figure
+
+
+def _mapped_torques(walk: _Walk):
+    vlip = VlipLog.from_arrays(walk.trajectory)
+    return _torque_grid(
+        (("Upsilon(u_v)", vlip.t, vlip.mapped, "tab:blue", 1.0),
+         ("applied", vlip.t, vlip.applied, "tab:red", 1.0)),
+        walk.limits.torque_limit, "time (s), SS samples",
+        "SS control actions: Upsilon(u_v) mapped from the VLIP model and the torques the"
+        " joints apply")
+
+
+
+class _Kind(NamedTuple):
+    """A figure of the walk: how it is drawn, its caption from the summary, and whether it
+    needs the VLIP controller's samples."""
+
+    draw: Callable[[_Walk], Figure]
+    caption: Callable[[dict], str]
+    vlip: bool = False
+
+
+_FIGURES = {
+    "joint_angles": _Kind(_joint_angles, lambda summary: (
+        "Torso pitch and joint angles over the walk, with the joints' ranges (mechanical"
+        " stops; a joint that met one is marked x), the DS phases, the push and the fall.")),
+    "joint_velocities": _Kind(_joint_velocities, lambda summary: (
+        "Torso pitch rate and joint velocities over the walk, with the joint rate limit"
+        " (summary.json's joint_rate_events), the DS phases, the push and the fall.")),
+    "phase_portrait": _Kind(_phase_portrait, lambda summary: (
+        "Hip position relative to the stance foot against the hip velocity: SS black, DS"
+        " red, the impacts green; a periodic walk traces one closed loop.")),
+    "friction_ratio": _Kind(_friction_ratio, lambda summary: (
+        "Friction ratio |lambda_T / lambda_N| of each foot on the ground over the whole walk"
+        " (gaps: the foot in the air) and over the DS phases stitched, against mu_s"
+        + (" and mu_k." if summary["mu_k"] is not None else "."))),
+    "normal_force": _Kind(_normal_force, lambda summary: (
+        "Normal force of each foot over the whole walk (zero: in the air) and over the DS"
+        " phases stitched, where both feet share the load with the thrust.")),
+    "thrust": _Kind(_thrust, lambda summary: (
         "Thrust the DS MPC applies in each DS phase (stitched; the thruster is off in SS),"
-        " with its limits.")
+        " with its limits.")),
+    "vlip_force": _Kind(_vlip_force, lambda summary: (
+        f"The VLIP leg force u_v applied in SS (ERG {'on' if summary['options']['erg'] else 'off'})"
+        " over what the standard control asks (grey, under it where the ERG leaves the"
+        " reference alone; shaded where it governs), inside the bounds of each sample."),
+        vlip=True),
+    "mapped_torques": _Kind(_mapped_torques, lambda summary: (
+        "The joint torques Upsilon(u_v) that the VLIP force maps to and those applied, per"
+        " joint of the stance and swing legs (the gait relabels the legs at every impact)."),
+        vlip=True),
+}
 
-    if len(trajectory.get("vlip_t", ())):
-        vlip = VlipLog.from_arrays(trajectory)
-        figure, axis = _subplots(figsize=(10, 4.5))
-        axis.plot(vlip.t, vlip.standard_force, color="0.55", lw=2.4,
-                  label="what the standard control (w = r) asks")
-        axis.plot(vlip.t, vlip.force, color="tab:blue", lw=1, label="applied")
-        axis.plot(vlip.t, vlip.force_high, color=LIMIT_COLOUR, ls="--", lw=0.9,
-                  label="u_v bounds of the sample")
-        axis.plot(vlip.t, vlip.force_low, color=LIMIT_COLOUR, ls="--", lw=0.9)
-        _shade_erg(axis, vlip)
-        _mark_walk(axis, timeline, cause)
-        axis.set_xlabel("time (s), SS samples")
-        axis.set_ylabel("u_v (N)")
-        axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
-        axis.grid(alpha=0.3)
-        _legend(axis)
-        paths.append(_save(figure, out, "vlip_force"))
-        erg = "on" if summary["options"]["erg"] else "off"
-        captions["vlip_force"] = (
-            f"The VLIP leg force u_v applied in SS (ERG {erg}) over what the standard control"
-            " asks (grey, under it where the ERG leaves the reference alone; shaded where it"
-            " governs), inside the bounds of each sample.")
 
-        figure = _torque_grid(
-            (("Upsilon(u_v)", vlip.t, vlip.mapped, "tab:blue", 1.0),
-             ("applied", vlip.t, vlip.applied, "tab:red", 1.0)),
-            limits.torque_limit, "time (s), SS samples",
-            "SS control actions: Upsilon(u_v) mapped from the VLIP model and the torques the"
-            " joints apply")
-        paths.append(_save(figure, out, "mapped_torques"))
-        captions["mapped_torques"] = (
-            "The joint torques Upsilon(u_v) that the VLIP force maps to and those applied, per"
-            " joint of the stance and swing legs (the gait relabels the legs at every impact).")
-    _write_captions(out, captions)
+def figure_names(trajectory: dict[str, np.ndarray]) -> tuple[str, ...]:
+    """The walk's figures: the VLIP ones where its SS controller was the VLIP's."""
+    has_vlip = len(trajectory.get("vlip_t", ())) > 0
+    return tuple(name for name, kind in _FIGURES.items() if has_vlip or not kind.vlip)
+
+
+def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out: str | Path,
+                  names: Sequence[str] | None = None, captions: bool = True) -> list[Path]:
+    """The walk's figures of ``names`` (default: all of them, ``figure_names``) in ``out``
+    (PNG) and, with ``captions``, the captions of all of them (``figures.md``); ``limits``
+    are the plant's (``Parameters.limits``). Returns the PNG paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    every = figure_names(trajectory)
+    names = every if names is None else tuple(names)
+    unknown = [name for name in names if name not in every]
+    if unknown:
+        raise InputError(f"no figure {', '.join(unknown)} for this walk; its figures are"
+                         f" {', '.join(every)}")
+    walk = _Walk(trajectory, summary, limits)
+    paths = [_save(_FIGURES[name].draw(walk), out, name) for name in names]
+    if captions:
+        _write_captions(out, {name: _FIGURES[name].caption(summary) for name in every})
     return paths
 
 
