@@ -19,6 +19,7 @@ from harpy.dynamics import kernel
 from harpy.dynamics.integration import rk4_step
 from harpy.dynamics.robot import CANONICAL_STANCE, FEET
 from harpy.dynamics.vlip import vlip_terms
+from harpy.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -479,3 +480,25 @@ def test_one_kernel_serves_every_body_with_its_own_numbers(robot, gait, rng):
     q_ref, v_ref = body.double_support_step(q, v, np.full(4, 0.2), 1.0, 1e-3, anchors)
     np.testing.assert_allclose(q_next, q_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(v_next, v_ref, rtol=0, atol=1e-12)
+
+
+def test_a_held_input_is_one_that_cannot_change_and_every_other_is_read_anew():
+    """A kernel copies a read-only array it holds in its buffer already only once; a
+    writable array, changed in place, and another array are read at every call."""
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 2)
+    f = kernel.Kernel(ca.Function("f", [x, p], [ca.dot(x, p)]), [(1, 1)], ["x", "p"], ["y"])
+    held = np.array([1.0, 2.0])
+    held.flags.writeable = False
+    x_value = np.array([1.0, 1.0])
+    assert f(x_value, held) == (3.0,)
+    x_value[1] = 3.0  # writable: read again
+    assert f(x_value, held) == (7.0,)
+    assert f(x_value, np.array([0.0, 1.0])) == (3.0,)  # another array: copied
+    assert f(x_value, held) == (7.0,)  # the held one again: copied back in
+    view = np.array([5.0, 5.0, 5.0])[:2]
+    view.flags.writeable = False  # read-only, but its owner can change it
+    assert f(x_value, view) == (20.0,)
+    view.base[0] = 0.0
+    assert f(x_value, view) == (15.0,)
+    with pytest.raises(InputError, match=r"the f kernel takes 2 inputs \(x, p\), not 1"):
+        f(x_value)
