@@ -321,7 +321,7 @@ class _Engine:
     """Runs chunks in this process, keeping what it was given; the worker of a chunk that
     ``lost`` says dies (default: sample 1's)."""
 
-    workers = 1
+    workers, queue_per_worker = 1, 1
 
     def __init__(self, lost=lambda indices: 1 in indices):
         self.lost, self.submitted = lost, []

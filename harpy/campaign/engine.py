@@ -25,10 +25,13 @@ from harpy.errors import InputError
 POLL_INTERVAL = 0.5
 # How long a scheduler may take to answer before the run is refused (s).
 SCHEDULER_TIMEOUT = 10.0
-# Chunks submitted per worker: one, since the local pool's workers take what is submitted
-# into their queue, where it can no longer be cancelled; a worker waits for its next chunk
-# only for the loop to see the last one end.
+# Chunks submitted per worker on the local pool: one, since its workers take what is
+# submitted into their queue, where it can no longer be cancelled; a worker waits for its
+# next chunk only for the loop to see the last one end (its rows are written after).
 QUEUE_PER_WORKER = 1
+# On Dask, two: its scheduler holds what a worker has not started, and cancels it; the
+# second chunk covers the round trip through the scheduler.
+DASK_QUEUE_PER_WORKER = 2
 # Samples per chunk, at most: a task's round trip is paid once a chunk, and a stop waits for
 # the chunks running (a sample of the default campaign walks 1-3 s).
 MAX_CHUNK = 2
@@ -37,9 +40,11 @@ CHUNKS_PER_WORKER = 8
 
 
 class Engine(Protocol):
-    """Runs samples somewhere: ``workers`` at a time."""
+    """Runs samples somewhere: ``workers`` at a time, up to ``queue_per_worker`` chunks
+    submitted per worker."""
 
     workers: int
+    queue_per_worker: int
 
     def submit(self, spec: CampaignSpec, indices: tuple[int, ...]) -> Any:
         """A future of ``run_chunk(spec, indices)``."""
@@ -63,7 +68,7 @@ class LocalPool:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.workers = workers
+        self.workers, self.queue_per_worker = workers, QUEUE_PER_WORKER
         # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
         # finished. A worker whose main process is gone (killed) ends (harpy.children).
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
@@ -117,6 +122,7 @@ class DaskCluster:
                              " scheduler there (dask scheduler) or use --scheduler local")\
                 from None
         self.workers = max(1, sum(self._client.nthreads().values()))
+        self.queue_per_worker = DASK_QUEUE_PER_WORKER
 
     def submit(self, spec: CampaignSpec, indices: tuple[int, ...]):
         return self._client.submit(run_chunk, spec, indices, pure=False)
@@ -231,27 +237,34 @@ def run_samples(engine: Engine, spec: CampaignSpec, todo: Iterable[int], journal
     running: dict[Any, tuple[int, ...]] = {}
     finished, failure, stopping = 0, None, False
     started, busy, walk, peak = time.perf_counter(), 0.0, 0.0, None
+
+    def submit() -> None:
+        while not stopping and len(running) < engine.queue_per_worker * engine.workers:
+            indices = next(queue, None)
+            if indices is None:
+                return
+            running[engine.submit(spec, indices)] = indices
+
     while True:
         if not stopping and stop():
             stopping = True
             for future in [f for f in running if engine.cancel(f)]:
                 del running[future]
-        while not stopping and len(running) < QUEUE_PER_WORKER * engine.workers:
-            indices = next(queue, None)
-            if indices is None:
-                break
-            running[engine.submit(spec, indices)] = indices
+        submit()
         if not running:
             break
+        ended: list[ChunkResult] = []
         for future in engine.wait(set(running), POLL_INTERVAL):
             indices = running.pop(future)
             try:
-                chunk: ChunkResult = future.result()
+                ended.append(future.result())
             except Exception as error:  # a worker died, or the cluster went away
                 lost = (f"sample {indices[0]} was" if len(indices) == 1
                         else f"samples {', '.join(map(str, indices))} were")
                 failure = failure or f"{lost} lost: {type(error).__name__}: {error}"
-                continue
+        if failure is None:
+            submit()  # the workers' next chunks before the rows are written
+        for chunk in ended:
             for rows in chunk.rows:
                 journal.add(rows)
                 finished += 1
