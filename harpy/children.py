@@ -5,6 +5,7 @@ leaves no child waiting on its pipes for ever."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import threading
@@ -12,6 +13,15 @@ import time
 
 # How often a child looks whether its parent is still there (s).
 PARENT_POLL = 0.5
+
+
+def worker_start_method() -> str:
+    """How a campaign's workers start: forked from this process where it runs one thread
+    (they begin with harpy imported, 1.4 s a worker sooner), else spawned afresh, since a
+    fork copies the locks other threads may hold at that moment (a notebook's kernel)."""
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
 
 
 def start_child(parent: int) -> None:

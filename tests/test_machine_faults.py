@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 
@@ -17,6 +18,7 @@ import pytest
 from test_user_errors import run  # main(argv) in-process
 
 import harpy
+from harpy.children import worker_start_method
 from harpy.control.gait import load_gait
 from harpy.dynamics import kernel, kernel_cache
 from harpy.dynamics.robot import CANONICAL_STANCE
@@ -274,7 +276,8 @@ def test_sigterm_stops_a_walk_as_ctrl_c_does(tmp_path):
 
 
 def test_a_killed_campaign_leaves_no_worker_behind(tmp_path):
-    """A campaign's main process killed: its worker and the resource tracker end too."""
+    """A campaign's main process killed: its worker (forked or spawned) ends too, and the
+    resource tracker of a spawned one."""
     env = {**os.environ, "HARPY_KERNELS": "vm"}
     campaign = subprocess.Popen([sys.executable, "-m", "harpy.cli", "campaign", "--samples",
                                  "2", "--workers", "1", "--quiet", "--out",
@@ -282,13 +285,14 @@ def test_a_killed_campaign_leaves_no_worker_behind(tmp_path):
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     children = []
     try:
-        def worker_started():
-            return any("spawn_main" in " ".join(c.cmdline()) for c in children_of(campaign.pid))
+        def workers():
+            return [c for c in children_of(campaign.pid)
+                    if "resource_tracker" not in " ".join(c.cmdline())]
 
-        wait_until(worker_started, 60, "the worker")
+        wait_until(workers, 60, "the worker")
         time.sleep(1.0)  # walking its sample
         children = children_of(campaign.pid)
-        assert len(children) >= 2  # the worker and multiprocessing's resource tracker
+        assert len(workers()) == 1
         campaign.kill()
         campaign.wait(timeout=30)
         wait_until(lambda: not any(alive(c.pid) for c in children), 15,
@@ -492,3 +496,18 @@ def test_every_command_refuses_bad_kernel_settings_before_any_work(monkeypatch, 
     status, lines, stdout = run(argv)
     assert status == 2 and len(lines) == 1 and variable in lines[0], lines
     assert stdout == "" and os.listdir(tmp_path) == []
+
+
+def test_workers_are_forked_from_a_process_of_one_thread_and_spawned_beside_others():
+    alone = subprocess.run([sys.executable, "-c", "from harpy.children import"
+                            " worker_start_method; print(worker_start_method())"],
+                           capture_output=True, text=True, check=True)
+    assert alone.stdout.strip() == "fork"
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert worker_start_method() == "spawn"  # a fork would copy its locks as they are
+    finally:
+        release.set()
+        other.join()

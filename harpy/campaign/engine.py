@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from harpy.campaign.results import Journal
 from harpy.campaign.sample import ChunkResult, run_chunk
 from harpy.campaign.spec import CampaignSpec
-from harpy.children import start_child
+from harpy.children import start_child, worker_start_method
 from harpy.errors import InputError
 
 # How long the loop waits for a sample before it looks at the stop flag again (s).
@@ -62,7 +62,7 @@ class Engine(Protocol):
 
 
 class LocalPool:
-    """A pool of ``workers`` fresh (spawned) processes on this machine."""
+    """A pool of ``workers`` processes on this machine (``worker_start_method``)."""
 
     def __init__(self, workers: int):
         import multiprocessing
@@ -71,8 +71,9 @@ class LocalPool:
         self.workers, self.queue_per_worker = workers, QUEUE_PER_WORKER
         # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
         # finished. A worker whose main process is gone (killed) ends (harpy.children).
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=start_child, initargs=(os.getpid(),))
+        context = multiprocessing.get_context(worker_start_method())
+        self._pool = ProcessPoolExecutor(workers, mp_context=context, initializer=start_child,
+                                         initargs=(os.getpid(),))
 
     def submit(self, spec: CampaignSpec, indices: tuple[int, ...]):
         return self._pool.submit(run_chunk, spec, indices)
@@ -105,9 +106,12 @@ class DaskCluster:
         self._environ = dict(os.environ)
         try:
             if address == "local":
-                # Without the workers' statistical profiler, which samples their stacks
-                # every 10 ms: it made each walk 25% slower here.
-                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                # Workers forked as the local pool's are (harpy.children), and without
+                # their statistical profiler, which samples their stacks every 10 ms: it
+                # made each walk 25% slower here.
+                with dask.config.set({"distributed.worker.profile.enabled": False,
+                                      "distributed.worker.multiprocessing-method":
+                                          worker_start_method()}):
                     self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                                  processes=True, dashboard_address=None)
                 self._restore_environ()
