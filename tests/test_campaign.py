@@ -10,6 +10,7 @@ import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import Future
 from dataclasses import replace
@@ -48,6 +49,7 @@ from harpy.campaign.sample import (
     variant_gait,
 )
 from harpy.campaign.spec import FIELDS, Comparison, Variant, load_spec, parse_spec
+from harpy.children import worker_start_method
 from harpy.cli import main
 from harpy.errors import InputError
 from harpy.sim.walk import run_walk
@@ -244,6 +246,23 @@ def test_a_sample_without_errors_walks_as_the_nominal_walk():
 
 
 # ----------------------------------------------------------------- engines and resume
+def test_workers_spawned_beside_another_thread_give_the_one_worker_table(one_worker,
+                                                                         tmp_path):
+    """In a process with other threads (a notebook's) the workers are spawned, not forked
+    (harpy.children.worker_start_method): the same rows."""
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert worker_start_method() == "spawn"
+        run_campaign(tiny_spec(), tmp_path / "spawned", workers=2)
+    finally:
+        release.set()
+        other.join()
+    assert_same_table(table_without_timing(tmp_path / "spawned"),
+                      table_without_timing(one_worker))
+
+
 def test_two_workers_and_a_dask_cluster_give_the_one_worker_table(one_worker, tmp_path):
     two = tmp_path / "two"
     run_campaign(tiny_spec(), two, workers=2)

@@ -9,6 +9,7 @@ number of workers, the chunks or the order in which samples finish.
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -71,9 +72,14 @@ class LocalPool:
         self.workers, self.queue_per_worker = workers, QUEUE_PER_WORKER
         # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
         # finished. A worker whose main process is gone (killed) ends (harpy.children).
-        context = multiprocessing.get_context(worker_start_method())
-        self._pool = ProcessPoolExecutor(workers, mp_context=context, initializer=start_child,
-                                         initargs=(os.getpid(),))
+        method = worker_start_method()
+        # Forked workers start with this process's objects; frozen (out of the collector's
+        # reach) until the pool closes, their collections neither walk nor write them.
+        self._frozen = method == "fork"
+        if self._frozen:
+            gc.freeze()
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
+                                         initializer=start_child, initargs=(os.getpid(),))
 
     def submit(self, spec: CampaignSpec, indices: tuple[int, ...]):
         return self._pool.submit(run_chunk, spec, indices)
@@ -88,6 +94,8 @@ class LocalPool:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._frozen:
+            gc.unfreeze()
 
 
 class DaskCluster:
@@ -106,14 +114,20 @@ class DaskCluster:
         self._environ = dict(os.environ)
         try:
             if address == "local":
-                # Workers forked as the local pool's are (harpy.children), and without
-                # their statistical profiler, which samples their stacks every 10 ms: it
-                # made each walk 25% slower here.
-                with dask.config.set({"distributed.worker.profile.enabled": False,
-                                      "distributed.worker.multiprocessing-method":
-                                          worker_start_method()}):
-                    self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                                 processes=True, dashboard_address=None)
+                # Workers started as the local pool's are (forked ones while this process's
+                # objects are frozen), and without their statistical profiler, which samples
+                # their stacks every 10 ms: it made each walk 25% slower here.
+                method = worker_start_method()
+                if method == "fork":
+                    gc.freeze()
+                try:
+                    with dask.config.set({"distributed.worker.profile.enabled": False,
+                                          "distributed.worker.multiprocessing-method": method}):
+                        self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                     processes=True, dashboard_address=None)
+                finally:
+                    if method == "fork":
+                        gc.unfreeze()
                 self._restore_environ()
                 self._client = Client(self._cluster)
             else:
