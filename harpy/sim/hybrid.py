@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -84,10 +85,11 @@ class _JointTable:
 
 class Disturbance(Protocol):
     """A push on the torso COM during SS: ``at`` returns the world force (x, z) in N held over
-    the sample and an impulse (x, z) in N s applied at its start (None when absent)."""
+    the sample and an impulse (x, z) in N s applied at its start (None when absent).
+    ``phase()`` is the sample's SS phase s, computed when asked (from the kinematics)."""
 
-    def at(self, t: float, step: int, s: float) -> tuple[np.ndarray | None,
-                                                         np.ndarray | None]: ...
+    def at(self, t: float, step: int, phase: Callable[[], float]
+           ) -> tuple[np.ndarray | None, np.ndarray | None]: ...
 
 
 # Why a walk ended early, the category of its ``fall_reason`` (for tables of many walks).
@@ -302,8 +304,8 @@ class HybridSimulator:
                 push = None
                 if upcoming == PHASE_SS and self.disturbance is not None:
                     # World (x, z) vectors: relabelling the legs leaves them as they are.
-                    push, impulse = self.disturbance.at(t, step_index,
-                                                        supervisor.phase_of(measurement))
+                    push, impulse = self.disturbance.at(
+                        t, step_index, partial(supervisor.phase_of, measurement))
                     if impulse is not None:
                         measurement, events = self.plant.push(impulse)
                         self._record_contacts(current, t, events, measurement.q,

@@ -92,9 +92,9 @@ class PushDisturbance:
         self.start: float | None = push.at
         self.done = False
 
-    def at(self, t: float, step: int, s: float):
+    def at(self, t: float, step: int, phase: Callable[[], float]):
         push = self.push
-        if self.start is None and step == push.step and s >= push.phase:
+        if self.start is None and step == push.step and phase() >= push.phase:
             self.start = t
         if self.start is None or t < self.start or self.done:
             return None, None
