@@ -5,6 +5,7 @@ leaves no child waiting on its pipes for ever."""
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import signal
@@ -22,6 +23,17 @@ def worker_start_method() -> str:
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
         return "fork"
     return "spawn"
+
+
+def freeze_for(method: str) -> bool:
+    """Before workers start by ``method``: for a fork, this process's objects are moved out
+    of the collector's reach (``gc.freeze``), so that the workers' collections neither walk
+    nor write them (a write copies a page the parent shares). True if frozen: the caller
+    unfreezes (``gc.unfreeze``) once its workers have started."""
+    if method != "fork":
+        return False
+    gc.freeze()
+    return True
 
 
 def start_child(parent: int) -> None:

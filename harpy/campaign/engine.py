@@ -19,7 +19,7 @@ from typing import Any, Protocol
 from harpy.campaign.results import Journal
 from harpy.campaign.sample import ChunkResult, run_chunk
 from harpy.campaign.spec import CampaignSpec
-from harpy.children import start_child, worker_start_method
+from harpy.children import freeze_for, start_child, worker_start_method
 from harpy.errors import InputError
 
 # How long the loop waits for a sample before it looks at the stop flag again (s).
@@ -73,11 +73,8 @@ class LocalPool:
         # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
         # finished. A worker whose main process is gone (killed) ends (harpy.children).
         method = worker_start_method()
-        # Forked workers start with this process's objects; frozen (out of the collector's
-        # reach) until the pool closes, their collections neither walk nor write them.
-        self._frozen = method == "fork"
-        if self._frozen:
-            gc.freeze()
+        # The pool forks its workers at the first submit: frozen until it closes.
+        self._frozen = freeze_for(method)
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
                                          initializer=start_child, initargs=(os.getpid(),))
 
@@ -114,19 +111,18 @@ class DaskCluster:
         self._environ = dict(os.environ)
         try:
             if address == "local":
-                # Workers started as the local pool's are (forked ones while this process's
-                # objects are frozen), and without their statistical profiler, which samples
-                # their stacks every 10 ms: it made each walk 25% slower here.
+                # Workers started as the local pool's are, and without their statistical
+                # profiler, which samples their stacks every 10 ms: it made each walk 25%
+                # slower here.
                 method = worker_start_method()
-                if method == "fork":
-                    gc.freeze()
+                frozen = freeze_for(method)
                 try:
                     with dask.config.set({"distributed.worker.profile.enabled": False,
                                           "distributed.worker.multiprocessing-method": method}):
                         self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                                      processes=True, dashboard_address=None)
                 finally:
-                    if method == "fork":
+                    if frozen:
                         gc.unfreeze()
                 self._restore_environ()
                 self._client = Client(self._cluster)
