@@ -72,6 +72,15 @@ def _subplots(*grid, figsize, **options):
     return figure, figure.subplots(*grid, **options)
 
 
+def _finish(axis, xlabel: str, ylabel: str, title: str, **title_options) -> None:
+    """A one-axis figure's labels, title, grid and legend."""
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel(ylabel)
+    axis.set_title(title, **title_options)
+    axis.grid(alpha=0.3)
+    _legend(axis)
+
+
 def _legend(axis, **options) -> None:
     """The axis's legend beside it, at its top right."""
     axis.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0.0,
@@ -267,11 +276,8 @@ def _phase_portrait(walk: _Walk):
                   label=timeline.push.label)
     if timeline.fall is not None:
         axis.plot(theta[-1], dtheta[-1], "kX", ms=10, label=f"fall ({walk.cause})")
-    axis.set_xlabel(r"$\theta$: hip x relative to the stance foot (m)")
-    axis.set_ylabel(r"$\dot\theta$: hip x velocity (m/s)")
-    axis.set_title("Phase portrait of the zero-dynamics states")
-    axis.grid(alpha=0.3)
-    _legend(axis)
+    _finish(axis, r"$\theta$: hip x relative to the stance foot (m)",
+            r"$\dot\theta$: hip x velocity (m/s)", "Phase portrait of the zero-dynamics states")
     return figure
 
 
@@ -304,11 +310,8 @@ def _thrust(walk: _Walk):
     _limit_lines(axis, thrust, (limits.thrust_min, limits.thrust_max),
                  f"thrust limits {limits.thrust_min:g} to {limits.thrust_max:g} N")
     stitched.mark(axis)
-    axis.set_xlabel("DS phases stitched together (ms)")
-    axis.set_ylabel("thrust F_th (N)")
-    axis.set_title("Thruster action in the DS phases (zero in SS)", pad=14)
-    axis.grid(alpha=0.3)
-    _legend(axis)
+    _finish(axis, "DS phases stitched together (ms)", "thrust F_th (N)",
+            "Thruster action in the DS phases (zero in SS)", pad=14)
     return figure
 
 
@@ -323,11 +326,8 @@ def _vlip_force(walk: _Walk):
     axis.plot(vlip.t, vlip.force_low, color=LIMIT_COLOUR, ls="--", lw=0.9)
     _shade_erg(axis, vlip)
     _mark_walk(axis, walk.timeline, walk.cause)
-    axis.set_xlabel("time (s), SS samples")
-    axis.set_ylabel("u_v (N)")
-    axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
-    axis.grid(alpha=0.3)
-    _legend(axis)
+    _finish(axis, "time (s), SS samples", "u_v (N)",
+            "Control input in the VLIP model: ERG vs standard control", pad=14)
     return figure
 
 
@@ -474,11 +474,8 @@ def write_erg_comparison_figures(comparison, out: str | Path) -> list[Path]:
                  f"u_v range {comparison.force_bounds[0]:g} to"
                  f" {comparison.force_bounds[1]:g} N")
     _shade_erg(axis, comparison.erg.vlip)
-    axis.set_xlabel("SS time (s)")
-    axis.set_ylabel("u_v (N)")
-    axis.set_title("Control input in the VLIP model: ERG vs standard control", pad=14)
-    axis.grid(alpha=0.3)
-    _legend(axis)
+    _finish(axis, "SS time (s)", "u_v (N)",
+            "Control input in the VLIP model: ERG vs standard control", pad=14)
     paths = [_save(figure, out, "vlip_force_comparison")]
 
     figure = _torque_grid([(label, run.vlip.t, run.vlip.mapped, colour, lw)
