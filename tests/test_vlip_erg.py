@@ -45,10 +45,24 @@ def test_r_of_s_is_fitted_once_per_robot_and_gait_and_is_the_fit_made_anew(robot
         first.nominal_length.coefficients[0, 0] = 0.0
 
 
+@pytest.fixture(scope="module")
+def heavier(robot):
+    """The robot with a torso half as heavy again: its kinematics, so its kernels, are the
+    robot's."""
+    body = robot.params.body
+    return harpy.load(params=dataclasses.replace(
+        robot.params, body=dataclasses.replace(body, m_T=1.5 * body.m_T)))
+
+
 @pytest.mark.parametrize("use_erg", [False, True])
-def test_vlip_force_is_the_ground_force_along_the_leg(robot, gait, rng, use_erg):
+@pytest.mark.parametrize("body", ["nominal", "heavier torso"])
+def test_vlip_force_is_the_ground_force_along_the_leg(robot, heavier, gait, rng, use_erg,
+                                                      body):
     """u_v = m (l'' - l phi'^2 + g cos phi) from the controller's l'' against the stance
-    force of the 7-DOF dynamics (hip rows of eq. 2), projected on the foot-to-COM line."""
+    force of the 7-DOF dynamics (hip rows of eq. 2), projected on the foot-to-COM line. The
+    heavier body's controller shares the nominal one's kernel, which must therefore take
+    the body's mass from its inertia input."""
+    robot = robot if body == "nominal" else heavier
     controller = VlipErgController(robot, gait, use_erg=use_erg)
     ss = controller.ss
     for q_s, v_s in near_orbit_states(gait, rng):

@@ -327,6 +327,9 @@ class VlipErgController(HzdController):
         terms, ss, jh = self._symbolic_outputs(q, v, constraints)
         q_e, v_e, Phi, drift = ss.q_e, ss.v_e, ss.Phi, ss.drift
         vlip = symbolic_vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE)
+        # The body's mass from the kernel's inertia input: the kernel is shared by every body
+        # of these kinematics, so it must not hold one body's mass as a constant.
+        mass = self.robot.symbolic().total_mass
         # l'' = (p . p'' + |p'|^2 - l'^2) / l, p = COM - foot, p'' = J_com a_e + dJ_com v_e,
         # a_e = Phi a_s + [-stance drift; 0]: l'' = row a_s + drift.
         p, jacobian = vlip.com_from_foot, vlip.com_jacobian
@@ -351,8 +354,8 @@ class VlipErgController(HzdController):
         LgLfh[i, :] = row @ inverse_d[:, :4]
         Lf2h[i] = (-row @ inverse_d[:, 4] + length_drift + r_s * drift[0] / width
                    - r_ss * ds**2)
-        gravity_force = self.mass * (self.gravity * ca.cos(vlip.angle)
-                                     - vlip.length * vlip.angle_rate**2)
+        gravity_force = mass * (self.gravity * ca.cos(vlip.angle)
+                                - vlip.length * vlip.angle_rate**2)
         # The torques are linear in the ERG's offset e of the COM-distance output.
         kp, kd = self.gains.kp, self.gains.kd
         per_offset = ca.DM.zeros(4)
@@ -363,13 +366,13 @@ class VlipErgController(HzdController):
         rows = ca.vertcat(length_row.T, Phi[0, :] / width)
         effect_rows = rows @ inverse_d[:, :4]
         effect_offsets = -rows @ inverse_d[:, 4] + ca.vertcat(length_drift, -drift[0] / width)
-        effect_rows[0, :] *= self.mass
-        effect_offsets[0] = gravity_force + self.mass * effect_offsets[0]
+        effect_rows[0, :] *= mass
+        effect_offsets[0] = gravity_force + mass * effect_offsets[0]
         vlip_terms = _VlipTerms(
             terms._replace(y=y, dy=dy, LgLfh=LgLfh, Lf2h=Lf2h), x=x,
             nominal_length=r, length=vlip.length, length_rate=vlip.length_rate,
             gravity_force=gravity_force,
-            known_force=gravity_force + self.mass * r_ss * ds**2, r_s=r_s,
+            known_force=gravity_force + mass * r_ss * ds**2, r_s=r_s,
             dl_dq_b=vlip.dl_dq_b, u_standard=torques[:, 0], u_per_offset=torques[:, 1],
             effect_rows=effect_rows, effect_offsets=effect_offsets, decoupling_pivots=pivots)
         return vlip_terms, output_rows, ss

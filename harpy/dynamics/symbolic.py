@@ -180,15 +180,20 @@ class SymbolicModel:
                                 ca.horzcat(xz, yz, zz))
         return p[0], p[1:4], rotational
 
+    def total_mass(self) -> ca.SX:
+        """The bodies' masses summed in joint order, as ``pin.computeTotalMass`` sums them."""
+        mass = 0.0
+        for i in range(1, self.model.njoints):
+            mass += self._body(i)[0]
+        return mass
+
     def _com(self) -> ca.SX:
         total = ca.SX.zeros(3, 1)
-        mass = 0.0
         for i in range(1, self.model.njoints):
             m, first_moment, _ = self._body(i)
             placement = self._placements[i]
             total += m * placement.p + placement.R @ first_moment
-            mass += m
-        return total / mass
+        return total / self.total_mass()
 
     def _rnea(self, q: ca.SX, v: ca.SX, a: ca.SX) -> ca.SX:
         model = self.model
@@ -252,6 +257,7 @@ class HarpySymbolic:
         self.inertia = self.model.inertia if parametric else None
         extra = [self.model.inertia] if parametric else []
         q, v = self.model.q, self.model.v
+        self.total_mass = self.model.total_mass()  # kg, of the inertia symbol when parametric
         # The dynamics with the inertia symbol put in, as functions of the state alone.
         self.rnea = lambda q, v, a: self.model.rnea(q, v, a, *extra)
         self.mass_matrix = lambda q: self.model.mass_matrix(q, *extra)
