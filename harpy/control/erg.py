@@ -24,9 +24,13 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import casadi as ca
 import numpy as np
 
 from harpy.errors import InputError
+
+# An update halved this many times without reaching V <= Gamma leaves w where it was.
+MAX_HALVINGS = 50
 
 
 class LinearConstraints(NamedTuple):
@@ -71,14 +75,11 @@ class ExplicitReferenceGovernor:
         if self.G is None or self.G.shape != (P.shape[0],):
             raise InputError(f"steady_state must be a vector G of {P.shape[0]} numbers, the"
                              f" steady state x_w = G w; got {steady_state!r}")
-        # P and G are fixed here (read-only): what is derived from them is kept.
         self.P.flags.writeable = self.G.flags.writeable = False
-        self._GPG = float(self.G @ P @ self.G)
-        self._P_floats, self._G_floats = P.tolist(), self.G.tolist()
-        self.w: float | None = None
-        # Per read-only c_x (a controller passes the same at every sample): the rows'
-        # denominators of eq. (10) and their margins' slope in w, c_x G + c_w.
-        self._rows: tuple[np.ndarray, np.ndarray, list[float], list[float]] | None = None
+        self.w: float | None = None  # the governed reference, set by ``reset``
+        # ``update`` evaluates ``governed_step`` as a CasADi function, one per number of
+        # constraint rows.
+        self._updates: dict[int, ca.Function] = {}
 
     def steady_state(self, w: float) -> np.ndarray:
         """x_w = G w."""
@@ -90,21 +91,10 @@ class ExplicitReferenceGovernor:
 
     def gamma(self, constraints: LinearConstraints, w: float) -> np.ndarray:
         """Gamma_i(w), eq. (10): squared P-distance from x_w to each constraint boundary."""
-        denominator, slope = map(np.array, self._row_terms(constraints))
-        # The margins at x_w: c_x G w + c_w w + c_lim.
+        c_x = constraints.c_x
+        denominator = np.einsum("ij,jk,ik->i", c_x, self.P_inv, c_x)
+        slope = c_x @ self.G + constraints.c_w  # the margins at x_w: c_x G w + c_w w + c_lim
         return np.maximum(slope * w + constraints.c_lim, 0.0) ** 2 / denominator
-
-    def _row_terms(self, constraints: LinearConstraints) -> tuple[list[float], list[float]]:
-        """c_i P^-1 c_i^T of eq. (10) and c_x,i G + c_w,i, the same for every w (Python
-        floats)."""
-        c_x, c_w = constraints.c_x, constraints.c_w
-        if self._rows is not None and self._rows[0] is c_x and self._rows[1] is c_w:
-            return self._rows[2:]
-        terms = (np.einsum("ij,jk,ik->i", c_x, self.P_inv, c_x).tolist(),
-                 (c_x @ self.G + c_w).tolist())
-        if not (c_x.flags.writeable or c_w.flags.writeable):
-            self._rows = (c_x, c_w, *terms)
-        return terms
 
     def reset(self, w: float) -> None:
         self.w = float(w)
@@ -113,54 +103,65 @@ class ExplicitReferenceGovernor:
         """One sample: move w toward r as far as invariance allows (eq. 12)."""
         if self.w is None:
             raise InputError("call reset(w) before the first update")
-        w = self.w
-        gamma_at, lyapunov_at = self._sample_functions(x, constraints, w)
-        gamma, lyapunov = gamma_at(w), lyapunov_at(w)
-        distance = r - w
-        field = distance / max(abs(distance), self.eta)
-        step = self.dt * self.kappa * max(gamma - lyapunov, 0.0) * field
-        # Never overshoot r.
-        if abs(step) > abs(distance):
-            step = distance
-        halvings = 0
-        while step != 0.0:
-            candidate = w + step
-            at_candidate = gamma_at(candidate), lyapunov_at(candidate)
-            if at_candidate[1] <= at_candidate[0]:
-                gamma, lyapunov = at_candidate  # at the new w
-                break
-            step *= 0.5
-            halvings += 1
-            if halvings > 50:
-                step = 0.0
-        self.w = w + step
-        active = abs(r - self.w) > 1e-9
-        return ErgStep(w=self.w, gamma=gamma, lyapunov=lyapunov, active=active,
-                       halvings=halvings)
+        rows, columns = np.shape(constraints.c_x)
+        if columns != self.G.size:
+            raise InputError(f"the constraints' c_x has {columns} columns; this governor's"
+                             f" state has {self.G.size}")
+        if rows not in self._updates:
+            x_, r_, w_ = ca.SX.sym("x", columns), ca.SX.sym("r"), ca.SX.sym("w")
+            c_x, c_w, c_lim = (ca.SX.sym("c_x", rows, columns), ca.SX.sym("c_w", rows),
+                               ca.SX.sym("c_lim", rows))
+            step = governed_step(self.P, self.G, self.kappa, self.eta, self.dt, x_, r_, w_,
+                                 LinearConstraints(c_x, c_w, c_lim))
+            self._updates[rows] = ca.Function("erg_update", [x_, r_, w_, c_x, c_w, c_lim],
+                                              list(step))
+        w, gamma, lyapunov, active, halvings = (float(value) for value in self._updates[rows](
+            x, r, self.w, constraints.c_x, constraints.c_w, constraints.c_lim))
+        self.w = w
+        return ErgStep(w=w, gamma=gamma, lyapunov=lyapunov, active=bool(active),
+                       halvings=int(halvings))
 
-    def _sample_functions(self, x: np.ndarray, constraints: LinearConstraints, w_0: float):
-        """min_i Gamma_i(w) and V(x, w) of this sample as functions of w alone, on Python
-        floats (a handful of numbers: cheaper than arrays): ``gamma``'s formula, and
-        ``lyapunov``'s expanded about w_0 (exact there), V = e'Pe - 2 d G'Pe + d^2 G'PG with
-        e = x - G w_0 and d = w - w_0, its terms once a sample."""
-        denominator, slope = self._row_terms(constraints)
-        rows = tuple(zip(slope, constraints.c_lim.tolist(), denominator, strict=True))
-        x = np.asarray(x, dtype=float).tolist()
-        error = [x_i - g_i * w_0 for x_i, g_i in zip(x, self._G_floats, strict=True)]
-        ePe = GPe = 0.0
-        for e_i, g_i, P_i in zip(error, self._G_floats, self._P_floats, strict=True):
-            Pe_i = 0.0
-            for p, e_j in zip(P_i, error, strict=True):
-                Pe_i += p * e_j
-            ePe += e_i * Pe_i
-            GPe += g_i * Pe_i
-        GPG = self._GPG
 
-        def gamma_at(w: float) -> float:
-            return min([max(a * w + c, 0.0) ** 2 / d for a, c, d in rows])
+def governed_step(P, G, kappa: float, eta: float, dt: float, x, r, w,
+                  constraints: LinearConstraints) -> ErgStep:
+    """One ERG sample from w in CasADi symbols (P, x, r, w and the constraints may be
+    symbols; G, kappa, eta and dt are numbers): w moves toward r along the navigation field
+    at the rate kappa (Gamma - V), eq. (12), never past r, and the move is halved until
+    V(x, w+) <= Gamma(w+), at most MAX_HALVINGS times (then w stays). Gamma is eq. (10);
+    V is expanded about w, exact there: V = e'Pe - 2 d G'Pe + d^2 G'PG, e = x - G w, d the
+    move. ``active`` and ``halvings`` are 1/0 and a count, as numbers."""
+    P, G = ca.SX(P), ca.DM(G)
+    c_x, c_w, c_lim = (ca.SX(part) for part in constraints[:3])
+    # Each row's c_i P^-1 c_i^T and its margin's slope in w at x_w = G w, c_x G + c_w.
+    denominators = ca.sum2(ca.solve(P, c_x.T).T * c_x)
+    slopes = c_x @ G + c_w
+    error = x - G * w
+    Pe = P @ error
+    ePe, GPe, GPG = error.T @ Pe, G.T @ Pe, G.T @ P @ G
 
-        def lyapunov_at(w: float) -> float:
-            d = w - w_0
-            return max(ePe - 2.0 * d * GPe + d * d * GPG, 0.0)
+    def gamma_at(candidate):
+        return ca.mmin(ca.fmax(slopes * candidate + c_lim, 0.0) ** 2 / denominators)
 
-        return gamma_at, lyapunov_at
+    def lyapunov_at(candidate):
+        d = candidate - w
+        return ca.fmax(ePe - 2.0 * d * GPe + d * d * GPG, 0.0)
+
+    gamma, lyapunov = gamma_at(w), lyapunov_at(w)
+    distance = r - w
+    field = distance / ca.fmax(ca.fabs(distance), eta)
+    step = dt * kappa * ca.fmax(gamma - lyapunov, 0.0) * field
+    step = ca.if_else(ca.fabs(step) > ca.fabs(distance), distance, step)
+    # The first of step, step / 2, step / 4, ... that keeps V <= Gamma, from the last back.
+    move, halvings = ca.SX(0.0), ca.SX(MAX_HALVINGS + 1)
+    for k in reversed(range(MAX_HALVINGS + 1)):
+        candidate_move = step * 0.5**k
+        gamma_k, lyapunov_k = gamma_at(w + candidate_move), lyapunov_at(w + candidate_move)
+        keeps = lyapunov_k <= gamma_k
+        move = ca.if_else(keeps, candidate_move, move)
+        halvings = ca.if_else(keeps, k, halvings)
+        gamma = ca.if_else(keeps, gamma_k, gamma)
+        lyapunov = ca.if_else(keeps, lyapunov_k, lyapunov)
+    halvings = ca.if_else(step == 0.0, 0.0, halvings)  # no move to halve
+    governed = w + move
+    return ErgStep(w=governed, gamma=gamma, lyapunov=lyapunov,
+                   active=ca.fabs(r - governed) > 1e-9, halvings=halvings)

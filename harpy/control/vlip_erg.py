@@ -46,7 +46,6 @@ they produce.
 from __future__ import annotations
 
 import bisect
-import functools
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -55,12 +54,16 @@ import casadi as ca
 import numpy as np
 
 from harpy.control.bezier import Bezier, bezier_value, derivative_coefficients
-from harpy.control.erg import ErgStep, ExplicitReferenceGovernor, LinearConstraints
+from harpy.control.erg import (
+    ErgStep,
+    ExplicitReferenceGovernor,
+    LinearConstraints,
+    governed_step,
+)
 from harpy.control.gait import Gait
 from harpy.control.hzd import (
     OUTPUT_FIELDS,
     ConstraintSymbols,
-    ControlOutput,
     Gains,
     HzdController,
     OutputTerms,
@@ -96,24 +99,26 @@ def vlip_constraints(mass: float, gains: Gains, control_force: tuple[float, floa
                      position: tuple[float, float]) -> LinearConstraints:
     """Eq. (7) rows on x = [x_1, x_2] and w for the VLIP loop's control force
     m (-Kp (x_1 - w) - Kd x_2) within ``control_force`` (N) and x_1 within ``position`` (m)."""
-    low, high = control_force
-    c_x, c_w = _vlip_rows(mass, gains.kp, gains.kd)
-    return LinearConstraints(c_x=c_x, c_w=c_w,
-                             c_lim=np.array([high, -low, position[1], -position[0]]),
+    c_x, c_w, c_lim = _vlip_rows(mass, gains, control_force, position)
+    return LinearConstraints(c_x=np.array(c_x), c_w=np.array(c_w), c_lim=np.array(c_lim),
                              names=_VLIP_ROW_NAMES)
 
 
 _VLIP_ROW_NAMES = ("u_v <= highest", "u_v >= lowest", "l <= length_max", "l >= length_min")
 
 
-@functools.lru_cache(maxsize=8)
-def _vlip_rows(m: float, kp: float, kd: float) -> tuple[np.ndarray, np.ndarray]:
-    """c_x and c_w of ``vlip_constraints``, the same at every sample (read-only, which lets
-    the ERG keep what it derives from them)."""
-    c_x = np.array([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]])
-    c_w = np.array([-m * kp, m * kp, 0.0, 0.0])
-    c_x.flags.writeable = c_w.flags.writeable = False
-    return c_x, c_w
+def _vlip_rows(m, gains: Gains, control_force: tuple, position: tuple) -> tuple[list, list, list]:
+    """c_x, c_w and c_lim of ``vlip_constraints`` as lists of numbers, or of CasADi symbols
+    where the mass or the bounds are."""
+    kp, kd = gains.kp, gains.kd
+    low, high = control_force
+    return ([[m * kp, m * kd], [-m * kp, -m * kd], [-1.0, 0.0], [1.0, 0.0]],
+            [-m * kp, m * kp, 0.0, 0.0], [high, -low, position[1], -position[0]])
+
+
+def lyapunov_weights(mass, gains: Gains) -> list:
+    """The diagonal of the VLIP loop's P = diag(m Kp, m), numbers or CasADi symbols."""
+    return [mass * gains.kp, mass]
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,22 @@ class VlipSample(NamedTuple):
         return self.dl_dq_b * self.standard_force
 
 
+class _Governed(NamedTuple):
+    """The ERG's sample after the VLIP terms, in the controller's kernel (numpy; CasADi
+    symbols while it is built): ``ErgStep``'s fields between the force bounds and the
+    torques."""
+
+    f_0: float         # N, the leg force of a COM distance that follows r(s) (the last s'')
+    force_low: float   # N, the lowest u_v this sample (the VLIP force range and the torques)
+    force_high: float  # N
+    w: float           # m, the governed offset e after the update
+    gamma: float
+    lyapunov: float
+    active: float      # 1 where w is held away from 0
+    halvings: float
+    u_governed: np.ndarray  # (4,) N m, the I/O linearisation's torques for the new w
+
+
 class _VlipTerms(NamedTuple):
     """The VLIP quantities at one SS state, and the standard control's outputs (numpy;
     CasADi symbols while a kernel of them is built)."""
@@ -203,6 +224,18 @@ class _VlipTerms(NamedTuple):
 _VLIP_FIELDS = _VlipTerms._fields[1:]  # those after ``outputs``
 
 
+class _GovernorInput(NamedTuple):
+    """The controller's kernel's sample input: the ERG's state and f_0's look-ahead."""
+
+    w: float                   # m, the governed offset e before the update
+    phase_acceleration: float  # s'' at the last sample, 1/s^2
+    rise: float                # N, how far f_0 rises ahead of this phase on the nominal step
+    fall: float                # N
+
+
+_NO_GOVERNOR = _GovernorInput(0.0, 0.0, 0.0, 0.0)  # for the VLIP terms alone
+
+
 class VlipErgController(HzdController):
     """The SS controller of the walk: the HZD I/O linearisation with the stance knee's
     virtual constraint replaced by the COM distance l - r(s) - e, e governed by the ERG.
@@ -223,20 +256,22 @@ class VlipErgController(HzdController):
         self.gravity = robot.params.body.gravity
         self.length_row = robot.actuated_joint_names.index(f"{CANONICAL_STANCE}_knee")
         self._phase_acceleration = 0.0  # s'' at the last sample, 1/s^2
-        super().__init__(robot, gait, gains, phase_from_legs=phase_from_legs)
-        P = np.diag([self.mass * self.gains.kp, self.mass])
-        self.erg = ExplicitReferenceGovernor(P, kappa=self.settings.kappa, eta=self.settings.eta,
+        gains = gains or Gains.critically_damped()
+        # Before the kernels are built: their ERG update is this governor's.
+        self.erg = ExplicitReferenceGovernor(np.diag(lyapunov_weights(self.mass, gains)),
+                                             kappa=self.settings.kappa, eta=self.settings.eta,
                                              dt=control_period or robot.params.control.period)
+        super().__init__(robot, gait, gains, phase_from_legs=phase_from_legs)
 
     def _build_kernels(self) -> None:
         super()._build_kernels()
-        # Its outputs: OutputTerms' fields, then the others of _VlipTerms; its gait input
-        # the virtual constraints' numbers, then r(s)'s coefficients.
+        # Its outputs: OutputTerms' fields, the others of _VlipTerms, then _Governed's; its
+        # gait input the virtual constraints' numbers, then r(s)'s coefficients.
         self._vlip_kernel = self._controller_kernel(
-            "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS,
-            lambda q, v, constraints, r: self._symbolic_vlip_terms(q, v, constraints,
-                                                                   r).flat(),
-            self.length_row, self.gravity, extra=_FIT_DEGREE + 1)
+            "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS + _Governed._fields,
+            self._symbolic_sample, self.length_row, self.gravity, self.torque_limit,
+            self.settings, self.erg.dt, extra=_FIT_DEGREE + 1,
+            sample=len(_GovernorInput._fields))
         if self.recovery is not None:
             self._recovery_kernel = self._controller_kernel(
                 "ss_recovery", RECOVERY_FIELDS,
@@ -314,6 +349,33 @@ class VlipErgController(HzdController):
             coefficients, first, derivative_coefficients(first)))
         return value + slope * (s - end), slope, ca.if_else(s == end, curvature, 0.0)
 
+    def _symbolic_sample(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
+                         nominal_length: ca.SX, sample: ca.SX) -> tuple:
+        """The kernel's outputs: ``_VlipTerms`` and the ERG's update of the sample
+        (``_Governed``) from ``sample`` (``_GovernorInput``): eq. (7)'s rows for u_v within
+        this sample's bounds, f_0 at its worst over the rest of the step, l = r(s) + x_1."""
+        terms = self._symbolic_vlip_terms(q, v, constraints, nominal_length)
+        governor = _GovernorInput(*(sample[k] for k in range(sample.numel())))
+        mass = self.robot.symbolic().total_mass
+        f_0 = terms.known_force + mass * terms.r_s * governor.phase_acceleration
+        # The VLIP force range, and |Upsilon(u_v)| <= torque_limit.
+        mapped = self.torque_limit / ca.fmax(ca.mmax(ca.fabs(terms.dl_dq_b)), 1e-9)
+        low = ca.fmax(self.settings.vlip_force_min, -mapped)
+        high = ca.fmin(self.settings.vlip_force_max, mapped)
+        r = terms.nominal_length
+        c_x, c_w, c_lim = _vlip_rows(
+            mass, self.gains, (low - f_0 + governor.fall, high - f_0 - governor.rise),
+            (self.settings.length_min - r, self.settings.length_max - r))
+        constraints = LinearConstraints(ca.vertcat(*(ca.horzcat(*row) for row in c_x)),
+                                        ca.vertcat(*c_w), ca.vertcat(*c_lim))
+        erg = self.erg
+        step = governed_step(ca.diag(ca.vertcat(*lyapunov_weights(mass, self.gains))),
+                             erg.G, erg.kappa, erg.eta, erg.dt, terms.x, 0.0, governor.w,
+                             constraints)
+        governed = _Governed(f_0, low, high, *step,
+                             u_governed=terms.u_standard + step.w * terms.u_per_offset)
+        return terms.flat() + tuple(governed)
+
     def _symbolic_vlip_terms(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
                              nominal_length: ca.SX) -> _VlipTerms:
         """``_VlipTerms`` in CasADi symbols, its ``outputs`` with the stance-knee row replaced
@@ -386,54 +448,39 @@ class VlipErgController(HzdController):
     def vlip_terms(self, q: np.ndarray, v: np.ndarray) -> _VlipTerms:
         """The VLIP quantities at a canonical state (q, v) and the standard control's
         outputs: the stance-knee row replaced by l - r(s)."""
-        values = self._vlip_kernel(q, v, self._vlip_values, self.robot.inertia)
-        return _VlipTerms(OutputTerms(*values[:len(OUTPUT_FIELDS)]),
-                          *values[len(OUTPUT_FIELDS):])
+        return self._sample(q, v, _NO_GOVERNOR)[0]
 
-    def force_bounds(self, dl_dq_b: np.ndarray) -> tuple[float, float]:
-        """The u_v range this sample: the VLIP force range and |Upsilon(u_v)| <= limit."""
-        mapped = self.torque_limit / max(max(map(abs, dl_dq_b.tolist())), 1e-9)
-        return (max(self.settings.vlip_force_min, -mapped),
-                min(self.settings.vlip_force_max, mapped))
-
-    def constraints(self, terms: _VlipTerms, f_0: float, force_bounds: tuple[float, float]
-                    ) -> LinearConstraints:
-        """Eq. (7) on x and e for u_v within ``force_bounds`` (this sample's), f_0 at its
-        worst over the rest of the step, l = r(s) + x_1."""
-        low, high = force_bounds
-        rise, fall = self.ahead.rise_and_fall(terms.outputs.s)
-        r = terms.nominal_length
-        return vlip_constraints(self.mass, self.gains, (low - f_0 + fall, high - f_0 - rise),
-                                (self.settings.length_min - r, self.settings.length_max - r))
+    def _sample(self, q: np.ndarray, v: np.ndarray, governor: _GovernorInput
+                ) -> tuple[_VlipTerms, _Governed]:
+        values = self._vlip_kernel(q, v, self._vlip_values, governor, self.robot.inertia)
+        outputs, terms = len(OUTPUT_FIELDS), len(OUTPUT_FIELDS) + len(_VLIP_FIELDS)
+        return (_VlipTerms(OutputTerms(*values[:outputs]), *values[outputs:terms]),
+                _Governed(*values[terms:]))
 
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
         force, phase_acceleration = (terms.effect_rows @ u + terms.effect_offsets).tolist()
         return force, phase_acceleration
 
-    def _control_at(self, terms: _VlipTerms, offset: float) -> ControlOutput:
-        """The I/O linearisation with the COM-distance output l - r(s) - offset (m);
-        ``terms.outputs`` are those of offset 0."""
-        return self._output(terms.u_standard + offset * terms.u_per_offset, terms.outputs)
-
     def control(self, t: float, measurement: Measurement) -> Command:
-        terms = self.vlip_terms(measurement.q, measurement.v)
+        if self.use_erg and self.erg.w is None:
+            self.start(t, measurement)
+        # f_0 with r'' = r_ss s'^2 + r_s s'', s'' from the last sample (it depends on the
+        # torques about to be chosen), and its rise and fall ahead on the nominal step.
+        rise, fall = self.ahead.rise_and_fall(self.gait.phase(self.phase(measurement.q)))
+        terms, governed = self._sample(measurement.q, measurement.v, _GovernorInput(
+            self.erg.w if self.use_erg else 0.0, self._phase_acceleration, rise, fall))
         if terms.decoupling_pivots < SINGULAR_PIVOTS:
             # What np.linalg.solve raises for the HZD controller, a walk's controller failure.
             raise np.linalg.LinAlgError(
                 f"singular decoupling matrix LgLf h (pivot ratio {terms.decoupling_pivots:.1e})")
-        # f_0 with r'' = r_ss s'^2 + r_s s'', s'' from the last sample (it depends on the
-        # torques about to be chosen).
-        f_0 = terms.known_force + self.mass * terms.r_s * self._phase_acceleration
-        bounds = self.force_bounds(terms.dl_dq_b)
-        step = None
-        offset = 0.0
+        step, requested = None, terms.u_standard
         if self.use_erg:
-            if self.erg.w is None:
-                self.start(t, measurement)
-            step = self.erg.update(terms.x, 0.0, self.constraints(terms, f_0, bounds))
-            offset = step.w
-        output = self._control_at(terms, offset)
+            step = ErgStep(w=float(governed.w), gamma=float(governed.gamma),
+                           lyapunov=float(governed.lyapunov), active=bool(governed.active),
+                           halvings=int(governed.halvings))
+            self.erg.w, requested = step.w, governed.u_governed
+        output = self._output(requested, terms.outputs)
         thrust = 0.0
         # The recovery's model is of a stance foot on the ground: no thrust while its
         # switch is open (a push that lifted it).
@@ -446,13 +493,15 @@ class VlipErgController(HzdController):
                                   terms.outputs)
         force, self._phase_acceleration = self._effect(terms, output.u)
         kp, kd = self.gains.kp, self.gains.kd
+        f_0 = float(governed.f_0)
         standard = f_0 + self.mass * (-kp * terms.x[0] - kd * terms.x[1])
         vlip = VlipSample(
             length=terms.length, length_rate=terms.length_rate,
-            reference=terms.nominal_length, governed=terms.nominal_length + offset,
+            reference=terms.nominal_length, governed=terms.nominal_length + (
+                step.w if step is not None else 0.0),
             force=float(force), standard_force=float(standard),
             dl_dq_b=terms.dl_dq_b,
-            force_bounds=bounds, erg=step)
+            force_bounds=(float(governed.force_low), float(governed.force_high)), erg=step)
         return Command(output.u, thrust, SsSample(output, vlip))
 
 
