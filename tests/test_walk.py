@@ -183,13 +183,15 @@ def test_a_singular_decoupling_matrix_ends_the_walk_as_a_controller_failure(robo
     from harpy.sim.hybrid import HybridSimulator
 
     controller = VlipErgController(robot, gait)
-    vlip_terms = controller.vlip_terms
+    sample = controller._sample  # the kernel's evaluation: the VLIP terms and the ERG's step
 
-    def singular_from_mid_step(q, v):
-        terms = vlip_terms(q, v)
-        return terms._replace(decoupling_pivots=0.0) if terms.outputs.s > 0.5 else terms
+    def singular_from_mid_step(q, v, governor):
+        terms, governed = sample(q, v, governor)
+        if terms.outputs.s > 0.5:
+            terms = terms._replace(decoupling_pivots=0.0)
+        return terms, governed
 
-    controller.vlip_terms = singular_from_mid_step
+    controller._sample = singular_from_mid_step
     log = HybridSimulator(robot, gait, controller).run(2)
     assert log.fell and log.fall_step == 0
     assert log.fall_reason.startswith("controller failure: singular decoupling matrix")

@@ -388,6 +388,14 @@ def _adopted(name: str, pending: Future, layout: dict | None, stacklevel: int
     return None
 
 
+def _picker(places: list) -> Callable[[Sequence], tuple]:
+    """A function of a sequence that returns a tuple of its items at ``places`` (one C call;
+    ``itemgetter`` of one place would return the item itself)."""
+    if len(places) > 1:
+        return itemgetter(*places)
+    return lambda items: tuple(items[place] for place in places)
+
+
 class Kernel:
     """``kernel(*inputs)`` returns the outputs of a function of one flat output holding
     outputs of ``shapes`` (``make_kernel`` makes them), fresh on every call: a ``float`` for
@@ -408,21 +416,35 @@ class Kernel:
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
         self._pending, self._owner = pending, os.getpid()
-        # Where each output lies in the flat result (an index for a scalar, else a slice),
-        # and the matrices among them with their shapes (stored row by row).
-        places: list[int | slice] = []
+        # Where each output lies in the flat result: the scalars' indices, the arrays'
+        # slices, and the matrices among the outputs with their shapes (stored row by row).
+        scalars: list[tuple[int, int]] = []
+        arrays: list[tuple[int, slice]] = []
         self._matrices: list[tuple[int, tuple[int, int]]] = []
         start = 0
         for k, (rows, columns) in enumerate(shapes):
             size = rows * columns
-            places.append(start if size == 1 else slice(start, start + size))
+            if size == 1:
+                scalars.append((k, start))
+            else:
+                arrays.append((k, slice(start, start + size)))
             if columns > 1:
                 self._matrices.append((k, (rows, columns)))
             start += size
-        if not places:
+        if not shapes:
             raise InputError(f"the {function.name()} kernel has no outputs: give it at least one")
-        # One C call slices them all (itemgetter of a single place would not give a tuple).
-        self._slice = itemgetter(*places) if len(places) > 1 else lambda flat: (flat[places[0]],)
+        # C calls pick them all from the call's copy: the scalars as Python floats (from one
+        # list), the arrays as views, then the outputs put back in their order.
+        pick_scalars = _picker([place for _, place in scalars])
+        pick_arrays = _picker([place for _, place in arrays])
+        position = {k: j for j, (k, _) in enumerate(scalars + arrays)}
+        order = _picker([position[k] for k in range(len(shapes))])
+        if not arrays:
+            self._pick = lambda flat: pick_scalars(flat.tolist())
+        elif not scalars:
+            self._pick = pick_arrays
+        else:
+            self._pick = lambda flat: order(pick_scalars(flat.tolist()) + pick_arrays(flat))
 
     @property
     def compiled(self) -> bool:
@@ -470,7 +492,7 @@ class Kernel:
                 held[k] = value if (type(value) is np.ndarray and not value.flags.writeable
                                     and value.flags.owndata) else None
         self._evaluate()
-        outputs = self._slice(self._result.copy())
+        outputs = self._pick(self._result.copy())
         if not self._matrices:
             return outputs
         outputs = list(outputs)
