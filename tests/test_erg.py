@@ -127,3 +127,13 @@ def test_a_steady_state_that_is_not_a_vector_is_refused():
     for bad in (lambda w: np.array([w, 0.0]), np.ones(3)):
         with pytest.raises(InputError, match="steady_state must be a vector G of 2"):
             ExplicitReferenceGovernor(P, kappa=1.0, eta=0.1, dt=DT, steady_state=bad)
+
+
+def test_constraints_on_another_state_size_are_refused():
+    from harpy.errors import InputError
+
+    erg = governor()
+    erg.reset(0.4)
+    wide = CONSTRAINTS._replace(c_x=np.hstack([CONSTRAINTS.c_x, np.ones((4, 1))]))
+    with pytest.raises(InputError, match="c_x has 3 columns; this governor's state has 2"):
+        erg.update(np.zeros(2), 0.4, wide)

@@ -76,6 +76,44 @@ def test_vlip_force_is_the_ground_force_along_the_leg(robot, heavier, gait, rng,
                                                   rel=1e-9, abs=1e-9)
 
 
+@pytest.mark.parametrize("body", ["nominal", "heavier torso"])
+def test_the_kernels_erg_step_is_the_governors_update(robot, heavier, gait, rng, body):
+    """The controller's kernel updates w as the generic governor does on eq. (7)'s rows
+    built from the same sample in NumPy: the bounds of u_v, f_0 and its rise and fall
+    ahead, the body's mass in P and the rows."""
+    from harpy.control.erg import ExplicitReferenceGovernor
+    from harpy.control.vlip_erg import _GovernorInput, lyapunov_weights, vlip_constraints
+
+    robot = robot if body == "nominal" else heavier
+    controller = VlipErgController(robot, gait)
+    settings, gains = controller.settings, controller.gains
+    moves = set()
+    for k, (q_s, v_s) in enumerate(near_orbit_states(gait, rng, count=12)):
+        q_e, v_e = controller.ss.embed(q_s, v_s)
+        # w at the state's own COM-distance error (V small: w moves) or anywhere near 0.
+        w = controller.vlip_terms(q_e, v_e).x[0] if k % 2 else 0.0
+        governor = _GovernorInput(w + rng.normal(0.0, 0.005), rng.normal(0.0, 5.0),
+                                  *np.abs(rng.normal(0.0, 2.0, 2)))
+        terms, governed = controller._sample(q_e, v_e, governor)
+        f_0, r = governed.f_0, terms.nominal_length
+        constraints = vlip_constraints(
+            robot.total_mass(), gains, (governed.force_low - f_0 + governor.fall,
+                                        governed.force_high - f_0 - governor.rise),
+            (settings.length_min - r, settings.length_max - r))
+        erg = ExplicitReferenceGovernor(np.diag(lyapunov_weights(robot.total_mass(), gains)),
+                                        settings.kappa, settings.eta, controller.erg.dt)
+        erg.reset(governor.w)
+        step = erg.update(terms.x, 0.0, constraints)
+        assert governed.w == pytest.approx(step.w, rel=1e-12, abs=1e-15)
+        assert governed.gamma == pytest.approx(step.gamma, rel=1e-9, abs=1e-12)
+        assert governed.lyapunov == pytest.approx(step.lyapunov, rel=1e-9, abs=1e-12)
+        assert (bool(governed.active), int(governed.halvings)) == (step.active, step.halvings)
+        moves.add(step.w != governor.w)
+    # Both cases: w moved toward 0, and w held where V > Gamma (the halvings are
+    # exercised in tests/test_erg.py, by the same governed_step).
+    assert moves == {True, False}
+
+
 def test_the_length_output_has_the_model_second_derivative(robot, gait, rng):
     """y'' = LgLf u + Lf^2 of the COM-distance row against a finite difference of y' along
     the SS dynamics with the torques held."""

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from harpy.dynamics.kernel import Kernel, KernelSymbols, make_kernel
 from harpy.errors import InputError
 
 # An update halved this many times without reaching V <= Gamma leaves w where it was.
@@ -77,9 +78,9 @@ class ExplicitReferenceGovernor:
                              f" steady state x_w = G w; got {steady_state!r}")
         self.P.flags.writeable = self.G.flags.writeable = False
         self.w: float | None = None  # the governed reference, set by ``reset``
-        # ``update`` evaluates ``governed_step`` as a CasADi function, one per number of
-        # constraint rows.
-        self._updates: dict[int, ca.Function] = {}
+        # ``update`` evaluates ``governed_step`` as a kernel, one per number of constraint
+        # rows.
+        self._updates: dict[int, Kernel] = {}
 
     def steady_state(self, w: float) -> np.ndarray:
         """x_w = G w."""
@@ -108,18 +109,27 @@ class ExplicitReferenceGovernor:
             raise InputError(f"the constraints' c_x has {columns} columns; this governor's"
                              f" state has {self.G.size}")
         if rows not in self._updates:
-            x_, r_, w_ = ca.SX.sym("x", columns), ca.SX.sym("r"), ca.SX.sym("w")
-            c_x, c_w, c_lim = (ca.SX.sym("c_x", rows, columns), ca.SX.sym("c_w", rows),
-                               ca.SX.sym("c_lim", rows))
-            step = governed_step(self.P, self.G, self.kappa, self.eta, self.dt, x_, r_, w_,
-                                 LinearConstraints(c_x, c_w, c_lim))
-            self._updates[rows] = ca.Function("erg_update", [x_, r_, w_, c_x, c_w, c_lim],
-                                              list(step))
-        w, gamma, lyapunov, active, halvings = (float(value) for value in self._updates[rows](
-            x, r, self.w, constraints.c_x, constraints.c_w, constraints.c_lim))
+            self._updates[rows] = make_kernel("erg_update", lambda: self._symbols(rows),
+                                              compile=False)
+        # CasADi holds a matrix column by column.
+        w, gamma, lyapunov, active, halvings = self._updates[rows](
+            x, r, self.w, np.ravel(constraints.c_x, order="F"), constraints.c_w,
+            constraints.c_lim)
         self.w = w
         return ErgStep(w=w, gamma=gamma, lyapunov=lyapunov, active=bool(active),
                        halvings=int(halvings))
+
+    def _symbols(self, rows: int) -> KernelSymbols:
+        """``update``'s step for ``rows`` constraints, on CasADi's virtual machine (a
+        governor's numbers are its own: not worth a compile)."""
+        columns = self.G.size
+        x, r, w = ca.SX.sym("x", columns), ca.SX.sym("r"), ca.SX.sym("w")
+        c_x, c_w, c_lim = (ca.SX.sym("c_x", rows, columns), ca.SX.sym("c_w", rows),
+                           ca.SX.sym("c_lim", rows))
+        step = governed_step(self.P, self.G, self.kappa, self.eta, self.dt, x, r, w,
+                             LinearConstraints(c_x, c_w, c_lim))
+        return KernelSymbols([x, r, w, c_x, c_w, c_lim], list(step),
+                             ["x", "r", "w", "c_x", "c_w", "c_lim"], list(ErgStep._fields))
 
 
 def governed_step(P, G, kappa: float, eta: float, dt: float, x, r, w,
