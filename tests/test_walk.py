@@ -13,6 +13,7 @@ from make_reference import PUSH  # late in step 2: an early, fast touchdown; a f
 from harpy.cli import main, parse_push
 from harpy.control.gait import load_gait
 from harpy.dynamics.contact_model import MODE_CODES
+from harpy.errors import InputError
 from harpy.sim.records import PHASE_DS
 from harpy.sim.walk import WalkOptions, WalkResult, run_walk, without_timing
 
@@ -160,6 +161,10 @@ def test_a_fall_is_a_result_with_everything_saved(robot, gait, tmp_path):
     assert again.summary["fall_reason"] == summary["fall_reason"]
     np.testing.assert_array_equal(again.trajectory["q"], result.trajectory["q"])
     assert again.trajectory["t"][-1] > 0.5  # the samples up to the fall are kept
+    # Made from the log once, when first read; a result is given one or the other.
+    assert result.trajectory is result.trajectory
+    with pytest.raises(InputError, match="its trajectory or the log"):
+        WalkResult(summary)
 
 
 def test_a_controller_failure_is_a_result(robot, gait):
@@ -210,8 +215,6 @@ def test_ds_duration_off_the_control_grid_is_a_parameter_error(robot, gait):
 
 
 def test_push_specs_are_checked():
-    from harpy.errors import InputError
-
     assert parse_push("force=2,duration=0.05,at=1.0,angle=90").vector()[1] == pytest.approx(2)
     for bad in ("impulse=1", "impulse=1,force=2,at=1", "kick=1,at=1", "impulse=x,at=1",
                 "impulse=1,at=1,step=2,phase=0.5", "impulse=1,step=2"):

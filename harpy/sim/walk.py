@@ -175,10 +175,22 @@ class WalkOptions:
             self.push.validate(self.steps, step_duration)
 
 
-@dataclass
 class WalkResult:
-    summary: dict[str, Any]
-    trajectory: dict[str, np.ndarray]
+    """A walk's summary and its trajectory, every sample's named arrays: made from the walk's
+    log when first read (a campaign reads only the summaries)."""
+
+    def __init__(self, summary: dict[str, Any], trajectory: dict[str, np.ndarray] | None = None,
+                 log: WalkLog | None = None):
+        if (trajectory is None) == (log is None):
+            raise InputError("give a WalkResult its trajectory or the log it is made of")
+        self.summary = summary
+        self._trajectory, self._log = trajectory, log
+
+    @property
+    def trajectory(self) -> dict[str, np.ndarray]:
+        if self._trajectory is None:
+            self._trajectory, self._log = self._log.arrays(), None
+        return self._trajectory
 
     def save(self, out: str | Path) -> Path:
         """``out/summary.json`` and ``out/trajectory.npz``."""
@@ -319,7 +331,7 @@ def run_walk(robot, walking: Gait | GaitLibrary, options: WalkOptions | None = N
         log.fell, log.fall_reason, log.fall_cause, log.fall_step = False, "", "", None
     summary = summarise(simulator.plant.robot, gait, options, log, wall, gait_source)
     summary.update(interrupted=interrupted, legend=LEGEND)
-    return WalkResult(summary=summary, trajectory=log.arrays())
+    return WalkResult(summary, log=log)
 
 
 def summarise(plant_robot, gait: Gait, options: WalkOptions, log: WalkLog, wall: float,
