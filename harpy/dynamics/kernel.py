@@ -433,18 +433,19 @@ class Kernel:
             start += size
         if not shapes:
             raise InputError(f"the {function.name()} kernel has no outputs: give it at least one")
-        # C calls pick them all from the call's copy: the scalars as Python floats (from one
-        # list), the arrays as views, then the outputs put back in their order.
-        pick_scalars = _picker([place for _, place in scalars])
+        # C calls pick them all from the call's copy: the scalars as Python floats (taken
+        # out together), the arrays as views, then the outputs put back in their order.
+        scalar_places = np.array([place for _, place in scalars], dtype=int)
         pick_arrays = _picker([place for _, place in arrays])
         position = {k: j for j, (k, _) in enumerate(scalars + arrays)}
         order = _picker([position[k] for k in range(len(shapes))])
         if not arrays:
-            self._pick = lambda flat: pick_scalars(flat.tolist())
+            self._pick = lambda flat: tuple(flat[scalar_places].tolist())
         elif not scalars:
             self._pick = pick_arrays
         else:
-            self._pick = lambda flat: order(pick_scalars(flat.tolist()) + pick_arrays(flat))
+            self._pick = lambda flat: order(tuple(flat[scalar_places].tolist())
+                                            + pick_arrays(flat))
 
     @property
     def compiled(self) -> bool:
