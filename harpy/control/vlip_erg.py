@@ -452,6 +452,8 @@ class VlipErgController(HzdController):
 
     def _sample(self, q: np.ndarray, v: np.ndarray, governor: _GovernorInput
                 ) -> tuple[_VlipTerms, _Governed]:
+        """The kernel at a canonical state (q, v): the VLIP terms, and the ERG's step from
+        ``governor``."""
         values = self._vlip_kernel(q, v, self._vlip_values, governor, self.robot.inertia)
         outputs, terms = len(OUTPUT_FIELDS), len(OUTPUT_FIELDS) + len(_VLIP_FIELDS)
         return (_VlipTerms(OutputTerms(*values[:outputs]), *values[outputs:terms]),
