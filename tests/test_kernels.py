@@ -136,7 +136,8 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, mo
         fresh = harpy.load()
         controller = VlipErgController(fresh, gait)
         gait_inputs.update(ss_controller=controller._gait_values,
-                           vlip_controller=controller._vlip_values)
+                           vlip_controller=controller._vlip_values,
+                           governor=controller._governor_numbers)
         return {"pinned_steps": [fresh.single_support(foot).steps_kernel(2) for foot in FEET],
                 "ss_controller": [controller._kernel],
                 "vlip_controller": [controller._vlip_kernel],
@@ -156,10 +157,12 @@ def test_compiled_kernels_give_the_virtual_machines_numbers(robot, gait, rng, mo
         inputs = {"pinned_steps": (q_s, v_s, rng.normal(0, 0.5, 4), rng.normal(0, 2.0, 2),
                                    rng.normal(0, 2.0), 5e-4, robot.inertia),
                   "ss_controller": (q_e, v_e, gait_inputs["ss_controller"], robot.inertia),
-                  # The ERG's offset, the last s'' and f_0's rise and fall ahead.
+                  # The ERG's offset, the last s'' and f_0's rise and fall ahead, then its
+                  # settings.
                   "vlip_controller": (q_e, v_e, gait_inputs["vlip_controller"],
                                       (rng.normal(0, 0.01), rng.normal(0, 5.0),
-                                       *np.abs(rng.normal(0, 1.0, 2))), robot.inertia),
+                                       *np.abs(rng.normal(0, 1.0, 2))),
+                                      gait_inputs["governor"], robot.inertia),
                   "ds_linearisation": (q, v, rng.normal(0, 0.5, 4), 1.5, robot.inertia),
                   "double_support_step": (q, v, rng.normal(0, 0.5, 4), 1.5,
                                           rng.normal(0, 0.1, 4), 1e-3, robot.inertia)}

@@ -76,16 +76,23 @@ def test_vlip_force_is_the_ground_force_along_the_leg(robot, heavier, gait, rng,
                                                   rel=1e-9, abs=1e-9)
 
 
-@pytest.mark.parametrize("body", ["nominal", "heavier torso"])
+@pytest.mark.parametrize("body", ["nominal", "heavier torso", "other governor"])
 def test_the_kernels_erg_step_is_the_governors_update(robot, heavier, gait, rng, body):
     """The controller's kernel updates w as the generic governor does on eq. (7)'s rows
     built from the same sample in NumPy: the bounds of u_v, f_0 and its rise and fall
-    ahead, the body's mass in P and the rows."""
+    ahead, the body's mass in P and the rows, the governor's settings (inputs of the one
+    kernel that every body and setting shares)."""
     from harpy.control.erg import ExplicitReferenceGovernor
     from harpy.control.vlip_erg import _GovernorInput, lyapunov_weights, vlip_constraints
 
-    robot = robot if body == "nominal" else heavier
+    nominal = VlipErgController(robot, gait)
+    if body == "heavier torso":
+        robot = heavier
+    elif body == "other governor":
+        robot = harpy.load(params=dataclasses.replace(robot.params, erg=dataclasses.replace(
+            robot.params.erg, vlip_force_max=10.0, length_max=0.55, kappa=50.0, eta=0.001)))
     controller = VlipErgController(robot, gait)
+    assert controller._vlip_kernel is nominal._vlip_kernel
     settings, gains = controller.settings, controller.gains
     moves = set()
     for k, (q_s, v_s) in enumerate(near_orbit_states(gait, rng, count=12)):
@@ -96,6 +103,10 @@ def test_the_kernels_erg_step_is_the_governors_update(robot, heavier, gait, rng,
                                   *np.abs(rng.normal(0.0, 2.0, 2)))
         terms, governed = controller._sample(q_e, v_e, governor)
         f_0, r = governed.f_0, terms.nominal_length
+        mapped = robot.params.limits.torque_limit / max(np.abs(terms.dl_dq_b).max(), 1e-9)
+        assert (governed.force_low, governed.force_high) == pytest.approx(
+            (max(settings.vlip_force_min, -mapped), min(settings.vlip_force_max, mapped)),
+            rel=1e-12)
         constraints = vlip_constraints(
             robot.total_mass(), gains, (governed.force_low - f_0 + governor.fall,
                                         governed.force_high - f_0 - governor.rise),

@@ -134,8 +134,8 @@ class ExplicitReferenceGovernor:
 
 def governed_step(P, G, kappa: float, eta: float, dt: float, x, r, w,
                   constraints: LinearConstraints) -> ErgStep:
-    """One ERG sample from w in CasADi symbols (P, x, r, w and the constraints may be
-    symbols; G, kappa, eta and dt are numbers): w moves toward r along the navigation field
+    """One ERG sample from w in CasADi symbols (any argument but the steady state G may be
+    a symbol): w moves toward r along the navigation field
     at the rate kappa (Gamma - V), eq. (12), never past r, and the move is halved until
     V(x, w+) <= Gamma(w+), at most MAX_HALVINGS times (then w stays). Gamma is eq. (10);
     V is expanded about w, exact there: V = e'Pe - 2 d G'Pe + d^2 G'PG, e = x - G w, d the

@@ -153,32 +153,33 @@ class HzdController:
         self._gait_values.flags.writeable = False  # the kernel copies it in once
 
     def _controller_kernel(self, name: str, names: tuple[str, ...], outputs,
-                           *depends_on, extra: int = 0, sample: int = 0) -> Kernel:
+                           *depends_on, extra: int = 0,
+                           inputs: tuple[tuple[str, int], ...] = ()) -> Kernel:
         """The kernel of ``outputs(q, v, ConstraintSymbols)``, CasADi symbols of the
         quantities ``names`` at a canonical state (q, v), with ``extra`` more gait numbers
         after the constraints' (``outputs`` gets them as ``ConstraintSymbols`` and the
-        flat input's tail) and ``sample`` numbers of the controller's own state (an input
-        after the gait's, passed to ``outputs`` last). Shared by the controllers of this
-        robot, degree, gains and ``depends_on`` (what else ``outputs`` reads)."""
+        flat input's tail) and more ``inputs`` (name, size) after the gait's, passed to
+        ``outputs`` last. Shared by the controllers of this robot, degree, gains and
+        ``depends_on`` (what else ``outputs`` reads)."""
         degree = self.degree
         size = 4 * (degree + 1) + 2
 
         def symbols() -> KernelSymbols:
             q, v = ca.SX.sym("q", self.robot.nq), ca.SX.sym("v", self.robot.nq)
             flat = ca.SX.sym("gait", size + extra)
-            state = [ca.SX.sym("sample", sample)] if sample else []
+            more = [ca.SX.sym(input_name, count) for input_name, count in inputs]
             constraints = ConstraintSymbols.of(flat, degree)
-            arguments = (q, v, constraints) + ((flat[size:],) if extra else ()) + tuple(state)
-            return KernelSymbols([q, v, flat, *state, self.robot.symbolic().inertia],
+            arguments = (q, v, constraints) + ((flat[size:],) if extra else ()) + tuple(more)
+            return KernelSymbols([q, v, flat, *more, self.robot.symbolic().inertia],
                                  outputs(*arguments),
-                                 ["q", "v", "gait", *(["sample"] if sample else []),
+                                 ["q", "v", "gait", *(input_name for input_name, _ in inputs),
                                   "inertia"], names)
 
         kind = type(self)
         # A class of harpy's own builds its symbols with harpy's code, which the disk cache
         # keys on; a user's subclass may build others: its kernels are compiled afresh.
         return self.robot.kernel((name, f"{kind.__module__}.{kind.__qualname__}", degree,
-                                  extra, sample, self.gains, self.phase_from_legs,
+                                  extra, inputs, self.gains, self.phase_from_legs,
                                   *depends_on),
                                  symbols,
                                  cached=kind.__module__.startswith("harpy."))

@@ -236,6 +236,20 @@ class _GovernorInput(NamedTuple):
 _NO_GOVERNOR = _GovernorInput(0.0, 0.0, 0.0, 0.0)  # for the VLIP terms alone
 
 
+class _GovernorNumbers(NamedTuple):
+    """The ERG's settings as the controller's kernel takes them (an input, so that one
+    compiled kernel serves every setting)."""
+
+    force_min: float     # N, the VLIP force range
+    force_max: float
+    length_min: float    # m, the COM distance's range
+    length_max: float
+    torque_limit: float  # N m
+    kappa: float         # eq. (12)'s gain
+    eta: float           # m, the navigation field's smoothing radius
+    dt: float            # s, the control period
+
+
 class VlipErgController(HzdController):
     """The SS controller of the walk: the HZD I/O linearisation with the stance knee's
     virtual constraint replaced by the COM distance l - r(s) - e, e governed by the ERG.
@@ -261,6 +275,12 @@ class VlipErgController(HzdController):
         self.erg = ExplicitReferenceGovernor(np.diag(lyapunov_weights(self.mass, gains)),
                                              kappa=self.settings.kappa, eta=self.settings.eta,
                                              dt=control_period or robot.params.control.period)
+        erg, settings = self.erg, self.settings
+        self._governor_numbers = np.array(_GovernorNumbers(
+            settings.vlip_force_min, settings.vlip_force_max, settings.length_min,
+            settings.length_max, robot.params.limits.torque_limit, erg.kappa, erg.eta,
+            erg.dt), dtype=float)
+        self._governor_numbers.flags.writeable = False  # the kernel copies it in once
         super().__init__(robot, gait, gains, phase_from_legs=phase_from_legs)
 
     def _build_kernels(self) -> None:
@@ -269,9 +289,9 @@ class VlipErgController(HzdController):
         # gait input the virtual constraints' numbers, then r(s)'s coefficients.
         self._vlip_kernel = self._controller_kernel(
             "vlip_controller", OUTPUT_FIELDS + _VLIP_FIELDS + _Governed._fields,
-            self._symbolic_sample, self.length_row, self.gravity, self.torque_limit,
-            self.settings, self.erg.dt, extra=_FIT_DEGREE + 1,
-            sample=len(_GovernorInput._fields))
+            self._symbolic_sample, self.length_row, self.gravity, extra=_FIT_DEGREE + 1,
+            inputs=(("sample", len(_GovernorInput._fields)),
+                    ("governor", len(_GovernorNumbers._fields))))
         if self.recovery is not None:
             self._recovery_kernel = self._controller_kernel(
                 "ss_recovery", RECOVERY_FIELDS,
@@ -350,28 +370,29 @@ class VlipErgController(HzdController):
         return value + slope * (s - end), slope, ca.if_else(s == end, curvature, 0.0)
 
     def _symbolic_sample(self, q: ca.SX, v: ca.SX, constraints: ConstraintSymbols,
-                         nominal_length: ca.SX, sample: ca.SX) -> tuple:
+                         nominal_length: ca.SX, sample: ca.SX, numbers: ca.SX) -> tuple:
         """The kernel's outputs: ``_VlipTerms`` and the ERG's update of the sample
-        (``_Governed``) from ``sample`` (``_GovernorInput``): eq. (7)'s rows for u_v within
-        this sample's bounds, f_0 at its worst over the rest of the step, l = r(s) + x_1."""
+        (``_Governed``) from ``sample`` (``_GovernorInput``) with the settings ``numbers``
+        (``_GovernorNumbers``): eq. (7)'s rows for u_v within this sample's bounds, f_0 at
+        its worst over the rest of the step, l = r(s) + x_1."""
         terms = self._symbolic_vlip_terms(q, v, constraints, nominal_length)
         governor = _GovernorInput(*(sample[k] for k in range(sample.numel())))
+        limits = _GovernorNumbers(*(numbers[k] for k in range(numbers.numel())))
         mass = self.robot.symbolic().total_mass
         f_0 = terms.known_force + mass * terms.r_s * governor.phase_acceleration
         # The VLIP force range, and |Upsilon(u_v)| <= torque_limit.
-        mapped = self.torque_limit / ca.fmax(ca.mmax(ca.fabs(terms.dl_dq_b)), 1e-9)
-        low = ca.fmax(self.settings.vlip_force_min, -mapped)
-        high = ca.fmin(self.settings.vlip_force_max, mapped)
+        mapped = limits.torque_limit / ca.fmax(ca.mmax(ca.fabs(terms.dl_dq_b)), 1e-9)
+        low = ca.fmax(limits.force_min, -mapped)
+        high = ca.fmin(limits.force_max, mapped)
         r = terms.nominal_length
         c_x, c_w, c_lim = _vlip_rows(
             mass, self.gains, (low - f_0 + governor.fall, high - f_0 - governor.rise),
-            (self.settings.length_min - r, self.settings.length_max - r))
+            (limits.length_min - r, limits.length_max - r))
         constraints = LinearConstraints(ca.vertcat(*(ca.horzcat(*row) for row in c_x)),
                                         ca.vertcat(*c_w), ca.vertcat(*c_lim))
-        erg = self.erg
         step = governed_step(ca.diag(ca.vertcat(*lyapunov_weights(mass, self.gains))),
-                             erg.G, erg.kappa, erg.eta, erg.dt, terms.x, 0.0, governor.w,
-                             constraints)
+                             self.erg.G, limits.kappa, limits.eta, limits.dt, terms.x, 0.0,
+                             governor.w, constraints)
         governed = _Governed(f_0, low, high, *step,
                              u_governed=terms.u_standard + step.w * terms.u_per_offset)
         return terms.flat() + tuple(governed)
@@ -454,7 +475,8 @@ class VlipErgController(HzdController):
                 ) -> tuple[_VlipTerms, _Governed]:
         """The kernel at a canonical state (q, v): the VLIP terms, and the ERG's step from
         ``governor``."""
-        values = self._vlip_kernel(q, v, self._vlip_values, governor, self.robot.inertia)
+        values = self._vlip_kernel(q, v, self._vlip_values, governor,
+                                   self._governor_numbers, self.robot.inertia)
         outputs, terms = len(OUTPUT_FIELDS), len(OUTPUT_FIELDS) + len(_VLIP_FIELDS)
         return (_VlipTerms(OutputTerms(*values[:outputs]), *values[outputs:terms]),
                 _Governed(*values[terms:]))
