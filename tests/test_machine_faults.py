@@ -256,13 +256,14 @@ def test_the_next_run_tidies_what_a_dead_run_left(tmp_path):
 
 def test_sigterm_stops_a_walk_as_ctrl_c_does(tmp_path):
     out = tmp_path / "walk"
-    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "200",
+    steps = 2000  # a minute or more at a real-time factor of 20: the signal comes mid-walk
+    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", str(steps),
                              "--quiet", "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         wait_until(lambda: (tmp_path / ".walk.partial").exists(), 60, "the walk to start")
         # Past the set-up (imports, controllers: seconds when other tests share the cores),
-        # into the walk (200 steps take over 20 s).
+        # into the walk.
         time.sleep(8.0)
         walk.send_signal(signal.SIGTERM)
         _, stderr = walk.communicate(timeout=120)
@@ -272,7 +273,7 @@ def test_sigterm_stops_a_walk_as_ctrl_c_does(tmp_path):
     lines = stderr.splitlines()
     assert len(lines) == 1 and "interrupted at" in lines[0], stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["interrupted"] and 0 < summary["steps_completed"] < 200
+    assert summary["interrupted"] and 0 < summary["steps_completed"] < steps
 
 
 def test_a_killed_campaign_leaves_no_worker_behind(tmp_path):

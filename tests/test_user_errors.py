@@ -303,7 +303,8 @@ def _wait_for(condition, timeout):
 
 def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_path):
     out = tmp_path / "walk"
-    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", "200",
+    steps = 2000  # a minute or more at a real-time factor of 20: the signal comes mid-walk
+    walk = subprocess.Popen([sys.executable, "-m", "harpy.cli", "walk", "--steps", str(steps),
                              "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -313,7 +314,7 @@ def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_pa
                                      "another harpy run")
         assert f"pid {walk.pid}" in line
         # Past the set-up (imports, controllers: seconds when other tests share the cores),
-        # into the walk (200 steps take over 20 s).
+        # into the walk.
         time.sleep(8.0)
         walk.send_signal(signal.SIGINT)
         stdout, stderr = walk.communicate(timeout=120)
@@ -324,7 +325,7 @@ def test_ctrl_c_writes_what_was_simulated_and_a_concurrent_run_is_refused(tmp_pa
     assert len(lines) == 1 and "interrupted at" in lines[0] and "Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and not summary["fell"]
-    assert summary["steps_completed"] < 200
+    assert summary["steps_completed"] < steps
     with np.load(out / "trajectory.npz") as data:
         assert 0 < data["t"][-1] == pytest.approx(summary["simulated_time_s"])
     assert (out / "replay.html").stat().st_size > 0 and "steps" in stdout
