@@ -54,6 +54,12 @@ class ErgStep(NamedTuple):
     active: bool        # the governor held w away from r this step
     halvings: int
 
+    @classmethod
+    def of_numbers(cls, w: float, gamma: float, lyapunov: float, active: float,
+                   halvings: float) -> ErgStep:
+        """From ``governed_step`` evaluated by a kernel, whose outputs are all floats."""
+        return cls(w, gamma, lyapunov, bool(active), int(halvings))
+
 
 class ExplicitReferenceGovernor:
     """ERG for a scalar reference whose steady state is x_w = G w (``steady_state`` G,
@@ -76,6 +82,7 @@ class ExplicitReferenceGovernor:
         if self.G is None or self.G.shape != (P.shape[0],):
             raise InputError(f"steady_state must be a vector G of {P.shape[0]} numbers, the"
                              f" steady state x_w = G w; got {steady_state!r}")
+        # P and G are fixed (read-only): ``update``'s kernels are made of them.
         self.P.flags.writeable = self.G.flags.writeable = False
         self.w: float | None = None  # the governed reference, set by ``reset``
         # ``update`` evaluates ``governed_step`` as a kernel, one per number of constraint
@@ -112,12 +119,11 @@ class ExplicitReferenceGovernor:
             self._updates[rows] = make_kernel("erg_update", lambda: self._symbols(rows),
                                               compile=False)
         # CasADi holds a matrix column by column.
-        w, gamma, lyapunov, active, halvings = self._updates[rows](
+        step = ErgStep.of_numbers(*self._updates[rows](
             x, r, self.w, np.ravel(constraints.c_x, order="F"), constraints.c_w,
-            constraints.c_lim)
-        self.w = w
-        return ErgStep(w=w, gamma=gamma, lyapunov=lyapunov, active=bool(active),
-                       halvings=int(halvings))
+            constraints.c_lim))
+        self.w = step.w
+        return step
 
     def _symbols(self, rows: int) -> KernelSymbols:
         """``update``'s step for ``rows`` constraints, on CasADi's virtual machine (a

@@ -501,9 +501,8 @@ class VlipErgController(HzdController):
                 f"singular decoupling matrix LgLf h (pivot ratio {terms.decoupling_pivots:.1e})")
         step, requested = None, terms.u_standard
         if self.use_erg:
-            step = ErgStep(w=float(governed.w), gamma=float(governed.gamma),
-                           lyapunov=float(governed.lyapunov), active=bool(governed.active),
-                           halvings=int(governed.halvings))
+            step = ErgStep.of_numbers(governed.w, governed.gamma, governed.lyapunov,
+                                      governed.active, governed.halvings)
             self.erg.w, requested = step.w, governed.u_governed
         output = self._output(requested, terms.outputs)
         thrust = 0.0
