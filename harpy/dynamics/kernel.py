@@ -413,6 +413,9 @@ class Kernel:
         self._shapes = tuple(shapes)
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._held: list[np.ndarray | None] = [None] * len(self._inputs)  # in the buffers
+        # A float for a one-number input is written as an item: a quarter of the cost of
+        # a slice assignment, which takes numpy's general path.
+        self._single = tuple(array.size == 1 for array in self._inputs)
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
         self._pending, self._owner = pending, os.getpid()
@@ -485,13 +488,19 @@ class Kernel:
         if len(inputs) != len(held):
             raise InputError(f"the {self.function.name()} kernel takes {len(held)} inputs"
                              f" ({', '.join(self.input_names)}), not {len(inputs)}")
+        buffers, single = self._inputs, self._single
         for k, value in enumerate(inputs):
             # A read-only array that owns its data and is in its buffer already (the body's
             # parameters, the gait's values) is not copied again: it cannot have changed.
-            if value is not held[k]:
-                self._inputs[k][:] = value
-                held[k] = value if (type(value) is np.ndarray and not value.flags.writeable
-                                    and value.flags.owndata) else None
+            if value is held[k]:
+                continue
+            if single[k] and type(value) is float:
+                buffers[k][0] = value
+                held[k] = None
+                continue
+            buffers[k][...] = value
+            held[k] = value if (type(value) is np.ndarray and value.base is None
+                                and not value.flags.writeable) else None
         self._evaluate()
         outputs = self._pick(self._result.copy())
         if not self._matrices:
