@@ -9,6 +9,7 @@ integrates between its decisions and looks for the events (landings, slips that 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,8 +92,11 @@ class ContactModel:
     def contacts(self, feet: tuple[str, ...]) -> PointContacts:
         return self.robot.contacts(feet, self.damping)
 
-    def in_cone(self, force: np.ndarray) -> bool:
-        return force[1] >= 0.0 and abs(force[0]) <= self.friction.mu_s * force[1]
+    def in_cone(self, force: Sequence[float]) -> bool:
+        """The force (tangential, normal) inside the static friction cone; a list of two
+        Python floats is checked faster than an array's numpy scalars."""
+        tangential, normal = force
+        return normal >= 0.0 and abs(tangential) <= self.friction.mu_s * normal
 
     def slip_speed(self, q: np.ndarray, v: np.ndarray, foot: str) -> float:
         return float(self.robot.foot_velocity(q, v, foot)[0])

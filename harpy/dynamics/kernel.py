@@ -419,36 +419,35 @@ class Kernel:
         self._result = np.zeros(function.nnz_out(0))
         self._bind(function)
         self._pending, self._owner = pending, os.getpid()
-        # Where each output lies in the flat result: the scalars' indices, the arrays'
-        # slices, and the matrices among the outputs with their shapes (stored row by row).
+        if not shapes:
+            raise InputError(f"the {function.name()} kernel has no outputs: give it at least one")
+        # Where each output lies in the flat result: the scalars' indices, and views of the
+        # result shaped as the other outputs (matrices stored row by row).
         scalars: list[tuple[int, int]] = []
-        arrays: list[tuple[int, slice]] = []
-        self._matrices: list[tuple[int, tuple[int, int]]] = []
+        arrays: list[tuple[int, np.ndarray]] = []
         start = 0
         for k, (rows, columns) in enumerate(shapes):
             size = rows * columns
             if size == 1:
                 scalars.append((k, start))
             else:
-                arrays.append((k, slice(start, start + size)))
-            if columns > 1:
-                self._matrices.append((k, (rows, columns)))
+                view = self._result[start:start + size]
+                arrays.append((k, view.reshape(rows, columns) if columns > 1 else view))
             start += size
-        if not shapes:
-            raise InputError(f"the {function.name()} kernel has no outputs: give it at least one")
-        # C calls pick them all from the call's copy: the scalars as Python floats (taken
-        # out together), the arrays as views, then the outputs put back in their order.
+        # A call takes the scalars out together as Python floats and copies each array out
+        # of its view (in C, by map), then puts the outputs back in their order.
         scalar_places = np.array([place for _, place in scalars], dtype=int)
-        pick_arrays = _picker([place for _, place in arrays])
+        views = tuple(view for _, view in arrays)
         position = {k: j for j, (k, _) in enumerate(scalars + arrays)}
         order = _picker([position[k] for k in range(len(shapes))])
+        result, copy = self._result, np.ndarray.copy
         if not arrays:
-            self._pick = lambda flat: tuple(flat[scalar_places].tolist())
+            self._pick = lambda: tuple(result[scalar_places].tolist())
         elif not scalars:
-            self._pick = pick_arrays
+            self._pick = lambda: tuple(map(copy, views))
         else:
-            self._pick = lambda flat: order(tuple(flat[scalar_places].tolist())
-                                            + pick_arrays(flat))
+            self._pick = lambda: order(tuple(result[scalar_places].tolist())
+                                       + tuple(map(copy, views)))
 
     @property
     def compiled(self) -> bool:
@@ -502,10 +501,4 @@ class Kernel:
             held[k] = value if (type(value) is np.ndarray and value.base is None
                                 and not value.flags.writeable) else None
         self._evaluate()
-        outputs = self._pick(self._result.copy())
-        if not self._matrices:
-            return outputs
-        outputs = list(outputs)
-        for k, shape in self._matrices:
-            outputs[k] = outputs[k].reshape(shape)
-        return tuple(outputs)
+        return self._pick()

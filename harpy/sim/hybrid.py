@@ -393,8 +393,8 @@ class HybridSimulator:
             report.saturated_samples += int(output.saturated)
             report.peak_ss_thrust = max(report.peak_ss_thrust, abs(command.thrust))
             if sample.stance in ground:
-                force = result.forces[sample.stance]
-                report.ss_min_normal_force = min(report.ss_min_normal_force, float(force[1]))
+                force = result.forces[sample.stance].tolist()
+                report.ss_min_normal_force = min(report.ss_min_normal_force, force[1])
                 report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
                                                    friction_ratio(force))
             height = float(self.robot.foot_position(log.q[-1], other_leg(sample.stance))[1])

@@ -268,10 +268,10 @@ class ContactPlant:
         """The contact forces and modes at the start of the period (the sample's), once."""
         if result.forces:
             return
-        forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
+        # A copy, whose rows (views) are the result's.
+        rows = np.array(forces, dtype=float).reshape(len(feet), len(NO_FORCE))
         result.forces = dict.fromkeys(FEET, NO_FORCE)
-        for k, foot in enumerate(feet):
-            result.forces[foot] = forces[2 * k:2 * k + 2]
+        result.forces.update(zip(feet, rows, strict=True))
         result.modes = dict(zip(feet, modes, strict=True))
 
     def _double_support_period(self, state, u, thrust, dt, result) -> bool:
@@ -302,15 +302,17 @@ class ContactPlant:
         inertia = self._inertia
         q_s, v_s, forces, heights, q_e, v_e = steps(q_s0, v_s0, u, push, thrust,
                                                     span / self.substeps, inertia)
+        # Python floats: these few numbers are read one by one.
+        in_cone, step_forces, step_heights = self.contact.in_cone, forces.tolist(), heights.tolist()
         done = 0  # the steps whose stance force at their start is in the cone
-        while done < self.substeps and self.contact.in_cone(forces[done]):
+        while done < self.substeps and in_cone(step_forces[done]):
             done += 1
         if done == 0:
             return 0.0
         self._record_forces(result, (stance,), forces[0], [STICK])
         advanced = span * done / self.substeps
-        level = min(0.0, heights[0] - GROUND_SLACK)
-        landed = heights[done] <= level
+        level = min(0.0, step_heights[0] - GROUND_SLACK)
+        landed = step_heights[done] <= level
         if landed:
             # Each try integrates ``done`` steps of tau / done, as the span did.
             advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, thrust, tau / done,

@@ -4,6 +4,7 @@ physical coordinates (the legs' real names, world x)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
@@ -184,5 +185,7 @@ class WalkLog:
                 "s": np.array(self.s), **VlipLog.from_records(self.vlip).arrays()}
 
 
-def friction_ratio(force: np.ndarray) -> float:
-    return abs(force[0]) / force[1] if force[1] > 0 else math.inf
+def friction_ratio(force: Sequence[float]) -> float:
+    """|tangential| / normal of a force (tangential, normal); infinite off the ground."""
+    tangential, normal = force
+    return abs(tangential) / normal if normal > 0 else math.inf
