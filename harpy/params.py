@@ -305,7 +305,9 @@ class StepToStepSettings:
         at_most=(1.0, "above 1 the next gait would overshoot the speed measured"))
 
     def _validate(self) -> None:
-        _require_all_positive(self, "step_to_step")
+        # Zero is the regulator's own setting for "always the nominal gait".
+        _require_non_negative(self, "step_to_step", "gain",
+                              "give 0 (always the nominal gait) to 1")
 
 
 @dataclass(frozen=True)
@@ -373,11 +375,8 @@ class DesignSettings:
         # Zero is a design choice here: a gait designed without the thruster, or with no
         # stall margin, joint margin or ensemble spread.
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ParameterError(
-                    f"design.{f.name} = {value!r} is not a finite number >= 0; give a share,"
-                    " a margin or a count of at least 0.")
+            _require_non_negative(self, "design", f.name,
+                                  "give a share, a margin or a count of at least 0")
         if self.ensemble_size < 1:
             raise ParameterError("design.ensemble_size = 0: give 1 (the nominal plant) to 4")
 
@@ -628,6 +627,13 @@ def _require_positive(section: Any, section_name: str, name: str) -> None:
             f"{section_name}.{name} = {_with_unit(value, _unit(type(section), name))} is not a"
             " positive finite number: masses, lengths, limits and durations must be > 0."
         )
+
+
+def _require_non_negative(section: Any, section_name: str, name: str, hint: str) -> None:
+    value = getattr(section, name)
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ParameterError(f"{section_name}.{name} = {value!r} is not a finite number >= 0;"
+                             f" {hint}.")
 
 
 def _require_all_positive(section: Any, section_name: str) -> None:

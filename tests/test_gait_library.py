@@ -2,6 +2,7 @@
 file, and the speed regulator's choice of the next gait from the step walked before a touchdown."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ from harpy.control.gait import GaitFileError, load_gait
 from harpy.control.gait_library import GaitLibrary, interpolate, load_walking_gait
 from harpy.control.interface import Measurement
 from harpy.control.step_to_step import SpeedRegulator
+from harpy.errors import ParameterError
+from harpy.params import Parameters
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +98,16 @@ def test_the_regulator_walks_the_gait_of_the_speed_the_robot_walked(robot, libra
     assert touchdowns(regulator(0.0), fast.speed)[1].speed == nominal.speed
     with pytest.raises(Exception, match="gain"):
         SpeedRegulator(robot, library, 1.5)
+
+
+def test_the_parameters_take_every_gain_the_regulator_takes():
+    """[step_to_step] gain reads 0 (the nominal gait always) to 1, as SpeedRegulator does,
+    and refuses a negative or non-finite gain in one line naming the field."""
+    for gain in (0.0, 0.5, 1.0):
+        assert Parameters.from_dict({"step_to_step": {"gain": gain}}).step_to_step.gain == gain
+    for gain in (-0.1, math.nan, 1.5):
+        with pytest.raises(ParameterError, match=r"step_to_step\.gain"):
+            Parameters.from_dict({"step_to_step": {"gain": gain}})
 
 
 def test_a_walk_over_the_packaged_library_follows_the_speed_it_walked(robot):
