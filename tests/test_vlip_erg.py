@@ -11,7 +11,7 @@ from conftest import ss_measurement
 
 import harpy
 from harpy.control.gait import load_gait
-from harpy.control.hzd import HzdController
+from harpy.control.hzd import Gains, HzdController
 from harpy.control.vlip_erg import VlipErgController
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.params import Parameters
@@ -43,6 +43,24 @@ def test_r_of_s_is_fitted_once_per_robot_and_gait_and_is_the_fit_made_anew(robot
     assert not np.array_equal(other.coefficients, first.nominal_length.coefficients)
     with pytest.raises(ValueError, match="read-only"):
         first.nominal_length.coefficients[0, 0] = 0.0
+
+
+def test_f_0_ahead_is_kept_per_robot_gait_and_gains_and_is_the_one_made_anew(robot, gait):
+    """The look-ahead of f_0 is computed once per robot, gait and gains: a controller of
+    those gets the same object, with the numbers its own computation gives; other gains
+    give another look-ahead."""
+    first = VlipErgController(robot, gait)
+    again = VlipErgController(robot, gait, use_erg=False)
+    assert again.ahead is first.ahead
+    anew = again._free_force_ahead()
+    assert anew is not first.ahead
+    for curve in ("phases", "force", "force_max", "force_min"):
+        np.testing.assert_array_equal(getattr(anew, curve), getattr(first.ahead, curve))
+    stiffer = VlipErgController(robot, gait, gains=Gains.critically_damped(60.0)).ahead
+    assert stiffer is not first.ahead
+    assert not np.array_equal(stiffer.force, first.ahead.force)
+    with pytest.raises(ValueError, match="read-only"):
+        first.ahead.force[0] = 0.0
 
 
 @pytest.fixture(scope="module")

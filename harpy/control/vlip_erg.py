@@ -47,8 +47,9 @@ from __future__ import annotations
 
 import bisect
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import casadi as ca
 import numpy as np
@@ -88,11 +89,34 @@ from harpy.params import ControlSettings
 SINGULAR_PIVOTS = 1e-12
 _FIT_SAMPLES = 80
 _FIT_DEGREE = 12
-# r(s) by (robot, gait), by identity, the most recent ones: a campaign walks the same few
-# gaits thousands of times and a library walk changes gait at every step, and a fit takes
-# 20 ms here. An entry keeps its robot and gait, so that their ids stay theirs.
-_FITS_KEPT = 16
-_fits: OrderedDict[tuple[int, int], tuple[object, Gait, Bezier]] = OrderedDict()
+_Value = TypeVar("_Value")
+
+
+class _PerGait:
+    """Values that follow from a robot, a gait and the settings given (hashable), kept by the
+    robot's and the gait's identity for the most recent ``size`` of them: a campaign walks
+    the same few gaits thousands of times, a library walk changes gait at every step, and
+    each value takes tens of ms. An entry keeps its robot and gait, so that their ids stay
+    theirs. Every controller of the pair shares a value: its arrays are read-only."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._entries: OrderedDict[tuple, tuple[object, Gait, object]] = OrderedDict()
+
+    def get(self, robot, gait: Gait, settings: tuple, make: Callable[[], _Value]) -> _Value:
+        key = (id(robot), id(gait), settings)
+        if key in self._entries:
+            self._entries.move_to_end(key)
+            return self._entries[key][2]
+        value = make()
+        self._entries[key] = (robot, gait, value)
+        if len(self._entries) > self.size:
+            self._entries.popitem(last=False)
+        return value
+
+
+# r(s) of a robot and a gait, and f_0 ahead on its nominal step under the gains given.
+_fits, _aheads = _PerGait(16), _PerGait(16)
 
 
 def vlip_constraints(mass: float, gains: Gains, control_force: tuple[float, float],
@@ -135,6 +159,8 @@ class _Ahead:
     _table: list[tuple[float, float, float]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        for curve in (self.phases, self.force, self.force_max, self.force_min):
+            curve.flags.writeable = False  # shared (_PerGait)
         object.__setattr__(self, "_grid", self.phases.tolist())
         object.__setattr__(self, "_table", list(zip(self.force.tolist(),
                                                     self.force_max.tolist(),
@@ -305,23 +331,17 @@ class VlipErgController(HzdController):
         self._vlip_values = np.concatenate([constraint_values(gait),
                                             self.nominal_length.coefficients[0]])
         self._vlip_values.flags.writeable = False  # the kernels copy it in once
-        self.ahead = self._free_force_ahead()
+        # f_0 of the standard control: of the gains, saturation and phase of this controller.
+        self.ahead = _aheads.get(self.robot, gait, (self.gains, self.saturate,
+                                                    self.phase_from_legs),
+                                 self._free_force_ahead)
         if self.recovery is not None:
             self.recovery.use_gait(gait)
 
     def _fit_nominal_length(self) -> Bezier:
         """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]
         (a function of the robot and the gait alone: fitted once for both)."""
-        key = (id(self.robot), id(self.gait))
-        if key in _fits:
-            _fits.move_to_end(key)
-            return _fits[key][2]
-        fit = self._fit_nominal_length_anew()
-        fit.coefficients.flags.writeable = False  # shared by every controller of the pair
-        _fits[key] = (self.robot, self.gait, fit)
-        if len(_fits) > _FITS_KEPT:
-            _fits.popitem(last=False)
-        return fit
+        return _fits.get(self.robot, self.gait, (), self._fit_nominal_length_anew)
 
     def _fit_nominal_length_anew(self) -> Bezier:
         gait = self.gait
@@ -330,7 +350,9 @@ class VlipErgController(HzdController):
         for s in phases:
             q_e, v_e = self.lift(gait.theta_start + s * gait.theta_range, 0.0)
             lengths.append(vlip_terms(self.robot, q_e, v_e, CANONICAL_STANCE).length)
-        return Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
+        fit = Bezier.fit(phases, np.array(lengths)[None, :], _FIT_DEGREE)
+        fit.coefficients.flags.writeable = False  # shared (_PerGait)
+        return fit
 
     def _free_force_ahead(self) -> _Ahead:
         """f_0 along the gait's own SS samples (the u_v of the standard control there), and
