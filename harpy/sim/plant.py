@@ -268,10 +268,10 @@ class ContactPlant:
         """The contact forces and modes at the start of the period (the sample's), once."""
         if result.forces:
             return
-        # A copy, whose rows (views) are the result's.
-        rows = np.array(forces, dtype=float).reshape(len(feet), len(NO_FORCE))
+        forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
         result.forces = dict.fromkeys(FEET, NO_FORCE)
-        result.forces.update(zip(feet, rows, strict=True))
+        for k, foot in enumerate(feet):
+            result.forces[foot] = forces[2 * k:2 * k + 2]
         result.modes = dict(zip(feet, modes, strict=True))
 
     def _double_support_period(self, state, u, thrust, dt, result) -> bool:
