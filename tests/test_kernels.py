@@ -293,8 +293,8 @@ def test_a_cached_kernel_is_loaded_without_building_and_serves_every_body(
               5e-4)
     made = nominal.single_support(CANONICAL_STANCE).steps_kernel(2).wait()
     built = []
-    symbols = SingleSupportModel._steps_symbols
-    monkeypatch.setattr(SingleSupportModel, "_steps_symbols",
+    symbols = SingleSupportModel.steps_symbols
+    monkeypatch.setattr(SingleSupportModel, "steps_symbols",
                         lambda self, steps: built.append(steps) or symbols(self, steps))
     monkeypatch.setattr(robot_module, "_PROCESS_KERNELS", {})  # as a new process
     loaded = harpy.load().single_support(CANONICAL_STANCE).steps_kernel(2)

@@ -158,6 +158,21 @@ class Supervisor:
             return PHASE_SS, self.step + 1
         return PHASE_DS, self.step
 
+    @property
+    def running_ss(self) -> bool:
+        """In SS past its first sample: a sample here only runs the SS controller, unless
+        the swing foot touches down."""
+        return self.phase == PHASE_SS and not self._fresh
+
+    def phase_time(self, t: float) -> float:
+        """s since the phase began, at ``t``."""
+        return t - self._phase_start
+
+    def ran_ss(self, s: float) -> None:
+        """SS samples ran outside ``control`` (rolled out, ``harpy.sim.rollout``), the last at
+        phase ``s``: the touchdown armed as ``control`` arms it."""
+        self._armed = s > self.settings.touchdown_guard
+
     def invariance(self, measurement: Measurement) -> Invariance:
         """The distance of ``measurement`` (canonical in this phase's frame) to x_s0."""
         m = self.canonical(measurement)
@@ -199,12 +214,12 @@ class Supervisor:
             self.phase, self.step = PHASE_SS, self.step + 1
             self._start(t, measurement)
         started, self._fresh = self._fresh, False
-        phase_time = t - self._phase_start
+        phase_time = self.phase_time(t)
         canonical = self.canonical(measurement)
         if self.phase == PHASE_SS:
             command = self.ss_controller.control(phase_time, canonical)
             s = command.diagnostics.output.terms.s
-            self._armed = s > self.settings.touchdown_guard
+            self.ran_ss(s)
             arm = other_leg(self.stance) if self._armed else None
             ends = False
         else:

@@ -46,9 +46,11 @@ they produce.
 from __future__ import annotations
 
 import bisect
+import operator
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import accumulate
 from typing import NamedTuple, TypeVar
 
 import casadi as ca
@@ -157,14 +159,20 @@ class _Ahead:
     # all, and a sample reads six numbers.
     _grid: list[float] = field(init=False, repr=False)
     _table: list[tuple[float, float, float]] = field(init=False, repr=False)
+    # The four curves as a kernel input (``_symbolic_rise_and_fall``), column by column.
+    table: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for curve in (self.phases, self.force, self.force_max, self.force_min):
+        curves = (self.phases, self.force, self.force_max, self.force_min)
+        for curve in curves:
             curve.flags.writeable = False  # shared (_PerGait)
         object.__setattr__(self, "_grid", self.phases.tolist())
         object.__setattr__(self, "_table", list(zip(self.force.tolist(),
                                                     self.force_max.tolist(),
                                                     self.force_min.tolist(), strict=True)))
+        table = np.array(curves).ravel(order="F")
+        table.flags.writeable = False
+        object.__setattr__(self, "table", table)
 
     def rise_and_fall(self, s: float) -> tuple[float, float]:
         """How far f_0 rises and falls ahead of phase s on the nominal step (N), the curves
@@ -176,6 +184,37 @@ class _Ahead:
         (now_0, high_0, low_0), (now_1, high_1, low_1) = self._table[k - 1], self._table[k]
         now = now_0 + (now_1 - now_0) * weight
         return high_0 + (high_1 - high_0) * weight - now, now - (low_0 + (low_1 - low_0) * weight)
+
+
+def _symbolic_rise_and_fall(s: ca.SX, table: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``_Ahead.rise_and_fall`` at a CasADi symbol, of the curves ``table`` (4 x n: the
+    phases, f_0, its max and min ahead) by the same arithmetic: bisect_left as the count of
+    the phases below s, the two rows around it picked by comparisons."""
+    size = table.size2()
+    grid = table[0, :]
+    k = ca.fmin(ca.fmax(ca.sum2(ca.SX(grid < s)), 1), size - 1)
+
+    def at(row: int, place: ca.SX) -> ca.SX:
+        return ca.sum2(ca.horzcat(*(ca.if_else(place == i, table[row, i], 0.0)
+                                    for i in range(size))))
+
+    (phase_0, now_0, high_0, low_0), (phase_1, now_1, high_1, low_1) = (
+        [at(row, place) for row in range(4)] for place in (k - 1, k))
+    width = phase_1 - phase_0
+    weight = ca.if_else(width > 0.0, ca.fmin(ca.fmax((s - phase_0) / width, 0.0), 1.0), 1.0)
+    now = now_0 + (now_1 - now_0) * weight
+    return high_0 + (high_1 - high_0) * weight - now, now - (low_0 + (low_1 - low_0) * weight)
+
+
+# A rolled-out SS sample's record (``VlipErgController.rollout_function``): its fields and
+# sizes, and where each lies in the record.
+ROLLOUT_RECORD = (("u_requested", 4), ("saturated", 1), ("s", 1), ("decoupling_pivots", 1),
+                  ("force", 1), ("standard_force", 1), ("length", 1), ("length_rate", 1),
+                  ("reference", 1), ("governed", 1), ("dl_dq_b", 4), ("force_low", 1),
+                  ("force_high", 1), ("w", 1), ("gamma", 1), ("lyapunov", 1), ("active", 1),
+                  ("halvings", 1))
+ROLLOUT_COLUMNS = {name: slice(end - size, end) for (name, size), end in zip(
+    ROLLOUT_RECORD, accumulate(size for _, size in ROLLOUT_RECORD), strict=True)}
 
 
 class VlipSample(NamedTuple):
@@ -505,8 +544,13 @@ class VlipErgController(HzdController):
 
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
-        # ndarray.dot: a third cheaper than @ on arrays this small.
-        force, phase_acceleration = (terms.effect_rows.dot(u) + terms.effect_offsets).tolist()
+        # Summed term by term, as the rollout's CasADi product does (BLAS may fuse or
+        # reorder them): the two give the same numbers.
+        u = u.tolist()
+        force, phase_acceleration = (
+            sum(map(operator.mul, row[1:], u[1:]), row[0] * u[0]) + offset
+            for row, offset in zip(terms.effect_rows.tolist(), terms.effect_offsets.tolist(),
+                                   strict=True))
         return force, phase_acceleration
 
     def control(self, t: float, measurement: Measurement) -> Command:
@@ -549,6 +593,101 @@ class VlipErgController(HzdController):
             dl_dq_b=terms.dl_dq_b,
             force_bounds=(float(governed.force_low), float(governed.force_high)), erg=step)
         return Command(output.u, thrust, SsSample(output, vlip))
+
+    # ----------------------------------------------------------------- rollouts
+    @property
+    def rollable(self) -> bool:
+        """``control`` is ``rollout_function`` (all but the recovery thrust, whose choice is
+        not written in CasADi)."""
+        return self.recovery is None
+
+    def rollout_key(self) -> tuple:
+        """What ``rollout_function`` depends on besides harpy's code and the kinematics."""
+        kind = type(self)
+        return (f"{kind.__module__}.{kind.__qualname__}", self.degree, self.gains,
+                self.saturate, self.use_erg, self.phase_from_legs, self.length_row,
+                self.gravity, tuple(self.erg.G.tolist()), self.ahead.phases.size)
+
+    def rollout_function(self) -> ca.Function:
+        """``control`` (without recovery) as a CasADi function, for a simulator that rolls
+        many SS samples out in one evaluation (``harpy.sim.rollout``): (q, v, state, gait,
+        ahead, governor, inertia) -> (u, state, record), at a canonical state (q, v) with
+        the controller's ``state`` [w, s''] (``rollout_state``) and the inputs after it
+        ``rollout_inputs()``; u the applied torques (canonical), next_state, record
+        the sample's ``ROLLOUT_RECORD``. The same arithmetic as ``control``."""
+        symbolic = self.robot.symbolic()
+        size = 4 * (self.degree + 1) + 2
+        q, v, state = ca.SX.sym("q", self.robot.nq), ca.SX.sym("v", self.robot.nq), ca.SX.sym(
+            "state", 2)
+        gait = ca.SX.sym("gait", size + _FIT_DEGREE + 1)
+        ahead = ca.SX.sym("ahead", 4, self.ahead.phases.size)
+        numbers = ca.SX.sym("governor", len(_GovernorNumbers._fields))
+        constraints = ConstraintSymbols.of(gait, self.degree)
+        theta = (q[0] - symbolic.foot_position[CANONICAL_STANCE](q)[0] if self.phase_from_legs
+                 else q[0])
+        rise, fall = _symbolic_rise_and_fall(
+            (theta - constraints.theta_start) / (constraints.theta_end - constraints.theta_start),
+            ahead)
+        w = state[0] if self.use_erg else 0.0
+        values = dict(zip(OUTPUT_FIELDS + _VLIP_FIELDS + _Governed._fields,
+                          self._symbolic_sample(q, v, constraints, gait[size:],
+                                                ca.vertcat(w, state[1], rise, fall), numbers),
+                          strict=True))
+        w = values["w"] if self.use_erg else w
+        requested = values["u_governed"] if self.use_erg else values["u_standard"]
+        limit = numbers[_GovernorNumbers._fields.index("torque_limit")]
+        saturated = ca.mmax(ca.fabs(requested)) > limit
+        applied = (ca.if_else(saturated, ca.fmin(ca.fmax(requested, -limit), limit), requested)
+                   if self.saturate else requested)
+        force, phase_acceleration = ca.vertsplit(
+            values["effect_rows"] @ applied + values["effect_offsets"])
+        x = values["x"]
+        standard = values["f_0"] + symbolic.total_mass * (-self.gains.kp * x[0]
+                                                          - self.gains.kd * x[1])
+        governed = values["nominal_length"] + (w if self.use_erg else 0.0)
+        record = dict(u_requested=requested, saturated=saturated, force=force,
+                      standard_force=standard, reference=values["nominal_length"],
+                      governed=governed, w=w, **{name: values[name] for name in (
+                          "s", "decoupling_pivots", "length", "length_rate", "dl_dq_b",
+                          "force_low", "force_high", "gamma", "lyapunov", "active",
+                          "halvings")})
+        return ca.Function("vlip_erg_sample",
+                           [q, v, state, gait, ahead, numbers, symbolic.inertia],
+                           [applied, ca.vertcat(w, phase_acceleration),
+                            ca.vertcat(*(record[name] for name, _ in ROLLOUT_RECORD))],
+                           ["q", "v", "state", "gait", "ahead", "governor", "inertia"],
+                           ["u", "next_state", "record"])
+
+    def rollout_inputs(self) -> tuple[np.ndarray, ...]:
+        """``rollout_function``'s inputs after the state, for the gait now (read-only)."""
+        return self._vlip_values, self.ahead.table, self._governor_numbers, self.robot.inertia
+
+    def rollout_state(self) -> np.ndarray:
+        """[w, s'']: what the next sample starts from."""
+        return np.array([self.erg.w if self.use_erg else 0.0, self._phase_acceleration])
+
+    def resume(self, state: np.ndarray) -> None:
+        """Go on from ``state`` ([w, s'']) after samples rolled out."""
+        w, self._phase_acceleration = state.tolist()
+        if self.use_erg:
+            self.erg.w = w
+
+    def rolled_out_samples(self, records: np.ndarray) -> list[VlipSample]:
+        """The ``VlipSample`` of each rolled-out record (rows of ``ROLLOUT_RECORD``)."""
+        samples = []
+        for (length, rate, reference, governed, force, standard, low, high, *erg), dl_dq_b in zip(
+                records[:, _SAMPLE_COLUMNS].tolist(), records[:, ROLLOUT_COLUMNS["dl_dq_b"]],
+                strict=True):
+            samples.append(VlipSample(length, rate, reference, governed, force, standard,
+                                      dl_dq_b, (low, high),
+                                      ErgStep.of_numbers(*erg) if self.use_erg else None))
+        return samples
+
+
+# The record's columns of a VlipSample's numbers, then of its ErgStep.
+_SAMPLE_COLUMNS = [ROLLOUT_COLUMNS[name].start for name in (
+    "length", "length_rate", "reference", "governed", "force", "standard_force", "force_low",
+    "force_high", *ErgStep._fields)]
 
 
 @dataclass(frozen=True)

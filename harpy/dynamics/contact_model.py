@@ -98,6 +98,11 @@ class ContactModel:
         tangential, normal = force
         return normal >= 0.0 and abs(tangential) <= self.friction.mu_s * normal
 
+    def inside_cone(self, forces: np.ndarray) -> np.ndarray:
+        """``in_cone`` of each force of ``forces`` (..., 2), at once."""
+        tangential, normal = forces[..., 0], forces[..., 1]
+        return (normal >= 0.0) & (np.abs(tangential) <= self.friction.mu_s * normal)
+
     def slip_speed(self, q: np.ndarray, v: np.ndarray, foot: str) -> float:
         return float(self.robot.foot_velocity(q, v, foot)[0])
 

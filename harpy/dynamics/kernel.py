@@ -107,11 +107,12 @@ def cache_folder() -> Path:
 
 @functools.cache
 def _builders() -> str:
-    """A hash of the code that builds kernels (harpy.dynamics and harpy.control): changing
-    any of it makes every cached kernel anew."""
+    """A hash of the code that builds kernels (harpy.dynamics, harpy.control and the SS
+    rollout): changing any of it makes every cached kernel anew."""
     package = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256(f"casadi {ca.__version__} {COMPILE_FLAGS}".encode())
-    for path in sorted([*package.glob("dynamics/*.py"), *package.glob("control/*.py")]):
+    for path in sorted([*package.glob("dynamics/*.py"), *package.glob("control/*.py"),
+                        package / "sim" / "rollout.py"]):
         digest.update(path.read_bytes())
     return digest.hexdigest()
 

@@ -167,8 +167,11 @@ class Robot:
         # R_s^d as an index array: q_physical = q[swap_permutation] (read-only).
         self.swap_permutation = np.array([self.index(n) for n in swapped])
         self.swap_permutation.flags.writeable = False
-        self._swap_inputs = np.array([ACTUATED_JOINT_NAMES.index(COORDINATE_NAMES[i])
-                                      for i in self.swap_permutation[self.actuated_indices]])
+        # ... and on the torques: u_physical = u[input_swap_permutation] (read-only).
+        self.input_swap_permutation = np.array([ACTUATED_JOINT_NAMES.index(COORDINATE_NAMES[i])
+                                                for i in
+                                                self.swap_permutation[self.actuated_indices]])
+        self.input_swap_permutation.flags.writeable = False
         # A unit thrust as a force on the torso joint, in its local frame (for derivatives).
         thruster = model.frames[self._thruster_id]
         self._unit_thrust_forces = pin.StdVec_Force()
@@ -568,7 +571,7 @@ class Robot:
     def swap_inputs(self, u: np.ndarray) -> np.ndarray:
         """R_s^d on the joint torques u (B_e column order): left and right exchanged."""
         u = vector(u, len(ACTUATED_JOINT_NAMES), "u")
-        return u[self._swap_inputs]
+        return u[self.input_swap_permutation]
 
     def relabeling_matrix(self) -> np.ndarray:
         """R_s^d as a (14, 14) permutation acting on the state [q; v]."""

@@ -190,9 +190,10 @@ class SingleSupportModel:
         a world force (x, z) in N at the torso COM, ``thrust`` (N) along the torso axis.
         Made once per robot."""
         return self.robot.kernel(("pinned_steps", self.stance, steps),
-                                 lambda: self._steps_symbols(steps))
+                                 lambda: self.steps_symbols(steps))
 
-    def _steps_symbols(self, steps: int) -> KernelSymbols:
+    def steps_symbols(self, steps: int) -> KernelSymbols:
+        """The symbols of ``steps_kernel`` (a rollout composes them with a controller's)."""
         sym = self.robot.symbolic()
         q_s, v_s = ca.SX.sym("q_s", self.nq), ca.SX.sym("v_s", self.nq)
         u, push, h = ca.SX.sym("u", 4), ca.SX.sym("push", 2), ca.SX.sym("h")

@@ -34,11 +34,12 @@ from harpy.control.supervisor import (
     SupervisorSample,
     SupervisorSettings,
 )
-from harpy.dynamics.contact_model import AIR, MODE_CODES, NO_FORCE, ContactError
+from harpy.control.vlip_erg import ROLLOUT_COLUMNS, SINGULAR_PIVOTS, VlipErgController
+from harpy.dynamics.contact_model import AIR, GROUND_SLACK, MODE_CODES, NO_FORCE, ContactError
 from harpy.dynamics.coulomb import SLIDE, STICK
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, FEET
-from harpy.errors import ParameterError, SolverError
-from harpy.sim.plant import ContactPlant, ImpactRecord, Plant, PlantStep
+from harpy.errors import InputError, ParameterError, SolverError
+from harpy.sim.plant import ContactPlant, ImpactRecord, Plant, PlantState, PlantStep
 from harpy.sim.records import (
     ContactEventRecord,
     ImpactReport,
@@ -48,6 +49,7 @@ from harpy.sim.records import (
     WalkLog,
     friction_ratio,
 )
+from harpy.sim.rollout import RolledOut, SsRollout
 
 __all__ = ["PHASE_DS", "PHASE_SS", "FallError",
            "HybridSimulator", "SimulationSettings", "StepReport", "WalkLog"]
@@ -61,6 +63,9 @@ class SimulationSettings:
     max_ss_factor: float = 2.0      # an SS longer than this x nominal is "no touchdown"
     fall_hip_height: float = 0.25   # m, hip below this is a fall
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
+    # SS periods rolled out in one evaluation between events (harpy.sim.rollout), where the
+    # controller and the plant allow it; 0 walks every period by itself (the reference).
+    rollout_periods: int = 32
 
 
 @dataclass(frozen=True)
@@ -86,7 +91,9 @@ class _JointTable:
 class Disturbance(Protocol):
     """A push on the torso COM during SS: ``at`` returns the world force (x, z) in N held over
     the sample and an impulse (x, z) in N s applied at its start (None when absent).
-    ``phase()`` is the sample's SS phase s, computed when asked (from the kinematics)."""
+    ``phase()`` is the sample's SS phase s, computed when asked (from the kinematics).
+    A sample may be asked about more than once (a rollout asks ahead of the per-period
+    path, which asks again where the push begins): the answers must agree."""
 
     def at(self, t: float, step: int, phase: Callable[[], float]
            ) -> tuple[np.ndarray | None, np.ndarray | None]: ...
@@ -165,6 +172,14 @@ class HybridSimulator:
                                      step_to_step)
         self.ds_samples = self.supervisor.ds_samples
         self._joints = _JointTable.of(robot)
+        periods = self.settings.rollout_periods
+        if not (isinstance(periods, int) and periods >= 0):
+            raise InputError(f"rollout_periods = {periods!r}: give a whole number of SS periods"
+                             " (0 walks every period by itself)")
+        self.rollout = (SsRollout(ss_controller, plant, periods, self.settings.control_period)
+                        if periods and isinstance(ss_controller, VlipErgController)
+                        and ss_controller.rollable and isinstance(plant, ContactPlant)
+                        else None)
 
     # ----------------------------------------------------------------- records
     def _log(self, log: WalkLog, t: float, sample: SupervisorSample, q: np.ndarray,
@@ -312,6 +327,11 @@ class HybridSimulator:
                                               self.plant.state.ground)
                     if push is not None or impulse is not None:
                         current.report.pushed = True
+                if (push is None and upcoming == PHASE_SS and self.rollout is not None
+                        and supervisor.running_ss and self._sticks_alone(supervisor.stance)):
+                    measurement, t, kept = self._roll_out(current, log, measurement, t, stop)
+                    if kept:
+                        continue
                 command = supervisor.control(t, measurement)
                 sample = command.diagnostics
                 if sample.started:
@@ -376,6 +396,109 @@ class HybridSimulator:
             log.fell, log.fall_step = True, current.report.index
             log.fall_reason = f"controller failure: {failure}"
             log.fall_cause = "controller failure"
+
+    def _sticks_alone(self, stance: str) -> bool:
+        """The plant's ``stance`` foot sticks and the other is in the air."""
+        ground = self.plant.state.ground
+        return len(ground) == 1 and stance in ground and ground[stance].mode == STICK
+
+    def _roll_out(self, current: _Step, log: WalkLog, measurement: Measurement, t: float,
+                  stop: Callable[[], bool] | None) -> tuple[Measurement, float, int]:
+        """SS periods from ``measurement`` at ``t`` rolled out in one evaluation, and kept up
+        to the first one in which anything happens: a state the per-period path would check
+        closer (a fall, a joint rate over its limit), a singular decoupling matrix, a stance
+        force out of the cone, a landing, the SS too long, a push, a stop. That period is
+        left to the per-period path. Returns the measurement and time after the periods
+        kept, and how many (0: none)."""
+        supervisor, plant, settings = self.supervisor, self.plant, self.settings
+        stance, stance_x, period = supervisor.stance, supervisor.stance_x, settings.control_period
+        ground = plant.state.ground
+        rolled = self.rollout(stance, stance_x, ground[stance].anchor, measurement.q,
+                              measurement.v)
+        q = np.vstack([measurement.q, rolled.q[:-1]])  # each period's start
+        v = np.vstack([measurement.v, rolled.v[:-1]])
+        record = rolled.record
+        s = record[:, ROLLOUT_COLUMNS["s"]].ravel()
+        times = [t]
+        for _ in range(len(s)):
+            times.append(times[-1] + period)
+        joints = self._joints
+        rates = np.abs(v[:, joints.indices])
+        angles = q[:, joints.indices]
+        longest = settings.max_ss_factor * supervisor.gait.ss_duration
+        heights = rolled.heights
+        events = (~np.isfinite(np.hstack([q, v])).all(axis=1)
+                  | (q[:, 1] < settings.fall_hip_height)
+                  | (np.abs(q[:, 2]) > settings.fall_torso_pitch)
+                  | ((angles < joints.low) | (angles > joints.high)).any(axis=1)
+                  | (rates > self.robot.params.limits.joint_velocity_limit).any(axis=1)
+                  | (record[:, ROLLOUT_COLUMNS["decoupling_pivots"]].ravel() < SINGULAR_PIVOTS)
+                  | ~plant.contact.inside_cone(rolled.forces).all(axis=1)
+                  | (heights[:, -1] <= np.minimum(0.0, heights[:, 0] - GROUND_SLACK))
+                  | (supervisor.phase_time(np.array(times[:-1])) + period > longest))
+        kept = int(np.argmax(events)) if events.any() else len(s)
+        contact = tuple(foot in ground for foot in FEET)
+        for k in range(1, kept):  # the first period's push and stop were asked already
+            if stop is not None and stop():
+                kept = k
+                break
+            if self.disturbance is not None:
+                phase = partial(supervisor.phase_of, Measurement(q[k], v[k], contact))
+                push, impulse = self.disturbance.at(times[k], supervisor.step, phase)
+                if push is not None or impulse is not None:
+                    kept = k
+                    break
+        if kept == 0:
+            return measurement, t, 0
+        self._log_rolled_out(current, log, rolled, kept, q, v, times, s)
+        report = current.report
+        report.max_joint_rate = max(report.max_joint_rate, float(rates[:kept].max()))
+        plant.state = PlantState(rolled.q[kept - 1].copy(), rolled.v[kept - 1].copy(), ground)
+        measurement = plant.measure(plant.state)
+        self._record_contacts(current, times[kept - 1], [], measurement.q, ground)
+        self.ss_controller.resume(rolled.controller_state[kept - 1])
+        supervisor.ran_ss(float(s[kept - 1]))
+        return measurement, times[kept], kept
+
+    def _log_rolled_out(self, current: _Step, log: WalkLog, rolled: RolledOut, kept: int,
+                        q: np.ndarray, v: np.ndarray, times: list[float], s: np.ndarray
+                        ) -> None:
+        """``_log`` and ``_record_sample`` of the first ``kept`` rolled-out periods."""
+        supervisor, report = self.supervisor, current.report
+        stance = supervisor.stance
+        record, forces = rolled.record[:kept], rolled.forces[:kept, 0]
+        log.t.extend(times[:kept])
+        log.phase.extend([PHASE_SS] * kept)
+        log.step.extend([supervisor.step] * kept)
+        log.stance.extend([stance] * kept)
+        log.stance_foot_x.extend([supervisor.stance_x] * kept)
+        log.q.extend(q[:kept])
+        log.v.extend(v[:kept])
+        log.u.extend(rolled.u[:kept])
+        log.thrust.extend([0.0] * kept)
+        log.forces.extend(tuple(force if foot == stance else NO_FORCE for foot in FEET)
+                          for force in forces)
+        modes = tuple(MODE_CODES[STICK if foot == stance else AIR] for foot in FEET)
+        log.modes.extend([modes] * kept)
+        log.s.extend(s[:kept].tolist())
+        samples = self.ss_controller.rolled_out_samples(record)
+        log.vlip.extend(VlipRecord(time, sample, applied) for time, sample, applied in zip(
+            times[:kept], samples, rolled.u_canonical[:kept], strict=True))
+        columns = ROLLOUT_COLUMNS
+        report.peak_torque = max(report.peak_torque, float(np.abs(rolled.u[:kept]).max()))
+        report.peak_requested_torque = max(report.peak_requested_torque, float(
+            np.abs(record[:, columns["u_requested"]]).max()))
+        report.saturated_samples += int(record[:, columns["saturated"]].sum())
+        report.peak_ss_thrust = max(report.peak_ss_thrust, 0.0)
+        report.ss_min_normal_force = min(report.ss_min_normal_force, float(forces[:, 1].min()))
+        report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
+                                           *map(friction_ratio, forces.tolist()))
+        # The swing foot's height in the world: above the stance foot, which is at its anchor.
+        height = rolled.heights[:kept, 0] + self.plant.state.ground[stance].anchor[1]
+        report.max_swing_height = max(report.max_swing_height, float(height.max()))
+        middle = (s[:kept] > 0.1) & (s[:kept] < 0.9)
+        if middle.any():
+            report.min_swing_height = min(report.min_swing_height, float(height[middle].min()))
 
     def _record_sample(self, current: _Step, log: WalkLog, sample: SupervisorSample,
                        command, result: PlantStep, ground) -> None:

@@ -85,26 +85,25 @@ class Push:
 
 
 class PushDisturbance:
-    """Applies a ``Push`` in the simulator (``Disturbance`` protocol)."""
+    """Applies a ``Push`` in the simulator (``Disturbance`` protocol): a force over
+    [start, start + duration), an impulse at the first sample from ``start`` on."""
 
     def __init__(self, push: Push):
         self.push = push
         self.start: float | None = push.at
-        self.done = False
+        self.impulse_at: float | None = None  # s, the sample the impulse was given at
 
     def at(self, t: float, step: int, phase: Callable[[], float]):
         push = self.push
         if self.start is None and step == push.step and phase() >= push.phase:
             self.start = t
-        if self.start is None or t < self.start or self.done:
+        if self.start is None or t < self.start:
             return None, None
         if push.kind == "impulse":
-            self.done = True
-            return None, push.vector()
-        if t < self.start + push.duration:
-            return push.vector(), None
-        self.done = True
-        return None, None
+            if self.impulse_at is None:
+                self.impulse_at = t
+            return (None, push.vector()) if t == self.impulse_at else (None, None)
+        return (push.vector(), None) if t < self.start + push.duration else (None, None)
 
 
 # The plants a walk runs on: the rigid contact-faithful plant (harpy.sim.plant) and MuJoCo
