@@ -674,13 +674,13 @@ class VlipErgController(HzdController):
 
     def rolled_out_samples(self, records: np.ndarray) -> list[VlipSample]:
         """The ``VlipSample`` of each rolled-out record (rows of ``ROLLOUT_RECORD``)."""
-        samples = []
+        samples, use_erg = [], self.use_erg
         for (length, rate, reference, governed, force, standard, low, high, *erg), dl_dq_b in zip(
                 records[:, _SAMPLE_COLUMNS].tolist(), records[:, ROLLOUT_COLUMNS["dl_dq_b"]],
                 strict=True):
             samples.append(VlipSample(length, rate, reference, governed, force, standard,
                                       dl_dq_b, (low, high),
-                                      ErgStep.of_numbers(*erg) if self.use_erg else None))
+                                      ErgStep.of_numbers(*erg) if use_erg else None))
         return samples
 
 

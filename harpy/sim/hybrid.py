@@ -476,8 +476,9 @@ class HybridSimulator:
         log.v.extend(v[:kept])
         log.u.extend(rolled.u[:kept])
         log.thrust.extend([0.0] * kept)
-        log.forces.extend(tuple(force if foot == stance else NO_FORCE for foot in FEET)
-                          for force in forces)
+        place = FEET.index(stance)  # the other feet are in the air
+        before, after = (NO_FORCE,) * place, (NO_FORCE,) * (len(FEET) - place - 1)
+        log.forces.extend([(*before, force, *after) for force in forces])
         modes = tuple(MODE_CODES[STICK if foot == stance else AIR] for foot in FEET)
         log.modes.extend([modes] * kept)
         log.s.extend(s[:kept].tolist())
