@@ -11,7 +11,7 @@ from harpy.control.gait import load_gait
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.errors import InputError
 from harpy.params import Parameters
-from harpy.sim.hybrid import HybridSimulator
+from harpy.sim.hybrid import HybridSimulator, SimulationSettings
 from harpy.sim.rollout import SsRollout
 from harpy.sim.walk import Push, PushDisturbance, WalkOptions, build_simulator
 
@@ -79,7 +79,7 @@ def compare(value, expected, tolerance, where):
 ], ids=["nominal", "impulse", "force, standard control"])
 def test_the_rollout_walks_as_the_per_period_path(robot, gait, options):
     reference = walk(robot, gait, options, periods=0)
-    log = walk(robot, gait, options, periods=32)
+    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods)
     assert_same_walks(log, reference, 1e-8 if options.push else TOLERANCE)
     assert sum(report.pushed for report in log.steps) == (1 if options.push else 0)
 
@@ -102,11 +102,12 @@ def test_the_rollout_walks_another_body_as_the_per_period_path(robot, gait, true
 
 def test_a_rollout_is_the_controller_and_the_plant_period_by_period(robot, gait):
     """From a state mid-step, each rolled-out period is ``control`` then ``advance``: the
-    positions of every period to round-off, the controller's state too."""
+    positions of every period to round-off, the controller's state too (a rollout of 7
+    periods, as the other body's walk below takes)."""
     simulator = build_simulator(robot, gait, WalkOptions(steps=1))
     controller, plant, supervisor = (simulator.ss_controller, simulator.plant,
                                      simulator.supervisor)
-    rollout = SsRollout(controller, plant, 24, simulator.settings.control_period).wait()
+    rollout = SsRollout(controller, plant, 7, simulator.settings.control_period).wait()
     q, v = robot.single_support(CANONICAL_STANCE).embed(gait.q0[2:], gait.v0[2:])
     measurement = plant.reset(q, v)
     supervisor.reset(0.0, measurement)

@@ -65,7 +65,9 @@ class SimulationSettings:
     fall_torso_pitch: float = 1.0   # rad, |torso pitch| beyond this is a fall
     # SS periods rolled out in one evaluation between events (harpy.sim.rollout), where the
     # controller and the plant allow it; 0 walks every period by itself (the reference).
-    rollout_periods: int = 32
+    # 64: the 5-step walk 13% faster than with 32 (the Python of a batch paid half as often)
+    # and as fast as with 96 (more periods computed past a landing, then dropped).
+    rollout_periods: int = 64
 
 
 @dataclass(frozen=True)
