@@ -140,12 +140,15 @@ def test_rollout_periods_must_be_a_whole_number(robot, gait):
         assert "\n" not in str(error.value)
 
 
-def test_a_controller_with_recovery_thrust_walks_period_by_period(robot, gait):
-    made = build_simulator(robot, gait, WalkOptions(steps=1, ss_thrust=True))
-    assert made.rollout is None
-    with pytest.raises(InputError, match="recovery"):
-        SsRollout(made.ss_controller, made.plant, 8, made.settings.control_period)
-    assert build_simulator(robot, gait, WalkOptions(steps=1)).rollout is not None
+def test_the_rollout_walks_the_recovery_thrust_as_the_per_period_path(robot, gait):
+    """The thrust in SS, in CasADi for the rollout (``ThrustRecovery.symbolic_thrust``),
+    after a backward push that it works against."""
+    options = WalkOptions(steps=3, ss_thrust=True,
+                          push=Push("impulse", 0.03, angle=180.0, step=1, phase=0.2))
+    reference = walk(robot, gait, options, periods=0)
+    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods)
+    assert_same_walks(log, reference, 1e-8)
+    assert max(report.peak_ss_thrust for report in log.steps) > 0.1
 
 
 @pytest.mark.parametrize("push", [Push("impulse", 0.1, step=0, phase=0.28),

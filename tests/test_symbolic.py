@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import random_state
 
-from harpy.dynamics.symbolic import HarpySymbolic, SymbolicModel
+from harpy.dynamics.symbolic import HarpySymbolic, SymbolicModel, interp, pick
 from harpy.errors import ModelError
 
 
@@ -107,3 +107,18 @@ def test_solve_square_reports_a_singular_matrix():
     singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
     assert float(solve(singular, np.ones(3))[1]) < 1e-15
     assert float(solve(np.eye(3), np.ones(3))[1]) == 1.0
+
+
+def test_interp_is_numpys_to_the_last_bit(rng):
+    """The rollouts' lookups (the recovery's momentum, f_0 ahead) by numpy's arithmetic:
+    inside, at the samples themselves and held beyond the ends."""
+    import casadi as ca
+
+    x, xp, fp = ca.SX.sym("x"), ca.SX.sym("xp", 9), ca.SX.sym("fp", 9)
+    lookup = ca.Function("lookup", [x, xp, fp], [interp(x, xp, fp)])
+    samples, values = np.sort(rng.normal(size=9)), rng.normal(size=9)
+    for point in [*np.linspace(-4.0, 4.0, 801), *samples]:
+        assert float(lookup(point, samples, values)) == np.interp(point, samples, values)
+    place = ca.SX.sym("place")
+    picked = ca.Function("picked", [place, fp], [pick(fp, place)])
+    assert [float(picked(k, values)) for k in range(-1, 10)] == [0.0, *values, 0.0]

@@ -31,7 +31,7 @@ import numpy as np
 from harpy.control.gait import Gait
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
-from harpy.dynamics.symbolic import solve_spd, solve_square
+from harpy.dynamics.symbolic import interp, solve_spd, solve_square
 
 
 class RecoveryTerms(NamedTuple):
@@ -84,13 +84,20 @@ class ThrustRecovery:
         self.thrust_bounds = (limits.thrust_min, limits.thrust_max)
         self.mu = limits.mu_s * self.settings.friction_fraction
         self.torque_limit = limits.torque_limit
-        self._theta = self._momentum = np.zeros(0)
+        self._theta = self._momentum = self.momentum_table = np.zeros(0)
 
     def use_gait(self, gait: Gait) -> None:
         """sigma along the gait's own SS samples, by phase theta."""
         self._theta = gait.ss_q[:, 0].copy()
         self._momentum = np.array([self.robot.foot_momentum(q, v, CANONICAL_STANCE)
                                    for q, v in zip(gait.ss_q, gait.ss_v, strict=True)])
+        # The two curves as a kernel input (``symbolic_thrust``), column by column.
+        self.momentum_table = np.array([self._theta, self._momentum]).ravel(order="F")
+        self.momentum_table.flags.writeable = False
+
+    def key(self) -> tuple:
+        """What ``symbolic_thrust`` holds as constants."""
+        return (self.settings, self.thrust_bounds, self.mu, self.torque_limit)
 
     def gait_momentum(self, theta: float) -> float:
         """sigma of the gait at phase ``theta`` (held beyond its SS)."""
@@ -104,6 +111,33 @@ class ThrustRecovery:
         wanted = settings.rate * error * arm / (arm**2 + settings.arm_floor**2)
         low, high = self._feasible(terms, u)
         return float(min(max(wanted, low), high))
+
+    def symbolic_thrust(self, terms: RecoveryTerms, theta: ca.SX, u: ca.SX,
+                        momentum: ca.SX) -> ca.SX:
+        """``thrust`` in CasADi symbols by the same arithmetic, the gait's sigma from
+        ``momentum`` (2 x n, ``momentum_table``)."""
+        settings = self.settings
+        error = interp(theta, momentum[0, :], momentum[1, :]) - terms.momentum
+        arm = terms.arm
+        wanted = settings.rate * error * arm / (arm**2 + settings.arm_floor**2)
+        per_thrust = terms.force_per_torque @ terms.thrust_torques + terms.force_per_thrust
+        force = terms.force_offset + terms.force_per_torque @ u
+        (t0, n0), (t1, n1) = ca.vertsplit(force), ca.vertsplit(per_thrust)
+        limit = self.torque_limit
+        rows = [(n0 - settings.min_normal_force, n1), (self.mu * n0 - t0, self.mu * n1 - t1),
+                (self.mu * n0 + t0, self.mu * n1 + t1)]
+        for j in range(u.numel()):
+            torque, per = u[j], terms.thrust_torques[j]
+            rows += [(limit - torque, -per), (limit + torque, per)]
+        low, high = self.thrust_bounds
+        blocked = 0.0  # a row no thrust satisfies: none is given
+        for a, b in rows:
+            low = ca.if_else(b > 0.0, ca.fmax(low, -a / b), low)
+            high = ca.if_else(b < 0.0, ca.fmin(high, -a / b), high)
+            blocked = ca.logic_or(blocked, ca.logic_and(b == 0.0, a < 0.0))
+        none = ca.logic_or(blocked, low > high)
+        low, high = ca.if_else(none, 0.0, low), ca.if_else(none, 0.0, high)
+        return ca.fmin(ca.fmax(wanted, low), high)
 
     def _feasible(self, terms: RecoveryTerms, u: np.ndarray) -> tuple[float, float]:
         """The thrusts whose stance force lies in the planned cone and whose corrected

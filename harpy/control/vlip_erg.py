@@ -82,7 +82,7 @@ from harpy.control.recovery import (
 )
 from harpy.dynamics.robot import CANONICAL_STANCE, FEET
 from harpy.dynamics.single_support import SingleSupportTerms
-from harpy.dynamics.symbolic import solve_square
+from harpy.dynamics.symbolic import pick, solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
 from harpy.params import ControlSettings
 
@@ -189,17 +189,11 @@ class _Ahead:
 def _symbolic_rise_and_fall(s: ca.SX, table: ca.SX) -> tuple[ca.SX, ca.SX]:
     """``_Ahead.rise_and_fall`` at a CasADi symbol, of the curves ``table`` (4 x n: the
     phases, f_0, its max and min ahead) by the same arithmetic: bisect_left as the count of
-    the phases below s, the two rows around it picked by comparisons."""
+    the phases below s."""
     size = table.size2()
-    grid = table[0, :]
-    k = ca.fmin(ca.fmax(ca.sum2(ca.SX(grid < s)), 1), size - 1)
-
-    def at(row: int, place: ca.SX) -> ca.SX:
-        return ca.sum2(ca.horzcat(*(ca.if_else(place == i, table[row, i], 0.0)
-                                    for i in range(size))))
-
+    k = ca.fmin(ca.fmax(ca.sum2(ca.SX(table[0, :] < s)), 1), size - 1)
     (phase_0, now_0, high_0, low_0), (phase_1, now_1, high_1, low_1) = (
-        [at(row, place) for row in range(4)] for place in (k - 1, k))
+        [pick(table[row, :], place) for row in range(4)] for place in (k - 1, k))
     width = phase_1 - phase_0
     weight = ca.if_else(width > 0.0, ca.fmin(ca.fmax((s - phase_0) / width, 0.0), 1.0), 1.0)
     now = now_0 + (now_1 - now_0) * weight
@@ -376,6 +370,10 @@ class VlipErgController(HzdController):
                                  self._free_force_ahead)
         if self.recovery is not None:
             self.recovery.use_gait(gait)
+            self._momentum_values = self.recovery.momentum_table
+        else:  # the rollout's momentum input, which it does not read
+            self._momentum_values = np.zeros(2 * self.ahead.phases.size)
+            self._momentum_values.flags.writeable = False
 
     def _fit_nominal_length(self) -> Bezier:
         """r(s), the COM distance on the zero-dynamics manifold, fitted over s in [0, 1]
@@ -595,32 +593,29 @@ class VlipErgController(HzdController):
         return Command(output.u, thrust, SsSample(output, vlip))
 
     # ----------------------------------------------------------------- rollouts
-    @property
-    def rollable(self) -> bool:
-        """``control`` is ``rollout_function`` (all but the recovery thrust, whose choice is
-        not written in CasADi)."""
-        return self.recovery is None
-
     def rollout_key(self) -> tuple:
         """What ``rollout_function`` depends on besides harpy's code and the kinematics."""
         kind = type(self)
         return (f"{kind.__module__}.{kind.__qualname__}", self.degree, self.gains,
                 self.saturate, self.use_erg, self.phase_from_legs, self.length_row,
-                self.gravity, tuple(self.erg.G.tolist()), self.ahead.phases.size)
+                self.gravity, tuple(self.erg.G.tolist()), self.ahead.phases.size,
+                self.recovery.key() if self.recovery is not None else None)
 
     def rollout_function(self) -> ca.Function:
-        """``control`` (without recovery) as a CasADi function, for a simulator that rolls
-        many SS samples out in one evaluation (``harpy.sim.rollout``): (q, v, state, gait,
-        ahead, governor, inertia) -> (u, state, record), at a canonical state (q, v) with
-        the controller's ``state`` [w, s''] (``rollout_state``) and the inputs after it
-        ``rollout_inputs()``; u the applied torques (canonical), next_state, record
-        the sample's ``ROLLOUT_RECORD``. The same arithmetic as ``control``."""
+        """``control`` as a CasADi function, for a simulator that rolls many SS samples out
+        in one evaluation (``harpy.sim.rollout``): (q, v, state, gait, ahead, momentum,
+        governor, inertia) -> (u, thrust, next_state, record), at a canonical state (q, v)
+        with the stance foot on the ground and the controller's ``state`` [w, s'']
+        (``rollout_state``), the inputs after it ``rollout_inputs()``; u the applied torques
+        (canonical), thrust the recovery's (N, 0 without), record the sample's
+        ``ROLLOUT_RECORD``. The same arithmetic as ``control``."""
         symbolic = self.robot.symbolic()
         size = 4 * (self.degree + 1) + 2
         q, v, state = ca.SX.sym("q", self.robot.nq), ca.SX.sym("v", self.robot.nq), ca.SX.sym(
             "state", 2)
         gait = ca.SX.sym("gait", size + _FIT_DEGREE + 1)
         ahead = ca.SX.sym("ahead", 4, self.ahead.phases.size)
+        momentum = ca.SX.sym("momentum", 2, self.ahead.phases.size)  # the recovery's sigma
         numbers = ca.SX.sym("governor", len(_GovernorNumbers._fields))
         constraints = ConstraintSymbols.of(gait, self.degree)
         theta = (q[0] - symbolic.foot_position[CANONICAL_STANCE](q)[0] if self.phase_from_legs
@@ -635,6 +630,12 @@ class VlipErgController(HzdController):
                           strict=True))
         w = values["w"] if self.use_erg else w
         requested = values["u_governed"] if self.use_erg else values["u_standard"]
+        thrust = 0.0
+        if self.recovery is not None:
+            recovery = self._symbolic_recovery(q, v, constraints, gait[size:])
+            thrust = self.recovery.symbolic_thrust(recovery, values["theta"], requested,
+                                                   momentum)
+            requested = requested + thrust * recovery.thrust_torques
         limit = numbers[_GovernorNumbers._fields.index("torque_limit")]
         saturated = ca.mmax(ca.fabs(requested)) > limit
         applied = (ca.if_else(saturated, ca.fmin(ca.fmax(requested, -limit), limit), requested)
@@ -652,15 +653,16 @@ class VlipErgController(HzdController):
                           "force_low", "force_high", "gamma", "lyapunov", "active",
                           "halvings")})
         return ca.Function("vlip_erg_sample",
-                           [q, v, state, gait, ahead, numbers, symbolic.inertia],
-                           [applied, ca.vertcat(w, phase_acceleration),
+                           [q, v, state, gait, ahead, momentum, numbers, symbolic.inertia],
+                           [applied, thrust, ca.vertcat(w, phase_acceleration),
                             ca.vertcat(*(record[name] for name, _ in ROLLOUT_RECORD))],
-                           ["q", "v", "state", "gait", "ahead", "governor", "inertia"],
-                           ["u", "next_state", "record"])
+                           ["q", "v", "state", "gait", "ahead", "momentum", "governor",
+                            "inertia"], ["u", "thrust", "next_state", "record"])
 
     def rollout_inputs(self) -> tuple[np.ndarray, ...]:
         """``rollout_function``'s inputs after the state, for the gait now (read-only)."""
-        return self._vlip_values, self.ahead.table, self._governor_numbers, self.robot.inertia
+        return (self._vlip_values, self.ahead.table, self._momentum_values,
+                self._governor_numbers, self.robot.inertia)
 
     def rollout_state(self) -> np.ndarray:
         """[w, s'']: what the next sample starts from."""

@@ -370,3 +370,20 @@ def solve_kkt(M: ca.SX, J: ca.SX, r_1: ca.SX, r_2: ca.SX) -> tuple[ca.SX, ca.SX]
     w = ca.solve(R.T, r_1)
     y = solve_spd(W.T @ W, r_2 - W.T @ w)
     return ca.solve(R, w + W @ y), y
+
+
+def pick(values: ca.SX, place: ca.SX) -> ca.SX:
+    """``values[place]`` of a row or column at a symbolic whole number ``place`` (0 outside
+    the range), exactly: each entry is compared with it and the others are added as 0."""
+    return ca.sum1(ca.vertcat(*(ca.if_else(place == k, values[k], 0.0)
+                                for k in range(values.numel()))))
+
+
+def interp(x: ca.SX, xp: ca.SX, fp: ca.SX) -> ca.SX:
+    """``np.interp(x, xp, fp)`` at a CasADi symbol (``xp`` increasing), by numpy's
+    arithmetic: fp[j] + slope (x - xp[j]) from the last xp[j] <= x, held beyond the ends."""
+    size = xp.numel()
+    j = ca.sum1(ca.vertcat(*(xp[k] <= x for k in range(size)))) - 1
+    x_0, x_1, f_0, f_1 = pick(xp, j), pick(xp, j + 1), pick(fp, j), pick(fp, j + 1)
+    inside = (f_1 - f_0) / (x_1 - x_0) * (x - x_0) + f_0
+    return ca.if_else(j < 0, fp[0], ca.if_else(j >= size - 1, fp[size - 1], inside))

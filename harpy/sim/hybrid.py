@@ -180,8 +180,7 @@ class HybridSimulator:
                              " (0 walks every period by itself)")
         self.rollout = (SsRollout(ss_controller, plant, periods, self.settings.control_period)
                         if periods and isinstance(ss_controller, VlipErgController)
-                        and ss_controller.rollable and isinstance(plant, ContactPlant)
-                        else None)
+                        and isinstance(plant, ContactPlant) else None)
 
     # ----------------------------------------------------------------- records
     def _log(self, log: WalkLog, t: float, sample: SupervisorSample, q: np.ndarray,
@@ -477,7 +476,7 @@ class HybridSimulator:
         log.q.extend(q[:kept])
         log.v.extend(v[:kept])
         log.u.extend(rolled.u[:kept])
-        log.thrust.extend([0.0] * kept)
+        log.thrust.extend(rolled.thrust[:kept].tolist())
         place = FEET.index(stance)  # the other feet are in the air
         before, after = (NO_FORCE,) * place, (NO_FORCE,) * (len(FEET) - place - 1)
         log.forces.extend([(*before, force, *after) for force in forces])
@@ -492,7 +491,8 @@ class HybridSimulator:
         report.peak_requested_torque = max(report.peak_requested_torque, float(
             np.abs(record[:, columns["u_requested"]]).max()))
         report.saturated_samples += int(record[:, columns["saturated"]].sum())
-        report.peak_ss_thrust = max(report.peak_ss_thrust, 0.0)
+        report.peak_ss_thrust = max(report.peak_ss_thrust,
+                                    float(np.abs(rolled.thrust[:kept]).max()))
         report.ss_min_normal_force = min(report.ss_min_normal_force, float(forces[:, 1].min()))
         report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
                                            *map(friction_ratio, forces.tolist()))

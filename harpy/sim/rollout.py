@@ -22,13 +22,12 @@ import numpy as np
 from harpy.control.vlip_erg import ROLLOUT_RECORD, VlipErgController
 from harpy.dynamics.kernel import KernelSymbols
 from harpy.dynamics.robot import CANONICAL_STANCE, FEET
-from harpy.errors import InputError
 from harpy.sim.plant import ContactPlant
 
 
 class RolledOut(NamedTuple):
     """``periods`` SS periods from one state: each period's end state (world frame, physical
-    legs) and controller state, its torques (canonical and physical), the controller's
+    legs) and controller state, its torques (canonical and physical) and thrust, the controller's
     record (``ROLLOUT_RECORD``), and the plant's stance force at the start of each of its
     RK4 steps (tangential, normal; N) and swing-foot heights above the stance foot at the
     start and after each step (m)."""
@@ -38,6 +37,7 @@ class RolledOut(NamedTuple):
     controller_state: np.ndarray  # (periods, 2)
     u_canonical: np.ndarray       # (periods, 4) N m
     u: np.ndarray                 # (periods, 4) N m, physical joints
+    thrust: np.ndarray            # (periods,) N
     record: np.ndarray            # (periods, record size)
     forces: np.ndarray            # (periods, substeps, 2) N
     heights: np.ndarray           # (periods, substeps + 1) m
@@ -46,14 +46,11 @@ class RolledOut(NamedTuple):
 class SsRollout:
     """``periods`` control periods of ``controller`` (canonical, the stance foot's contact
     point at ``stance_x``) on ``plant``'s pinned model of the physical stance leg, the
-    swing foot in the air, no push and no thrust, in one evaluation. A kernel per stance
+    swing foot in the air and no push, in one evaluation. A kernel per stance
     leg, shared by every rollout of these kinematics, controller settings and plant."""
 
     def __init__(self, controller: VlipErgController, plant: ContactPlant, periods: int,
                  control_period: float):
-        if not controller.rollable:
-            raise InputError("this SS controller's samples are not all in CasADi (its recovery"
-                             " thrust): walk it sample by sample (rollout periods 0)")
         self.controller, self.plant, self.periods = controller, plant, periods
         self.step = control_period / plant.substeps  # s, an RK4 step of the plant
         robot = controller.robot
@@ -96,12 +93,12 @@ class SsRollout:
         # The measurement as the controller sees it (Supervisor.canonical).
         q_c, v_c = q[joints], v[joints]
         q_c[0] = q_c[0] - stance_x
-        u_c, controller_next, record = controller(q_c, v_c, controller_state, *given)
+        u_c, thrust, controller_next, record = controller(q_c, v_c, controller_state, *given)
         u = u_c[torques]
-        _, _, forces, heights, q_e, v_e = plant(q[2:], v[2:], u, ca.DM.zeros(2), 0.0, h,
+        _, _, forces, heights, q_e, v_e = plant(q[2:], v[2:], u, ca.DM.zeros(2), thrust, h,
                                                 plant_inertia)
         next_state = ca.vertcat(q_e[:2] + anchor, q_e[2:], v_e, controller_next)
-        outputs = ca.vertcat(u_c, u, record, ca.vec(forces.T), heights)
+        outputs = ca.vertcat(u_c, u, thrust, record, ca.vec(forces.T), heights)
         # The controller's terms and the plant's first RK4 stage share the kinematics of
         # the state: merged (ca.cse), a period evaluates a fifth faster.
         size = next_state.numel()
@@ -124,10 +121,11 @@ class SsRollout:
                                                 self.plant.robot.inertia, self.step)
         nq, substeps, size = q.size, self.plant.substeps, self._record_size
         joints = controller.robot.input_swap_permutation.size
-        ends = np.cumsum([joints, joints, size, 2 * substeps, substeps + 1])
-        u_c, u, record, forces, heights = np.split(outputs, ends[:-1], axis=1)
+        ends = np.cumsum([joints, joints, 1, size, 2 * substeps, substeps + 1])
+        u_c, u, thrust, record, forces, heights = np.split(outputs, ends[:-1], axis=1)
         return RolledOut(states[:, :nq], states[:, nq:2 * nq], states[:, 2 * nq:], u_c, u,
-                         record, forces.reshape(self.periods, substeps, 2), heights)
+                         thrust.ravel(), record, forces.reshape(self.periods, substeps, 2),
+                         heights)
 
     def wait(self) -> SsRollout:
         """This rollout once its kernels' compiles have ended."""
