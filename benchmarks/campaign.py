@@ -59,6 +59,11 @@ def campaign_rate(samples: int, workers: int, scheduler: str | None) -> float:
 
 
 def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+    # A campaign's results import matplotlib for the figures, 1.4 s the first time in a
+    # process: imported before any row is timed, so that the first row does not carry it
+    # (it made the efficiency of 2 workers read above 1).
+    import harpy.campaign.figures  # noqa: F401
+
     rates = {"local pool, 1 worker": campaign_rate(args.samples, 1, None),
              "local pool, 2 workers": campaign_rate(args.samples, 2, None)}
     if args.dask_samples:
