@@ -8,10 +8,12 @@ import pytest
 
 import harpy
 from harpy.control.gait import load_gait
+from harpy.control.gait_library import load_walking_gait
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.errors import InputError
 from harpy.params import Parameters
 from harpy.sim.hybrid import HybridSimulator, SimulationSettings
+from harpy.sim.plant import ContactPlant
 from harpy.sim.rollout import SsRollout
 from harpy.sim.walk import Push, PushDisturbance, WalkOptions, build_simulator
 
@@ -25,14 +27,17 @@ def gait():
     return load_gait("paper")
 
 
-def walk(robot, gait, options, periods, plant_robot=None):
+def walk(robot, walking, options, periods, plant_robot=None, substeps=None, stop=None):
     """The walk of ``options`` with ``periods`` SS periods a rollout (0: none)."""
-    made = build_simulator(robot, gait, options, plant_robot)
-    simulator = HybridSimulator(robot, gait, made.ss_controller, made.ds_controller,
-                                settings=replace(made.settings, rollout_periods=periods),
-                                disturbance=made.disturbance, plant=made.plant)
+    made = build_simulator(robot, walking, options, plant_robot)
+    settings = replace(made.settings, rollout_periods=periods,
+                       substeps=substeps or made.settings.substeps)
+    simulator = HybridSimulator(robot, made.gait, made.ss_controller, made.ds_controller,
+                                settings=settings, disturbance=made.disturbance,
+                                plant=ContactPlant(made.plant.robot, settings.substeps),
+                                step_to_step=made.supervisor.step_to_step)
     assert (simulator.rollout is None) == (periods == 0)
-    return simulator.run(options.steps)
+    return simulator.run(options.steps, stop=stop)
 
 
 def assert_same_walks(log, reference, tolerance=TOLERANCE):
@@ -98,6 +103,38 @@ def test_the_rollout_walks_another_body_as_the_per_period_path(robot, gait, true
     assert_same_walks(log, reference)
     slid = any(report.slid for report in log.steps)
     assert slid == ("limits" in true_body)
+
+
+def test_the_rollout_walks_a_library_and_other_substeps_as_the_per_period_path(robot):
+    """Step-to-step control changes the gait at every touchdown (the rollout's gait inputs
+    with it); three RK4 steps a period make other kernels and another step length."""
+    options = WalkOptions(steps=3)
+    library = load_walking_gait("thrust-library", robot.params)
+    assert_same_walks(walk(robot, library, options, periods=7),
+                      walk(robot, library, options, periods=0))
+    gait = load_gait("thrust")
+    assert_same_walks(walk(robot, gait, options, periods=7, substeps=3),
+                      walk(robot, gait, options, periods=0, substeps=3))
+
+
+def test_a_stop_inside_a_rollout_ends_the_walk_there(robot, gait):
+    """The samples before the stop are the per-period walk's."""
+    options = WalkOptions(steps=2)
+    reference = walk(robot, gait, options, periods=0).arrays()
+    asked = []
+
+    def stop():
+        asked.append(True)
+        return len(asked) > 500
+
+    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods, stop=stop)
+    assert log.fall_cause == "stopped"
+    arrays = log.arrays()
+    samples = len(arrays["t"])
+    assert 0 < samples < 501
+    for key in ("t", "q", "v", "u", "forces", "s"):
+        np.testing.assert_allclose(arrays[key], reference[key][:samples], rtol=0,
+                                   atol=TOLERANCE, err_msg=key)
 
 
 def test_a_rollout_is_the_controller_and_the_plant_period_by_period(robot, gait):

@@ -114,8 +114,8 @@ class ThrustRecovery:
 
     def symbolic_thrust(self, terms: RecoveryTerms, theta: ca.SX, u: ca.SX,
                         momentum: ca.SX) -> ca.SX:
-        """``thrust`` in CasADi symbols by the same arithmetic, the gait's sigma from
-        ``momentum`` (2 x n, ``momentum_table``)."""
+        """``thrust`` in CasADi symbols, the same formulas (its products summed in CasADi's
+        order), the gait's sigma from ``momentum`` (2 x n, ``momentum_table``)."""
         settings = self.settings
         error = interp(theta, momentum[0, :], momentum[1, :]) - terms.momentum
         arm = terms.arm

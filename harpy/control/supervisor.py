@@ -164,8 +164,8 @@ class Supervisor:
         the swing foot touches down."""
         return self.phase == PHASE_SS and not self._fresh
 
-    def phase_time(self, t: float) -> float:
-        """s since the phase began, at ``t``."""
+    def phase_time(self, t: float | np.ndarray) -> float | np.ndarray:
+        """s since the phase began, at ``t`` (a time or an array of them)."""
         return t - self._phase_start
 
     def ran_ss(self, s: float) -> None:

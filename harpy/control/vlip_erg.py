@@ -80,7 +80,7 @@ from harpy.control.recovery import (
     ThrustRecovery,
     symbolic_recovery_terms,
 )
-from harpy.dynamics.robot import CANONICAL_STANCE, FEET
+from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, FEET
 from harpy.dynamics.single_support import SingleSupportTerms
 from harpy.dynamics.symbolic import pick, solve_square
 from harpy.dynamics.vlip import symbolic_vlip_terms, vlip_terms
@@ -202,9 +202,11 @@ def _symbolic_rise_and_fall(s: ca.SX, table: ca.SX) -> tuple[ca.SX, ca.SX]:
 
 # A rolled-out SS sample's record (``VlipErgController.rollout_function``): its fields and
 # sizes, and where each lies in the record.
-ROLLOUT_RECORD = (("u_requested", 4), ("saturated", 1), ("s", 1), ("decoupling_pivots", 1),
-                  ("force", 1), ("standard_force", 1), ("length", 1), ("length_rate", 1),
-                  ("reference", 1), ("governed", 1), ("dl_dq_b", 4), ("force_low", 1),
+_JOINTS = len(ACTUATED_JOINT_NAMES)
+ROLLOUT_RECORD = (("u_requested", _JOINTS), ("saturated", 1), ("s", 1),
+                  ("decoupling_pivots", 1), ("force", 1), ("standard_force", 1), ("length", 1),
+                  ("length_rate", 1), ("reference", 1), ("governed", 1),
+                  ("dl_dq_b", _JOINTS), ("force_low", 1),
                   ("force_high", 1), ("w", 1), ("gamma", 1), ("lyapunov", 1), ("active", 1),
                   ("halvings", 1))
 ROLLOUT_COLUMNS = {name: slice(end - size, end) for (name, size), end in zip(
@@ -610,7 +612,7 @@ class VlipErgController(HzdController):
         (canonical), thrust the recovery's (N, 0 without), record the sample's
         ``ROLLOUT_RECORD``. The same arithmetic as ``control``."""
         symbolic = self.robot.symbolic()
-        size = 4 * (self.degree + 1) + 2
+        size = self._gait_values.size  # the virtual constraints' numbers, then r(s)'s
         q, v, state = ca.SX.sym("q", self.robot.nq), ca.SX.sym("v", self.robot.nq), ca.SX.sym(
             "state", 2)
         gait = ca.SX.sym("gait", size + _FIT_DEGREE + 1)

@@ -174,12 +174,14 @@ class HybridSimulator:
                                      step_to_step)
         self.ds_samples = self.supervisor.ds_samples
         self._joints = _JointTable.of(robot)
+        self._hip_z, self._pitch = robot.index("hip_z"), robot.index("torso_pitch")
         periods = self.settings.rollout_periods
-        if not (isinstance(periods, int) and periods >= 0):
+        if not (type(periods) is int and periods >= 0):
             raise InputError(f"rollout_periods = {periods!r}: give a whole number of SS periods"
                              " (0 walks every period by itself)")
+        # harpy's own controller only: a subclass's control is not its rollout_function.
         self.rollout = (SsRollout(ss_controller, plant, periods, self.settings.control_period)
-                        if periods and isinstance(ss_controller, VlipErgController)
+                        if periods and type(ss_controller) is VlipErgController
                         and isinstance(plant, ContactPlant) else None)
 
     # ----------------------------------------------------------------- records
@@ -206,11 +208,12 @@ class HybridSimulator:
         settings, q, v = self.settings, q.tolist(), v.tolist()
         if not all(map(math.isfinite, q + v)):
             raise FallError("non-finite state", "non-finite state")
-        if q[1] < settings.fall_hip_height:
-            raise FallError(f"hip height {q[1]:.3f} m below {settings.fall_hip_height} m",
+        height, pitch = q[self._hip_z], q[self._pitch]
+        if height < settings.fall_hip_height:
+            raise FallError(f"hip height {height:.3f} m below {settings.fall_hip_height} m",
                             "hip low")
-        if abs(q[2]) > settings.fall_torso_pitch:
-            raise FallError(f"torso pitch {q[2]:.3f} rad beyond"
+        if abs(pitch) > settings.fall_torso_pitch:
+            raise FallError(f"torso pitch {pitch:.3f} rad beyond"
                             f" {settings.fall_torso_pitch} rad", "torso over")
         joints, rate_limit = self._joints, self.robot.params.limits.joint_velocity_limit
         # The rates first: a sample that ends at a joint stop is reported whole.
@@ -274,8 +277,9 @@ class HybridSimulator:
             stop: Callable[[], bool] | None = None) -> WalkLog:
         """Walk ``steps`` steps from the SS start (canonical, default the gait's x_s0): the
         stance foot put at the origin at rest, the swing foot on the ground or above it.
-        ``progress(done, steps)`` is called after each step; ``stop()`` before each sample:
-        once true, the walk ends there, its fall cause "stopped"."""
+        ``progress(done, steps)`` is called after each step; ``stop()`` before each sample
+        (twice for the sample at which a rollout stops): once true, the walk ends there,
+        its fall cause "stopped"."""
         q_e = np.array(self.gait.q0 if q0 is None else q0, dtype=float)
         v_e = np.array(self.gait.v0 if v0 is None else v0, dtype=float)
         # The SS start: the stance foot at the origin and at rest, the joints as given.
@@ -312,6 +316,7 @@ class HybridSimulator:
         # arriving one relieves.
         current = _Step(log, 0, supervisor.stance if supervisor.phase == PHASE_SS
                         else other_leg(supervisor.stance), t)
+        roll = True  # False: a rollout stopped at this period's event, which runs by itself
         try:
             while True:
                 if stop is not None and stop():
@@ -328,11 +333,13 @@ class HybridSimulator:
                                               self.plant.state.ground)
                     if push is not None or impulse is not None:
                         current.report.pushed = True
-                if (push is None and upcoming == PHASE_SS and self.rollout is not None
-                        and supervisor.running_ss and self._sticks_alone(supervisor.stance)):
-                    measurement, t, kept = self._roll_out(current, log, measurement, t, stop)
+                if (roll and push is None and upcoming == PHASE_SS and self.rollout is not None
+                        and supervisor.running_ss and self.rollout.applies(supervisor.stance)):
+                    measurement, t, kept, roll = self._roll_out(current, log, measurement, t,
+                                                                stop)
                     if kept:
                         continue
+                roll = True  # after a period by itself, the next may be rolled out
                 command = supervisor.control(t, measurement)
                 sample = command.diagnostics
                 if sample.started:
@@ -398,19 +405,14 @@ class HybridSimulator:
             log.fall_reason = f"controller failure: {failure}"
             log.fall_cause = "controller failure"
 
-    def _sticks_alone(self, stance: str) -> bool:
-        """The plant's ``stance`` foot sticks and the other is in the air."""
-        ground = self.plant.state.ground
-        return len(ground) == 1 and stance in ground and ground[stance].mode == STICK
-
     def _roll_out(self, current: _Step, log: WalkLog, measurement: Measurement, t: float,
-                  stop: Callable[[], bool] | None) -> tuple[Measurement, float, int]:
+                  stop: Callable[[], bool] | None) -> tuple[Measurement, float, int, bool]:
         """SS periods from ``measurement`` at ``t`` rolled out in one evaluation, and kept up
         to the first one in which anything happens: a state the per-period path would check
-        closer (a fall, a joint rate over its limit), a singular decoupling matrix, a stance
-        force out of the cone, a landing, the SS too long, a push, a stop. That period is
-        left to the per-period path. Returns the measurement and time after the periods
-        kept, and how many (0: none)."""
+        closer (a fall, a joint's first rate over its limit in the step), a singular
+        decoupling matrix, a stance force out of the cone, a landing, the SS too long, a
+        push, a stop. That period is left to the per-period path. Returns the measurement
+        and time after the periods kept, how many (0: none), and whether all were."""
         supervisor, plant, settings = self.supervisor, self.plant, self.settings
         stance, stance_x, period = supervisor.stance, supervisor.stance_x, settings.control_period
         ground = plant.state.ground
@@ -423,43 +425,47 @@ class HybridSimulator:
         times = [t]
         for _ in range(len(s)):
             times.append(times[-1] + period)
-        joints = self._joints
+        joints, report = self._joints, current.report
         rates = np.abs(v[:, joints.indices])
         angles = q[:, joints.indices]
+        # A joint's rate over its limit is an event once a step (the first is recorded).
+        unrecorded = [not any(event.joint == name for event in report.joint_rate_events)
+                      for name in joints.names]
         longest = settings.max_ss_factor * supervisor.gait.ss_duration
         heights = rolled.heights
         events = (~np.isfinite(np.hstack([q, v])).all(axis=1)
-                  | (q[:, 1] < settings.fall_hip_height)
-                  | (np.abs(q[:, 2]) > settings.fall_torso_pitch)
+                  | (q[:, self._hip_z] < settings.fall_hip_height)
+                  | (np.abs(q[:, self._pitch]) > settings.fall_torso_pitch)
                   | ((angles < joints.low) | (angles > joints.high)).any(axis=1)
-                  | (rates > self.robot.params.limits.joint_velocity_limit).any(axis=1)
+                  | ((rates > self.robot.params.limits.joint_velocity_limit)
+                     & unrecorded).any(axis=1)
                   | (record[:, ROLLOUT_COLUMNS["decoupling_pivots"]].ravel() < SINGULAR_PIVOTS)
                   | ~plant.contact.inside_cone(rolled.forces).all(axis=1)
                   | (heights[:, -1] <= np.minimum(0.0, heights[:, 0] - GROUND_SLACK))
                   | (supervisor.phase_time(np.array(times[:-1])) + period > longest))
         kept = int(np.argmax(events)) if events.any() else len(s)
+        complete = kept == len(s)
         contact = tuple(foot in ground for foot in FEET)
         for k in range(1, kept):  # the first period's push and stop were asked already
             if stop is not None and stop():
-                kept = k
+                kept, complete = k, False
                 break
             if self.disturbance is not None:
                 phase = partial(supervisor.phase_of, Measurement(q[k], v[k], contact))
                 push, impulse = self.disturbance.at(times[k], supervisor.step, phase)
                 if push is not None or impulse is not None:
-                    kept = k
+                    kept, complete = k, False
                     break
         if kept == 0:
-            return measurement, t, 0
+            return measurement, t, 0, complete
         self._log_rolled_out(current, log, rolled, kept, q, v, times, s)
-        report = current.report
         report.max_joint_rate = max(report.max_joint_rate, float(rates[:kept].max()))
         plant.state = PlantState(rolled.q[kept - 1].copy(), rolled.v[kept - 1].copy(), ground)
         measurement = plant.measure(plant.state)
         self._record_contacts(current, times[kept - 1], [], measurement.q, ground)
         self.ss_controller.resume(rolled.controller_state[kept - 1])
         supervisor.ran_ss(float(s[kept - 1]))
-        return measurement, times[kept], kept
+        return measurement, times[kept], kept, complete
 
     def _log_rolled_out(self, current: _Step, log: WalkLog, rolled: RolledOut, kept: int,
                         q: np.ndarray, v: np.ndarray, times: list[float], s: np.ndarray

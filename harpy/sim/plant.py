@@ -216,10 +216,10 @@ class ContactPlant:
         stalled = 0  # mode steps in a row shorter than ZENO_SPAN
         while t < dt * (1.0 - 1e-12) and not result.touchdown:
             decision = None
-            stance = self._single_stick(state)
+            stance = self.sticking_alone(state)
             if stance is None or needs_decision:
                 decision = self._decision(state, u, thrust, push, t, result)
-                stance = self._single_stick(state)
+                stance = self.sticking_alone(state)
             if decision is not False and stance is not None:
                 advanced = self._single_support_span(state, stance, u, thrust, push, dt - t,
                                                      t, result, stop_foot)
@@ -256,7 +256,8 @@ class ContactPlant:
         self._record_forces(result, feet, forces, [m.mode for m in modes])
         return feet, modes
 
-    def _single_stick(self, state: PlantState) -> str | None:
+    @staticmethod
+    def sticking_alone(state: PlantState) -> str | None:
         """The foot, if exactly one sticks and the other is in the air."""
         if len(state.ground) != 1:
             return None
@@ -310,7 +311,7 @@ class ContactPlant:
         if done == 0:
             return 0.0
         self._record_forces(result, (stance,), forces[0], [STICK])
-        advanced = span * done / self.substeps
+        advanced = span if done == self.substeps else span * done / self.substeps
         level = min(0.0, step_heights[0] - GROUND_SLACK)
         landed = step_heights[done] <= level
         if landed:
