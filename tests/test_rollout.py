@@ -20,6 +20,8 @@ from harpy.sim.walk import Push, PushDisturbance, WalkOptions, build_simulator
 # What the per-period path and the rollout part by: the same arithmetic in another order
 # (the rollout's CasADi products against numpy's, 1e-16 a sample), grown over the walk.
 TOLERANCE = 1e-9
+# The walks' own: each other number of periods is two more kernels to compile.
+PERIODS = SimulationSettings().rollout_periods
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +86,7 @@ def compare(value, expected, tolerance, where):
 ], ids=["nominal", "impulse", "force, standard control"])
 def test_the_rollout_walks_as_the_per_period_path(robot, gait, options):
     reference = walk(robot, gait, options, periods=0)
-    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods)
+    log = walk(robot, gait, options, periods=PERIODS)
     assert_same_walks(log, reference, 1e-8 if options.push else TOLERANCE)
     assert sum(report.pushed for report in log.steps) == (1 if options.push else 0)
 
@@ -99,7 +101,7 @@ def test_the_rollout_walks_another_body_as_the_per_period_path(robot, gait, true
     plant_robot = harpy.load(params=Parameters.from_dict(true_body))
     options = WalkOptions(steps=2)
     reference = walk(robot, gait, options, periods=0, plant_robot=plant_robot)
-    log = walk(robot, gait, options, periods=7, plant_robot=plant_robot)
+    log = walk(robot, gait, options, periods=PERIODS, plant_robot=plant_robot)
     assert_same_walks(log, reference)
     slid = any(report.slid for report in log.steps)
     assert slid == ("limits" in true_body)
@@ -110,10 +112,10 @@ def test_the_rollout_walks_a_library_and_other_substeps_as_the_per_period_path(r
     with it); three RK4 steps a period make other kernels and another step length."""
     options = WalkOptions(steps=3)
     library = load_walking_gait("thrust-library", robot.params)
-    assert_same_walks(walk(robot, library, options, periods=7),
+    assert_same_walks(walk(robot, library, options, periods=PERIODS),
                       walk(robot, library, options, periods=0))
     gait = load_gait("thrust")
-    assert_same_walks(walk(robot, gait, options, periods=7, substeps=3),
+    assert_same_walks(walk(robot, gait, options, periods=PERIODS, substeps=3),
                       walk(robot, gait, options, periods=0, substeps=3))
 
 
@@ -127,7 +129,7 @@ def test_a_stop_inside_a_rollout_ends_the_walk_there(robot, gait):
         asked.append(True)
         return len(asked) > 500
 
-    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods, stop=stop)
+    log = walk(robot, gait, options, periods=PERIODS, stop=stop)
     assert log.fall_cause == "stopped"
     arrays = log.arrays()
     samples = len(arrays["t"])
@@ -139,12 +141,11 @@ def test_a_stop_inside_a_rollout_ends_the_walk_there(robot, gait):
 
 def test_a_rollout_is_the_controller_and_the_plant_period_by_period(robot, gait):
     """From a state mid-step, each rolled-out period is ``control`` then ``advance``: the
-    positions of every period to round-off, the controller's state too (a rollout of 7
-    periods, as the other body's walk below takes)."""
+    positions of every period to round-off, the controller's state too."""
     simulator = build_simulator(robot, gait, WalkOptions(steps=1))
     controller, plant, supervisor = (simulator.ss_controller, simulator.plant,
                                      simulator.supervisor)
-    rollout = SsRollout(controller, plant, 7, simulator.settings.control_period).wait()
+    rollout = SsRollout(controller, plant, PERIODS, simulator.settings.control_period).wait()
     q, v = robot.single_support(CANONICAL_STANCE).embed(gait.q0[2:], gait.v0[2:])
     measurement = plant.reset(q, v)
     supervisor.reset(0.0, measurement)
@@ -183,7 +184,7 @@ def test_the_rollout_walks_the_recovery_thrust_as_the_per_period_path(robot, gai
     options = WalkOptions(steps=3, ss_thrust=True,
                           push=Push("impulse", 0.03, angle=180.0, step=1, phase=0.2))
     reference = walk(robot, gait, options, periods=0)
-    log = walk(robot, gait, options, periods=SimulationSettings().rollout_periods)
+    log = walk(robot, gait, options, periods=PERIODS)
     assert_same_walks(log, reference, 1e-8)
     assert max(report.peak_ss_thrust for report in log.steps) > 0.1
 
