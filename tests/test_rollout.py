@@ -119,6 +119,16 @@ def test_the_rollout_walks_a_library_and_other_substeps_as_the_per_period_path(r
                       walk(robot, gait, options, periods=0, substeps=3))
 
 
+def test_the_rollout_stalls_as_the_per_period_path(robot):
+    """A backward push that the packaged gait does not recover from: four steps later the
+    body rolls back, and an SS outlasts twice its nominal length inside a rollout."""
+    options = WalkOptions(steps=6, push=Push("impulse", 0.05, angle=180.0, step=1, phase=0.2))
+    walking = load_walking_gait(None, robot.params)
+    log = walk(robot, walking, options, periods=PERIODS)
+    assert_same_walks(log, walk(robot, walking, options, periods=0), 1e-8)
+    assert log.fall_cause == "no touchdown"
+
+
 def test_a_stop_inside_a_rollout_ends_the_walk_there(robot, gait):
     """The samples before the stop are the per-period walk's."""
     options = WalkOptions(steps=2)
