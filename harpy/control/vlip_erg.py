@@ -50,6 +50,7 @@ import operator
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import reduce
 from itertools import accumulate
 from typing import NamedTuple, TypeVar
 
@@ -544,11 +545,11 @@ class VlipErgController(HzdController):
 
     def _effect(self, terms: _VlipTerms, u: np.ndarray) -> tuple[float, float]:
         """What torques u do at the state of ``terms``: u_v (VLIP) and s'' (1/s^2)."""
-        # Summed term by term, as the rollout's CasADi product does (BLAS may fuse or
-        # reorder them): the two give the same numbers.
+        # Summed term by term from the first, as the rollout's CasADi product does (BLAS may
+        # fuse or reorder them, and Python 3.12's sum compensates): the same numbers.
         u = u.tolist()
         force, phase_acceleration = (
-            sum(map(operator.mul, row[1:], u[1:]), row[0] * u[0]) + offset
+            reduce(operator.add, map(operator.mul, row, u)) + offset
             for row, offset in zip(terms.effect_rows.tolist(), terms.effect_offsets.tolist(),
                                    strict=True))
         return force, phase_acceleration

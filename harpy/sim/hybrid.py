@@ -17,6 +17,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
+from itertools import accumulate
 from typing import Protocol
 
 import numpy as np
@@ -416,15 +417,13 @@ class HybridSimulator:
         supervisor, plant, settings = self.supervisor, self.plant, self.settings
         stance, stance_x, period = supervisor.stance, supervisor.stance_x, settings.control_period
         ground = plant.state.ground
-        rolled = self.rollout(stance, stance_x, ground[stance].anchor, measurement.q,
-                              measurement.v)
+        anchor = ground[stance].anchor
+        rolled = self.rollout(stance, stance_x, anchor, measurement.q, measurement.v)
         q = np.vstack([measurement.q, rolled.q[:-1]])  # each period's start
         v = np.vstack([measurement.v, rolled.v[:-1]])
         record = rolled.record
         s = record[:, ROLLOUT_COLUMNS["s"]].ravel()
-        times = [t]
-        for _ in range(len(s)):
-            times.append(times[-1] + period)
+        times = list(accumulate([period] * len(s), initial=t))  # as the loop adds them
         joints, report = self._joints, current.report
         rates = np.abs(v[:, joints.indices])
         angles = q[:, joints.indices]
@@ -458,7 +457,7 @@ class HybridSimulator:
                     break
         if kept == 0:
             return measurement, t, 0, complete
-        self._log_rolled_out(current, log, rolled, kept, q, v, times, s)
+        self._log_rolled_out(current, log, rolled, kept, q, v, times, s, anchor)
         report.max_joint_rate = max(report.max_joint_rate, float(rates[:kept].max()))
         plant.state = PlantState(rolled.q[kept - 1].copy(), rolled.v[kept - 1].copy(), ground)
         measurement = plant.measure(plant.state)
@@ -468,9 +467,10 @@ class HybridSimulator:
         return measurement, times[kept], kept, complete
 
     def _log_rolled_out(self, current: _Step, log: WalkLog, rolled: RolledOut, kept: int,
-                        q: np.ndarray, v: np.ndarray, times: list[float], s: np.ndarray
-                        ) -> None:
-        """``_log`` and ``_record_sample`` of the first ``kept`` rolled-out periods."""
+                        q: np.ndarray, v: np.ndarray, times: list[float], s: np.ndarray,
+                        anchor: np.ndarray) -> None:
+        """``_log`` and ``_record_sample`` of the first ``kept`` rolled-out periods, the
+        stance foot sticking at ``anchor``."""
         supervisor, report = self.supervisor, current.report
         stance = supervisor.stance
         record, forces = rolled.record[:kept], rolled.forces[:kept, 0]
@@ -503,7 +503,7 @@ class HybridSimulator:
         report.ss_max_friction_ratio = max(report.ss_max_friction_ratio,
                                            *map(friction_ratio, forces.tolist()))
         # The swing foot's height in the world: above the stance foot, which is at its anchor.
-        height = rolled.heights[:kept, 0] + self.plant.state.ground[stance].anchor[1]
+        height = rolled.heights[:kept, 0] + anchor[1]
         report.max_swing_height = max(report.max_swing_height, float(height.max()))
         middle = (s[:kept] > 0.1) & (s[:kept] < 0.9)
         if middle.any():

@@ -271,8 +271,9 @@ class ContactPlant:
             return
         forces = np.array(forces, dtype=float)  # a copy: the views below are the result's
         result.forces = dict.fromkeys(FEET, NO_FORCE)
+        size = len(NO_FORCE)  # (tangential, normal)
         for k, foot in enumerate(feet):
-            result.forces[foot] = forces[2 * k:2 * k + 2]
+            result.forces[foot] = forces[size * k:size * (k + 1)]
         result.modes = dict(zip(feet, modes, strict=True))
 
     def _double_support_period(self, state, u, thrust, dt, result) -> bool:

@@ -59,6 +59,7 @@ class SsRollout:
         self._outputs = (("u_canonical", joints), ("u", joints), ("thrust", 1),
                          ("record", sum(size for _, size in ROLLOUT_RECORD)),
                          ("forces", 2 * plant.substeps), ("heights", plant.substeps + 1))
+        self._splits = np.cumsum([size for _, size in self._outputs])[:-1]
         key = (controller.rollout_key(), plant.substeps, periods)
         self._kernels = {stance: plant.robot.kernel(("ss_rollout", stance, *key),
                                                     lambda stance=stance: self._symbols(stance))
@@ -133,9 +134,8 @@ class SsRollout:
         states, outputs = self._kernels[stance](start, stance_x, anchor,
                                                 *controller.rollout_inputs(),
                                                 self.plant.robot.inertia, self.step)
-        ends = np.cumsum([size for _, size in self._outputs])
         parts = dict(zip((name for name, _ in self._outputs),
-                         np.split(outputs, ends[:-1], axis=1), strict=True))
+                         np.split(outputs, self._splits, axis=1), strict=True))
         nq, substeps = q.size, self.plant.substeps
         return RolledOut(states[:, :nq], states[:, nq:2 * nq], states[:, 2 * nq:],
                          parts["u_canonical"], parts["u"], parts["thrust"].ravel(),
