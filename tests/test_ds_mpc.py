@@ -84,6 +84,18 @@ def test_linearised_mpc_agrees_with_the_nmpc(robot, gait, input_block, input_tol
     assert nmpc.stats.summary()["mpc_fallbacks"] == 0
 
 
+@pytest.mark.parametrize("mpc", [LinearizedMpc, NonlinearMpc], ids=["qp", "nmpc"])
+def test_a_ds_phase_does_not_depend_on_the_one_before(robot, gait, mpc):
+    """The warm starts a DS phase leaves are forgotten when a walk starts (``reset``): the
+    DS phase run again from the same state is the first one, to the last bit."""
+    q, v = perturbed_post_impact(robot, gait, torso_rate=2.0)
+    simulator = HybridSimulator(robot, gait, HzdController(robot, gait), mpc(robot, gait))
+    first = simulator.double_support_phase(q, v)[3].arrays()
+    again = simulator.double_support_phase(q, v)[3].arrays()
+    for key in ("q", "v", "u", "thrust", "forces"):
+        np.testing.assert_array_equal(again[key], first[key], err_msg=key)
+
+
 def test_infeasible_qp_falls_back_and_is_counted(gait):
     """A normal force no walk can give (40 N each foot for a 6.9 N robot): every QP is
     infeasible; the softened QP answers, the fallbacks are counted, nothing is NaN."""

@@ -12,10 +12,18 @@ from make_reference import PUSH  # late in step 2: an early, fast touchdown; a f
 
 from harpy.cli import main, parse_push
 from harpy.control.gait import load_gait
+from harpy.control.gait_library import load_walking_gait
 from harpy.dynamics.contact_model import MODE_CODES
 from harpy.errors import InputError
 from harpy.sim.records import PHASE_DS
-from harpy.sim.walk import WalkOptions, WalkResult, run_walk, without_timing
+from harpy.sim.walk import (
+    Push,
+    WalkOptions,
+    WalkResult,
+    build_simulator,
+    run_walk,
+    without_timing,
+)
 
 
 @pytest.fixture(scope="module")
@@ -137,6 +145,25 @@ def test_a_push_the_feet_answer_physically(robot, gait):
         np.any(trajectory["modes"] == MODE_CODES["slide"], axis=1)]})
     assert sliding == summary["slip_steps"] and 2 in sliding
     assert_physical(robot, pushed)
+
+
+@pytest.mark.parametrize("gait_name", [None, "thrust-library"], ids=["gait", "library"])
+def test_a_walk_is_a_function_of_its_start(robot, gait_name):
+    """A simulator walked again gives the numbers of a new one: ``run`` resets the push
+    (timed by step 1, phase 0.3, not by the first walk's clock), the MPC's warm starts and
+    the step-to-step control's gait and last touchdown."""
+    walking = load_walking_gait(gait_name, robot.params)
+    options = WalkOptions(steps=2, push=Push("impulse", 0.1, step=1, phase=0.3))
+    simulator = build_simulator(robot, walking, options)
+    start = simulator.gait
+    first = simulator.run(options.steps, v0=1.05 * np.asarray(start.v0)).arrays()
+    again = simulator.run(options.steps).arrays()
+    fresh = build_simulator(robot, walking, options).run(options.steps).arrays()
+    pushed = [log["t"][(log["step"] == 1) & (log["s"] >= 0.3) & (log["phase"] != PHASE_DS)][0]
+              for log in (first, fresh)]
+    assert pushed[0] != pushed[1]  # the faster first walk is pushed at another time
+    for key in ("t", "q", "v", "u", "thrust", "forces"):
+        np.testing.assert_array_equal(again[key], fresh[key], err_msg=key)
 
 
 def test_a_foot_that_lands_again_is_held_on_the_ground(robot, gait):

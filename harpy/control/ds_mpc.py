@@ -275,6 +275,9 @@ class NominalDsController:
     def __init__(self, gait: Gait):
         self.gait = gait
 
+    def reset(self) -> None:
+        """Open loop: nothing to forget."""
+
     def use_gait(self, gait: Gait) -> None:
         self.gait = gait
 
@@ -348,7 +351,12 @@ class _Horizon:
         np.add.at(self.block_moves, (stage, block, np.maximum(stage - first, 0)), 1.0)
         np.add.at(self.block_moves, (stage, block, np.maximum(stage - end, 0)), -1.0)
         self.block_moves = self.block_moves.reshape((N + 1) * n_blocks, N + 1)
-        self.qp = solver(self.n_variables, self.n_constraints)
+        self._solver = solver
+        self.new_solvers()
+
+    def new_solvers(self) -> None:
+        """QP objects with nothing to warm-start from."""
+        self.qp = self._solver(self.n_variables, self.n_constraints)
         self.soft_qp = _ProxQp(self.n_variables + self.n_constraints, 2 * self.n_constraints)
 
 
@@ -391,6 +399,11 @@ class LinearizedMpc(DsPredictiveController):
         self.previous_plan: np.ndarray | None = None
 
     # ----------------------------------------------------------------- Controller
+    def reset(self) -> None:
+        """The QPs start cold: their warm starts were an earlier walk's."""
+        for horizon in self._horizons.values():
+            horizon.new_solvers()
+
     def start(self, t: float, measurement: Measurement) -> None:
         super().start(t, measurement)
         self.previous_plan = None

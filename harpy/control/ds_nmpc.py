@@ -97,6 +97,10 @@ class NonlinearMpc(DsPredictiveController):
                             bounds_high)
         return self._solvers[N]
 
+    def reset(self) -> None:
+        """IPOPT starts from the inputs held: the warm starts were an earlier walk's."""
+        self._warm.clear()
+
     def start(self, t: float, measurement: Measurement) -> None:
         super().start(t, measurement)
         self.rear_x = float(self.robot.foot_position(measurement.q, CANONICAL_SWING)[0])

@@ -27,8 +27,8 @@ from harpy.errors import InputError
 
 
 class SpeedRegulator:
-    """Chooses each step's gait from ``library`` at its touchdown, with ``gain`` (-). One
-    per walk: it remembers the walk's last touchdown."""
+    """Chooses each step's gait from ``library`` at its touchdown, with ``gain`` (-): it
+    remembers the walk's last touchdown until ``reset``."""
 
     def __init__(self, robot, library: GaitLibrary, gain: float):
         if not 0.0 <= gain <= 1.0:
@@ -36,6 +36,9 @@ class SpeedRegulator:
                              " library's gait for the speed measured)")
         self.library, self.gain = library, gain
         self._hip_x = robot.index("hip_x")
+        self.reset()
+
+    def reset(self) -> None:
         self._last_touchdown: tuple[float, float] | None = None  # (s, world hip x in m)
 
     def next_gait(self, t: float, measurement: Measurement) -> Gait:

@@ -47,7 +47,10 @@ class SsController(Protocol):
 
 class DsController(Protocol):
     """What the supervisor asks of a DS controller: canonical measurements, ``t`` from the
-    impact, diagnostics a ``DsSample``."""
+    impact, diagnostics a ``DsSample``. ``reset`` forgets what earlier walks left (a warm
+    start), so that a walk is a function of its start."""
+
+    def reset(self) -> None: ...
 
     def use_gait(self, gait: Gait) -> None: ...
 
@@ -68,6 +71,10 @@ class StepToStep(Protocol):
     def next_gait(self, t: float, measurement: Measurement) -> Gait:
         """The gait of the step that starts with the touchdown at ``t`` (s), measured in the
         world frame and the physical legs' coordinates."""
+        ...
+
+    def reset(self) -> None:
+        """A walk starts: forget the touchdowns of earlier walks."""
         ...
 
 
@@ -105,7 +112,7 @@ class Supervisor:
                  settings: SupervisorSettings | None = None,
                  step_to_step: StepToStep | None = None):
         self.robot = robot
-        self.gait = gait
+        self.gait = self.first_gait = gait
         self.ss_controller = ss_controller
         self.ds_controller = ds_controller
         self.period = period
@@ -184,7 +191,12 @@ class Supervisor:
     # ----------------------------------------------------------------- the machine
     def reset(self, t: float, measurement: Measurement, phase: int = PHASE_SS,
               stance: str = CANONICAL_STANCE, step: int = 0) -> None:
-        """Start ``phase`` of ``step`` at ``t`` with the physical ``stance`` leg down."""
+        """Start a walk in ``phase`` of ``step`` at ``t`` with the physical ``stance`` leg
+        down, on the first gait, nothing kept from an earlier walk."""
+        self.ds_controller.reset()
+        if self.step_to_step is not None:
+            self.step_to_step.reset()
+            self._use_gait(self.first_gait)
         self.phase, self.step, self.stance = phase, step, stance
         self.stance_x = self._contact_point(measurement, stance)
         self._start(t, measurement)

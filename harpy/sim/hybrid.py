@@ -96,10 +96,13 @@ class Disturbance(Protocol):
     the sample and an impulse (x, z) in N s applied at its start (None when absent).
     ``phase()`` is the sample's SS phase s, computed when asked (from the kinematics).
     A sample may be asked about more than once (a rollout asks ahead of the per-period
-    path, which asks again where the push begins): the answers must agree."""
+    path, which asks again where the push begins): the answers must agree. ``reset`` is
+    called as each walk starts, so that a disturbance acts anew in every walk it is in."""
 
     def at(self, t: float, step: int, phase: Callable[[], float]
            ) -> tuple[np.ndarray | None, np.ndarray | None]: ...
+
+    def reset(self) -> None: ...
 
 
 # Why a walk ended early, the category of its ``fall_reason`` (for tables of many walks).
@@ -287,9 +290,7 @@ class HybridSimulator:
         q_e, v_e = self.robot.single_support(CANONICAL_STANCE).embed(q_e[2:], v_e[2:])
         log = WalkLog()
         log.section_states.append((q_e.copy(), v_e.copy()))
-        measurement = self.plant.reset(q_e, v_e)
-        self.supervisor.reset(0.0, measurement)
-        self._walk(log, measurement, steps, progress, stop)
+        self._walk(log, self._start(q_e, v_e, PHASE_SS), steps, progress, stop)
         return log
 
     def double_support_phase(self, q: np.ndarray, v: np.ndarray
@@ -298,14 +299,21 @@ class HybridSimulator:
         the origin, both feet down): the end state, its report and the samples. A fall in
         it raises its FallError."""
         log = WalkLog()
-        measurement = self.plant.reset(q, v)
-        self.supervisor.reset(0.0, measurement, phase=PHASE_DS)
-        self._walk(log, measurement, 1)
+        self._walk(log, self._start(q, v, PHASE_DS), 1)
         if log.fell:
             raise FallError(log.fall_reason, log.fall_cause)
         report = log.steps[0]
         state = self.plant.state
         return state.q.copy(), state.v.copy(), report, log
+
+    def _start(self, q: np.ndarray, v: np.ndarray, phase: int) -> Measurement:
+        """The plant, the supervisor and the disturbance reset for a walk from (q, v) at t = 0
+        in ``phase``; the plant's first measurement."""
+        measurement = self.plant.reset(q, v)
+        self.supervisor.reset(0.0, measurement, phase=phase)
+        if self.disturbance is not None:
+            self.disturbance.reset()
+        return measurement
 
     def _walk(self, log: WalkLog, measurement: Measurement, steps: int,
               progress: Callable[[int, int], None] | None = None,

@@ -90,7 +90,10 @@ class PushDisturbance:
 
     def __init__(self, push: Push):
         self.push = push
-        self.start: float | None = push.at
+        self.reset()
+
+    def reset(self) -> None:
+        self.start: float | None = self.push.at
         self.impulse_at: float | None = None  # s, the sample the impulse was given at
 
     def at(self, t: float, step: int, phase: Callable[[], float]):
