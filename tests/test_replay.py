@@ -20,7 +20,7 @@ from PIL import Image
 from harpy.cli import _walk_table, main, parse_push
 from harpy.control.gait import load_gait
 from harpy.errors import InputError
-from harpy.sim.drawing import FIGURE_PARTS, FigureProcess
+from harpy.sim.drawing import DRAWING_PROCESSES, FigureProcess
 from harpy.sim.figures import CAPTIONS_FILE, _limit_lines, write_figures
 from harpy.sim.records import PHASE_DS
 from harpy.sim.replay import write_replay
@@ -123,23 +123,24 @@ def test_a_walk_that_falls_before_its_first_ds_has_every_output(robot, tmp_path)
     assert abs(_frames(tmp_path / "walk.gif")[1] - trajectory["t"][-1] - FALL_HOLD) <= frame
 
 
-def test_the_figures_drawn_in_parts_beside_each_other_are_those_drawn_in_one(robot,
-                                                                           tmp_path):
-    """``harpy walk`` draws its figures in parts in two processes: each figure once, the
-    same bytes as drawn all in one process, with the captions of all."""
+def test_the_figures_drawn_beside_each_other_are_those_drawn_in_one(robot, tmp_path):
+    """``harpy walk`` draws its figures in two processes, each taking the next figure not
+    yet drawn: each figure once, the same bytes as drawn all in one process, with the
+    captions of all; and again for a second walk's figures."""
     result = run_walk(robot, load_gait(), WalkOptions(steps=1))
     summary, trajectory, limits = result.summary, result.trajectory, robot.params.limits
     whole = write_figures(trajectory, summary, limits, tmp_path / "one")
     with FigureProcess() as figures:
-        parts = [future.result() for future in figures.write(trajectory, summary, limits,
-                                                              tmp_path / "parts")]
-    drawn = [path for part in parts for path in part]
-    assert len(parts) == FIGURE_PARTS and len(drawn) == len(whole) == 8
-    assert sorted(path.name for path in drawn) == sorted(path.name for path in whole)
-    for path in whole:
-        assert (tmp_path / "parts" / path.name).read_bytes() == path.read_bytes(), path.name
-    assert ((tmp_path / "parts" / CAPTIONS_FILE).read_text()
-            == (tmp_path / "one" / CAPTIONS_FILE).read_text())
+        for out in ("parts", "again"):
+            parts = [future.result() for future in figures.write(trajectory, summary, limits,
+                                                                  tmp_path / out)]
+            drawn = [path for part in parts for path in part]
+            assert len(parts) == DRAWING_PROCESSES and len(drawn) == len(whole) == 8
+            assert sorted(path.name for path in drawn) == sorted(path.name for path in whole)
+            for path in whole:
+                assert (tmp_path / out / path.name).read_bytes() == path.read_bytes(), path.name
+            assert ((tmp_path / out / CAPTIONS_FILE).read_text()
+                    == (tmp_path / "one" / CAPTIONS_FILE).read_text())
     with pytest.raises(InputError, match="no figure vlip_forces for this walk; its figures"
                                          " are joint_angles, "):
         write_figures(trajectory, summary, limits, tmp_path / "bad", ["vlip_forces"])

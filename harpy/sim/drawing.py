@@ -1,6 +1,7 @@
 """The walk's figures and video drawn in processes of their own: one imports matplotlib
 while the walk runs; once it has ended, the two draw side by side (the video first, then
-the figures in parts) while the main process writes the data and the replay.
+the figures, each taking the next one not yet drawn) while the main process writes the
+data and the replay.
 
 The processes leave Ctrl-C and SIGTERM to the walk in the main process, and end when that
 process does, however it ends (``harpy.children``); leaving the ``with`` block waits for
@@ -10,17 +11,34 @@ that calls the walk needs no ``if __name__ == "__main__"`` guard).
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import Future, ProcessPoolExecutor
 
 from harpy.children import start_child
 
 # Two: the main process only waits for them once the walk has ended. The second stays idle
-# (it imports nothing) while the walk runs, so the walk keeps a core of its own.
+# (it imports nothing) while the walk runs, so the walk keeps a core of its own. Each takes
+# the walk's next figure when it is free, so the two end within a figure of each other
+# whatever else they draw (fixed parts of two figures each left one idle for 0.7 s of the
+# 2.8 s of drawing after a 5-step walk).
 DRAWING_PROCESSES = 2
-# The figures go in parts of about two each, so that the two processes end close together
-# whatever else they draw (the video: about three figures' time).
-FIGURE_PARTS = 4
+
+# In a drawing process: the index of the next figure to draw, shared by the processes.
+_next_figure = None
+
+
+def _start_drawing(parent: int, next_figure) -> None:
+    global _next_figure
+    start_child(parent)
+    _next_figure = next_figure
+
+
+def _take_figure() -> int:
+    with _next_figure.get_lock():
+        taken = _next_figure.value
+        _next_figure.value += 1
+    return taken
 
 
 def _import_figures() -> None:
@@ -30,13 +48,16 @@ def _import_figures() -> None:
     warm_up()
 
 
-def _write_figures(trajectory, summary, limits, out, part: int):
-    """Every FIGURE_PARTS-th figure of the walk from its ``part``-th; the first part writes
-    the captions of all."""
+def _write_figures(trajectory, summary, limits, out):
+    """The walk's figures not yet taken, one at a time until none is left; the first figure
+    comes with the captions of all."""
     from harpy.sim.figures import figure_names, write_figures
 
-    names = figure_names(trajectory)[part::FIGURE_PARTS]
-    return write_figures(trajectory, summary, limits, out, names, captions=part == 0)
+    names, paths = figure_names(trajectory), []
+    while (k := _take_figure()) < len(names):
+        paths += write_figures(trajectory, summary, limits, out, names[k:k + 1],
+                               captions=k == 0)
+    return paths
 
 
 def _write_video(*args):
@@ -47,19 +68,24 @@ def _write_video(*args):
 
 class FigureProcess:
     """``with FigureProcess() as figures: ... [f.result() for f in figures.write(...)]``:
-    ``write`` takes the arguments of ``harpy.sim.figures.write_figures`` and returns the
-    futures of its parts; ``write_video`` takes those of ``harpy.sim.video.write_video``
-    and returns its future. Drawn in the order asked for."""
+    ``write`` takes the arguments of ``harpy.sim.figures.write_figures`` and returns a
+    future for each process, of the figures it drew; ``write_video`` takes those of
+    ``harpy.sim.video.write_video`` and returns its future. Drawn in the order asked for."""
 
     def __enter__(self) -> FigureProcess:
-        self._pool = ProcessPoolExecutor(DRAWING_PROCESSES, initializer=start_child,
-                                         initargs=(os.getpid(),))
+        # The processes fork from this one and so inherit the shared count.
+        context = multiprocessing.get_context()
+        self._next_figure = context.Value("i", 0)
+        self._pool = ProcessPoolExecutor(DRAWING_PROCESSES, mp_context=context,
+                                         initializer=_start_drawing,
+                                         initargs=(os.getpid(), self._next_figure))
         self._pool.submit(_import_figures)
         return self
 
     def write(self, trajectory, summary, limits, out) -> list[Future]:
-        return [self._pool.submit(_write_figures, trajectory, summary, limits, out, part)
-                for part in range(FIGURE_PARTS)]
+        self._next_figure.value = 0
+        return [self._pool.submit(_write_figures, trajectory, summary, limits, out)
+                for _ in range(DRAWING_PROCESSES)]
 
     def write_video(self, *args) -> Future:
         return self._pool.submit(_write_video, *args)
