@@ -422,6 +422,7 @@ def _walk_setup(args: argparse.Namespace) -> _WalkSetup:
 
 
 def _walk(args: argparse.Namespace) -> int:
+    from harpy.dynamics.kernel import compiles_held
     from harpy.sim.drawing import FigureProcess
     from harpy.sim.outputs import OutputFolder
     from harpy.sim.scene import VIDEO_RATE, build_scene
@@ -430,7 +431,9 @@ def _walk(args: argparse.Namespace) -> int:
     robot, gait, options, plant_robot, gait_source, replayed, out_arg = _walk_setup(args)
     progress = _ProgressBar(options.steps, not args.quiet)
     # The figures' process starts while the walk runs (it imports matplotlib meanwhile).
-    with OutputFolder(out_arg, "walk") as folder, FigureProcess() as figures:
+    # Kernels not yet compiled compile once the walk is written: the next run uses them,
+    # and this one's walk and drawing keep the cores (a first run: 6 s instead of 12 s).
+    with compiles_held(), OutputFolder(out_arg, "walk") as folder, FigureProcess() as figures:
         try:
             with _StopOnInterrupt() as stop:
                 result = run_walk(robot, gait, options, progress=progress,

@@ -6,6 +6,7 @@ the SS terms of ``SingleSupportModel.terms`` with numpy's Bezier, the VLIP terms
 import dataclasses
 import multiprocessing
 from concurrent.futures import Future
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -229,6 +230,34 @@ def test_a_kernel_runs_on_the_virtual_machine_until_its_compile_ends(gait, monke
     assert made.wait().compiled
     for a, b in zip(before, made(*inputs), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_held_compiles_start_as_the_block_ends_or_once_one_is_waited_for(monkeypatch,
+                                                                         tmp_path):
+    """``compiles_held``: no compile job runs inside (the kernels evaluate on the virtual
+    machine), every one starts as it ends; waiting for a kernel inside starts them."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    x = ca.SX.sym("x")
+    started = []
+    monkeypatch.setattr(kernel, "_start_job", lambda job, start=kernel._start_job: (
+        started.append(Path(job["library"]).name) or start(job)))
+
+    def make(name):
+        return kernel.make_kernel(name, lambda: kernel.KernelSymbols([x], [ca.sin(x)], ["x"],
+                                                                     ["y"]), content=name)
+
+    with kernel.compiles_held():
+        first, second = make("held_a"), make("held_b")
+        assert first(0.5)[0] == np.sin(0.5) and not started
+    assert [name.split("_")[1] for name in started] == ["a", "b"]
+    assert first.wait().compiled and second.wait().compiled
+    with kernel.compiles_held():
+        third = make("held_c")
+        assert not started[2:]
+        assert third.wait().compiled  # waiting inside starts it
+        fourth = make("held_d")  # and holds no more
+        assert len(started) == 4
+    fourth.wait()
 
 
 def test_a_compile_that_raises_leaves_the_kernel_on_the_virtual_machine(gait, monkeypatch,

@@ -11,15 +11,17 @@ ways that give the same numbers to the last bit:
   (default ``~/.cache``): about six times faster. Floating-point contraction is off, so the
   compiled code rounds every operation as the virtual machine does. A kernel runs on the
   virtual machine while a compile job of its own (``kernel_cache``) compiles it, within
-  ``$HARPY_COMPILE_TIMEOUT`` seconds; the job finishes the cache entry by itself, so a
-  process that ends does not wait for it. A cached library is loaded only where its record
-  (its size, SHA-256 and layout) matches it; any other entry is compiled anew.
+  ``$HARPY_COMPILE_TIMEOUT`` seconds (or, inside ``compiles_held``, once the block ends);
+  the job finishes the cache entry by itself, so a process that ends does not wait for it.
+  A cached library is loaded only where its record (its size, SHA-256 and layout) matches
+  it; any other entry is compiled anew.
 
 ``HARPY_KERNELS=vm`` keeps the virtual machine even where a compiler exists.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -32,7 +34,7 @@ import sys
 import tempfile
 import threading
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future
 from operator import itemgetter
 from pathlib import Path
@@ -178,24 +180,33 @@ def _source(function: ca.Function, derivatives: bool) -> str:
     return generator.dump()
 
 
-def _start_job(name: str, source: str, cc: list[str], flags: Sequence[str], library: Path,
-               layout: dict | None) -> subprocess.Popen:
-    """The compile job (``kernel_cache.main``) of the ``name`` kernel's C ``source``, in a
-    session of its own: Ctrl-C in the terminal stops the walk, not the compile, which
-    finishes its cache entry whether or not this process is still there."""
+def _write_job(name: str, source: str, cc: list[str], flags: Sequence[str], library: Path,
+               layout: dict | None) -> dict:
+    """The compile job (``kernel_cache.main``) of the ``name`` kernel's C ``source``, written
+    into a work folder of the cache that the job will own."""
     folder = cache_folder()
     folder.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=folder, prefix=".compile-"))
     try:
         c_file = work / f"{name}.c"
         c_file.write_text(source)
-        job = {"source": str(c_file), "command": [*cc, *flags], "library": str(library),
-               "layout": layout, "time_limit": compile_timeout(), "slots": _cores()}
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return {"source": str(c_file), "command": [*cc, *flags], "library": str(library),
+            "layout": layout, "time_limit": compile_timeout(), "slots": _cores()}
+
+
+def _start_job(job: dict) -> subprocess.Popen:
+    """The compile ``job`` running in a session of its own: Ctrl-C in the terminal stops the
+    walk, not the compile, which finishes its cache entry whether or not this process is
+    still there."""
+    try:
         return subprocess.Popen([sys.executable, "-I", kernel_cache.__file__, json.dumps(job)],
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, start_new_session=True)
     except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(Path(job["source"]).parent, ignore_errors=True)
         raise
 
 
@@ -256,8 +267,8 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
 
     A kernel not in the cache is compiled in the background (``_compile``): until its
     library is ready it evaluates on CasADi's virtual machine, with the same numbers, so a
-    walk's first run on a machine overlaps its compiles with each other and with the walk.
-    ``Kernel.wait`` waits for it."""
+    script's first run on a machine overlaps its compiles with each other and with its work
+    (``harpy walk`` holds them to its end, ``compiles_held``). ``Kernel.wait`` waits for it."""
     cc = compiler() if compile else None
     library = None
     if cc is not None and content is not None:
@@ -288,16 +299,48 @@ def make_kernel(name: str, symbols: Callable[[], KernelSymbols], content: str | 
 _in_progress: dict[Path, Future] = {}
 
 
+# The starts of the compile jobs held back (``compiles_held``), or None: none are.
+_held: list[Callable[[], None]] | None = None
+
+
+@contextlib.contextmanager
+def compiles_held() -> Iterator[None]:
+    """The compile jobs asked for inside start as the block ends, however it ends: for a
+    short command whose outputs should not wait behind compiles that only its next run will
+    use (its kernels evaluate on the virtual machine meanwhile). Waiting for a compile
+    inside starts every job held, and holds no more. A block inside another is part of it.
+    """
+    global _held
+    if _held is not None:
+        yield
+        return
+    _held = []
+    try:
+        yield
+    finally:
+        _start_held()
+
+
+def _start_held() -> None:
+    global _held
+    starts, _held = _held or [], None
+    for start in starts:
+        start()
+
+
 def wait_for_compiles() -> None:
     """Wait for every compile this process has started (for a script that wants them in
     the cache before it goes on: nothing waits for them at exit)."""
+    _start_held()
     for future in list(_in_progress.values()):
         future.exception()
 
 
 def _forget_compiles() -> None:
-    """In a forked child: the compiles are the parent's."""
+    """In a forked child: the compiles, and those held, are the parent's."""
+    global _held
     _in_progress.clear()
+    _held = None
 
 
 if hasattr(os, "register_at_fork"):
@@ -307,28 +350,38 @@ if hasattr(os, "register_at_fork"):
 def _compile(function: ca.Function, cc: list[str], flags: Sequence[str], derivatives: bool,
              library: Path, layout: dict | None) -> Future:
     """The future ``_Built`` of ``function``'s compile to ``library``, recorded with
-    ``layout``: the C is generated and its job started in the calling thread, and the job
-    waited for in a daemon thread, which touches no CasADi object and which nothing waits
-    for at exit."""
+    ``layout``: the C is generated and its job started in the calling thread (at the end of
+    ``compiles_held`` inside one), and the job waited for in a daemon thread, which touches
+    no CasADi object and which nothing waits for at exit."""
     running = _in_progress.get(library)
     if running is not None and not running.done():
         return running
     name = function.name()
     future: Future = Future()
-    try:
-        job = _start_job(name, _source(function, derivatives), cc, flags, library, layout)
-    except OSError as error:  # a cache folder that cannot be written, say
-        future.set_result(_Built(library, f"could not start the compile of the {name}"
-                                          f" kernel ({error})"))
-        return future
+    # Generated now, in the thread that owns the function; written as the job starts, so
+    # that a process killed while it holds its compiles leaves nothing in the cache.
+    source = _source(function, derivatives)
 
-    def wait_for_job() -> None:
+    def start() -> None:
         try:
-            future.set_result(_build(name, cc, library, job))
+            process = _start_job(_write_job(name, source, cc, flags, library, layout))
+        except OSError as error:  # a cache folder that cannot be written, say
+            future.set_result(_Built(library, f"could not start the compile of the {name}"
+                                              f" kernel ({error})"))
+            return
+        threading.Thread(target=wait_for_job, args=(process,), name=f"harpy-compile-{name}",
+                         daemon=True).start()
+
+    def wait_for_job(process: subprocess.Popen) -> None:
+        try:
+            future.set_result(_build(name, cc, library, process))
         except Exception as error:  # a bug: the kernel warns and stays on the virtual machine
             future.set_exception(error)
 
-    threading.Thread(target=wait_for_job, name=f"harpy-compile-{name}", daemon=True).start()
+    if _held is None:
+        start()
+    else:
+        _held.append(start)
     _in_progress[library] = future
     return future
 
@@ -375,6 +428,7 @@ def _adopted(name: str, pending: Future, layout: dict | None, stacklevel: int
              ) -> ca.Function | None:
     """The function ``pending`` compiled, loaded from its library (waits for it); None,
     with a warning, where the compile failed."""
+    _start_held()
     try:
         built = pending.result()
     except Exception as error:  # whatever failed, the virtual machine gives the same numbers
