@@ -14,6 +14,7 @@ are the same (tests/test_rollout.py).
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import NamedTuple
 
 import casadi as ca
@@ -84,9 +85,15 @@ class SsRollout:
         return KernelSymbols(inputs, [ca.horzcat(*states).T, ca.horzcat(*outputs).T],
                              period.name_in(), ["states", "outputs"])
 
+    @cached_property
+    def _controller_function(self) -> ca.Function:
+        """The controller's sample in CasADi, made once for both stances' kernels (where the
+        cache has neither: 0.26 s)."""
+        return self.controller.rollout_function()
+
     def _period_function(self, stance: str) -> ca.Function:
         """One period: [q, v, controller state] -> the next, and the period's outputs."""
-        controller = self.controller.rollout_function()
+        controller = self._controller_function
         robot = self.plant.robot
         steps = robot.single_support(stance).steps_symbols(self.plant.substeps)
         plant = ca.Function("pinned_steps", steps.inputs, steps.outputs)
