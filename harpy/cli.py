@@ -432,7 +432,7 @@ def _walk(args: argparse.Namespace) -> int:
     progress = _ProgressBar(options.steps, not args.quiet)
     # The figures' process starts while the walk runs (it imports matplotlib meanwhile).
     # Kernels not yet compiled compile once the walk is written: the next run uses them,
-    # and this one's walk and drawing keep the cores (a first run: 6 s instead of 12 s).
+    # and this one's walk and drawing keep the cores.
     with compiles_held(), OutputFolder(out_arg, "walk") as folder, FigureProcess() as figures:
         try:
             with _StopOnInterrupt() as stop:

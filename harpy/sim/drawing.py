@@ -69,11 +69,12 @@ def _write_video(*args):
 class FigureProcess:
     """``with FigureProcess() as figures: ... [f.result() for f in figures.write(...)]``:
     ``write`` takes the arguments of ``harpy.sim.figures.write_figures`` and returns a
-    future for each process, of the figures it drew; ``write_video`` takes those of
+    future for each process, of the figures it drew (one ``write`` at a time: they share
+    the count of figures taken); ``write_video`` takes those of
     ``harpy.sim.video.write_video`` and returns its future. Drawn in the order asked for."""
 
     def __enter__(self) -> FigureProcess:
-        # The processes fork from this one and so inherit the shared count.
+        # The shared count goes to each process as it starts: it cannot travel with a task.
         context = multiprocessing.get_context()
         self._next_figure = context.Value("i", 0)
         self._pool = ProcessPoolExecutor(DRAWING_PROCESSES, mp_context=context,
