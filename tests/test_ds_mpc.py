@@ -84,12 +84,18 @@ def test_linearised_mpc_agrees_with_the_nmpc(robot, gait, input_block, input_tol
     assert nmpc.stats.summary()["mpc_fallbacks"] == 0
 
 
-@pytest.mark.parametrize("mpc", [LinearizedMpc, NonlinearMpc], ids=["qp", "nmpc"])
-def test_a_ds_phase_does_not_depend_on_the_one_before(robot, gait, mpc):
+@pytest.mark.parametrize(("mpc", "horizon"), [(LinearizedMpc, 10), (NonlinearMpc, 3)],
+                         ids=["qp", "nmpc"])
+def test_a_ds_phase_does_not_depend_on_the_one_before(robot, gait, mpc, horizon):
     """The warm starts a DS phase leaves are forgotten when a walk starts (``reset``): the
-    DS phase run again from the same state is the first one, to the last bit."""
+    DS phase run again from the same state is the first one, to the last bit. (The NMPC's
+    3-sample horizon: a third of the time of 10, and its warm start still moves an input.)
+    """
+    settings = dataclasses.replace(robot.params.mpc, horizon=horizon,
+                                   input_block=min(robot.params.mpc.input_block, horizon))
     q, v = perturbed_post_impact(robot, gait, torso_rate=2.0)
-    simulator = HybridSimulator(robot, gait, HzdController(robot, gait), mpc(robot, gait))
+    simulator = HybridSimulator(robot, gait, HzdController(robot, gait),
+                                mpc(robot, gait, settings))
     first = simulator.double_support_phase(q, v)[3].arrays()
     again = simulator.double_support_phase(q, v)[3].arrays()
     for key in ("q", "v", "u", "thrust", "forces"):
