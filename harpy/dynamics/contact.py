@@ -191,6 +191,7 @@ class PointContacts:
         self.axes = axes
         self.damping = damping
         self.frame_ids = [model.getFrameId(name) for name in frames]
+        self._below = np.tril_indices(model.nv, -1)  # M^-1's strictly lower triangle
         self._rows = AXES[axes]
         self.size = len(frames) * len(axes)
         # Rows of a vector stacked 3 per contact that the chosen axes keep.
@@ -301,8 +302,8 @@ class PointContacts:
         q = vector(q, model.nq, "q")
         v = vector(v, model.nv, "v")
         tau = vector(tau, model.nv, "tau")
-        Minv = pin.computeMinverse(model, data, q)
-        Minv = np.triu(Minv) + np.triu(Minv, 1).T  # Pinocchio fills the upper triangle
+        Minv = pin.computeMinverse(model, data, q).copy()
+        Minv[self._below] = Minv.T[self._below]  # Pinocchio fills the upper triangle
         jacobian = self.jacobian(q)
         Minv_JT = Minv @ jacobian.T
         if impulse:

@@ -26,6 +26,7 @@ that static friction wins where both sticking and sliding would be consistent (m
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -84,9 +85,11 @@ def _candidates(slip: int) -> tuple[ContactMode, ...]:
             ContactMode(SEPARATE))
 
 
+@functools.lru_cache(maxsize=256)
 def force_basis(modes: tuple[ContactMode, ...], mu_k: float) -> tuple[np.ndarray, np.ndarray]:
     """(E, R): lambda = E z over the free unknowns z of ``modes``, and R the rows of sigma
-    held at zero (stick: both, slide: the normal one)."""
+    held at zero (stick: both, slide: the normal one). Made once per modes and mu_k (the
+    integrator asks at every stage of every step), so read-only."""
     n = len(modes)
     basis_columns, held_rows = [], []
     for k, contact in enumerate(modes):
@@ -104,7 +107,9 @@ def force_basis(modes: tuple[ContactMode, ...], mu_k: float) -> tuple[np.ndarray
             basis_columns.append(column)
             held_rows.append(normal)
     E = np.array(basis_columns).T if basis_columns else np.zeros((2 * n, 0))
-    return E, np.array(held_rows, dtype=int)
+    R = np.array(held_rows, dtype=int)
+    E.flags.writeable = R.flags.writeable = False
+    return E, R
 
 
 def solve_modes(G: np.ndarray, b: np.ndarray, modes: tuple[ContactMode, ...],
