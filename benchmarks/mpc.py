@@ -6,6 +6,11 @@ the ProxSuite MPC's steps in the default walk.
 
 Target (issue 16): the ProxSuite MPC step (linearise + build + solve) at most 200 us median
 (goal 150).
+
+Each DS phase from a perturbed state is a walk of its own (``double_support_phase``): since
+26266f1 a walk starts its QPs cold, where trees before it warm-started them from the phase
+before. Across that commit, compare the default walk's row, whose phases warm-start from
+each other in every tree.
 """
 
 from __future__ import annotations

@@ -450,8 +450,7 @@ def _walk(args: argparse.Namespace) -> int:
         try:
             result.save(folder.path)
             limits = (plant_robot or robot).params.limits
-            # The video first: it is the longest to draw, and the figures' parts fill in
-            # beside it.
+            # The video first: it is the longest to draw, and the figures fill in beside it.
             drawn = [] if args.no_video else [figures.write_video(
                 build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO)]
             drawn += figures.write(trajectory, summary, limits, folder.path)

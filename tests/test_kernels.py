@@ -258,6 +258,10 @@ def test_held_compiles_start_as_the_block_ends_or_once_one_is_waited_for(monkeyp
         fourth = make("held_d")  # and holds no more
         assert len(started) == 4
     fourth.wait()
+    with pytest.raises(KeyboardInterrupt), kernel.compiles_held():
+        fifth = make("held_e")
+        raise KeyboardInterrupt  # a Ctrl-C inside: the job still starts
+    assert len(started) == 5 and fifth.wait().compiled
 
 
 def test_a_compile_that_raises_leaves_the_kernel_on_the_virtual_machine(gait, monkeypatch,

@@ -126,16 +126,18 @@ def test_a_walk_that_falls_before_its_first_ds_has_every_output(robot, tmp_path)
 def test_the_figures_drawn_beside_each_other_are_those_drawn_in_one(robot, tmp_path):
     """``harpy walk`` draws its figures in two processes, each taking the next figure not
     yet drawn: each figure once, the same bytes as drawn all in one process, with the
-    captions of all; and again for a second walk's figures."""
+    captions of all; and again for a second walk's figures, asked once the first are drawn."""
     result = run_walk(robot, load_gait(), WalkOptions(steps=1))
     summary, trajectory, limits = result.summary, result.trajectory, robot.params.limits
     whole = write_figures(trajectory, summary, limits, tmp_path / "one")
     with FigureProcess() as figures:
-        for out in ("parts", "again"):
-            parts = [future.result() for future in figures.write(trajectory, summary, limits,
-                                                                  tmp_path / out)]
-            drawn = [path for part in parts for path in part]
-            assert len(parts) == DRAWING_PROCESSES and len(drawn) == len(whole) == 8
+        for out in ("drawn", "again"):
+            futures = figures.write(trajectory, summary, limits, tmp_path / out)
+            with pytest.raises(RuntimeError, match="still being drawn"):
+                figures.write(trajectory, summary, limits, tmp_path / "too soon")
+            by_process = [future.result() for future in futures]
+            drawn = [path for paths in by_process for path in paths]
+            assert len(by_process) == DRAWING_PROCESSES and len(drawn) == len(whole) == 8
             assert sorted(path.name for path in drawn) == sorted(path.name for path in whole)
             for path in whole:
                 assert (tmp_path / out / path.name).read_bytes() == path.read_bytes(), path.name

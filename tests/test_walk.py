@@ -162,8 +162,9 @@ def test_a_walk_is_a_function_of_its_start(robot, gait_name):
     pushed = [log["t"][(log["step"] == 1) & (log["s"] >= 0.3) & (log["phase"] != PHASE_DS)][0]
               for log in (first, fresh)]
     assert pushed[0] != pushed[1]  # the faster first walk is pushed at another time
-    for key in ("t", "q", "v", "u", "thrust", "forces"):
-        np.testing.assert_array_equal(again[key], fresh[key], err_msg=key)
+    assert again.keys() == fresh.keys()
+    for key, values in fresh.items():
+        np.testing.assert_array_equal(again[key], values, err_msg=key)
 
 
 def test_a_foot_that_lands_again_is_held_on_the_ground(robot, gait):

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -289,10 +290,11 @@ class NominalDsController:
         return Command(u, thrust, DsSample(math.nan, None))
 
 
-class DsPredictiveController:
+class DsPredictiveController(ABC):
     """What the two MPCs share: ``start`` a DS phase from the relabelled post-impact
     measurement (canonical labels, stance foot at the origin), then ``control`` at each
-    sample, ``t`` the time since the impact."""
+    sample, ``t`` the time since the impact; ``reset`` before a walk forgets the solver's
+    warm starts."""
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None, use_thrust: bool):
         self.robot, self.gait = robot, gait
@@ -302,6 +304,9 @@ class DsPredictiveController:
         self.stats = MpcStats()
         self.start_state: np.ndarray | None = None
         self.previous_input: np.ndarray | None = None
+
+    @abstractmethod
+    def reset(self) -> None: ...
 
     def use_gait(self, gait: Gait) -> None:
         """Steer to ``gait``'s x_s0 from the next DS phase on (a gait of the same DS)."""
@@ -351,12 +356,12 @@ class _Horizon:
         np.add.at(self.block_moves, (stage, block, np.maximum(stage - first, 0)), 1.0)
         np.add.at(self.block_moves, (stage, block, np.maximum(stage - end, 0)), -1.0)
         self.block_moves = self.block_moves.reshape((N + 1) * n_blocks, N + 1)
-        self._solver = solver
+        self._backend = solver
         self.new_solvers()
 
     def new_solvers(self) -> None:
         """QP objects with nothing to warm-start from."""
-        self.qp = self._solver(self.n_variables, self.n_constraints)
+        self.qp = self._backend(self.n_variables, self.n_constraints)
         self.soft_qp = _ProxQp(self.n_variables + self.n_constraints, 2 * self.n_constraints)
 
 
@@ -366,7 +371,8 @@ class LinearizedMpc(DsPredictiveController):
 
     The horizon shrinks to the end of DS (``min(horizon, samples left)``): stages past the
     DS end would have nothing to track. One QP object per horizon length is kept and
-    warm-started from its last solution, so each is reused from one DS phase to the next.
+    warm-started from its last solution, so each is reused from one DS phase to the next
+within a walk (``reset`` starts them cold for the next walk).
     """
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,

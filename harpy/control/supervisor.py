@@ -44,6 +44,10 @@ class SsController(Protocol):
 
     def output_terms(self, q: np.ndarray, v: np.ndarray) -> OutputTerms: ...
 
+    def phase(self, q: np.ndarray) -> float:
+        """theta at a canonical configuration (the gait's ``phase`` maps it to s)."""
+        ...
+
 
 class DsController(Protocol):
     """What the supervisor asks of a DS controller: canonical measurements, ``t`` from the

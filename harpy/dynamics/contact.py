@@ -302,7 +302,7 @@ class PointContacts:
         q = vector(q, model.nq, "q")
         v = vector(v, model.nv, "v")
         tau = vector(tau, model.nv, "tau")
-        Minv = pin.computeMinverse(model, data, q).copy()
+        Minv = pin.computeMinverse(model, data, q)  # a new array, not data.Minv
         Minv[self._below] = Minv.T[self._below]  # Pinocchio fills the upper triangle
         jacobian = self.jacobian(q)
         Minv_JT = Minv @ jacobian.T

@@ -85,11 +85,17 @@ def _candidates(slip: int) -> tuple[ContactMode, ...]:
             ContactMode(SEPARATE))
 
 
-@functools.lru_cache(maxsize=256)
+# Force bases kept (force_basis): up to two planar feet have at most 20 mode tuples (stick,
+# slide either way or separate, each), times the floors (mu_k) walked lately; more would
+# only hold old floors.
+FORCE_BASES_KEPT = 256
+
+
+@functools.lru_cache(maxsize=FORCE_BASES_KEPT)
 def force_basis(modes: tuple[ContactMode, ...], mu_k: float) -> tuple[np.ndarray, np.ndarray]:
     """(E, R): lambda = E z over the free unknowns z of ``modes``, and R the rows of sigma
-    held at zero (stick: both, slide: the normal one). Made once per modes and mu_k (the
-    integrator asks at every stage of every step), so read-only."""
+    held at zero (stick: both, slide: the normal one). Kept for the modes and mu_k asked
+    last (the integrator asks at every stage of every step), so read-only."""
     n = len(modes)
     basis_columns, held_rows = [], []
     for k, contact in enumerate(modes):

@@ -11,8 +11,8 @@ ways that give the same numbers to the last bit:
   (default ``~/.cache``): about six times faster. Floating-point contraction is off, so the
   compiled code rounds every operation as the virtual machine does. A kernel runs on the
   virtual machine while a compile job of its own (``kernel_cache``) compiles it, within
-  ``$HARPY_COMPILE_TIMEOUT`` seconds (or, inside ``compiles_held``, once the block ends);
-  the job finishes the cache entry by itself, so a process that ends does not wait for it.
+  ``$HARPY_COMPILE_TIMEOUT`` seconds (inside ``compiles_held``, the job starts as the block
+  ends); the job finishes the cache entry by itself, so a process that ends does not wait for it.
   A cached library is loaded only where its record (its size, SHA-256 and layout) matches
   it; any other entry is compiled anew.
 
@@ -322,15 +322,23 @@ def compiles_held() -> Iterator[None]:
 
 
 def _start_held() -> None:
+    """Start every held job, each one even past a Ctrl-C at another (raised after): a job
+    left unstarted would leave its kernel's waits waiting for ever."""
     global _held
     starts, _held = _held or [], None
+    interrupted = None
     for start in starts:
-        start()
+        try:
+            start()
+        except BaseException as error:
+            interrupted = interrupted or error
+    if interrupted is not None:
+        raise interrupted
 
 
 def wait_for_compiles() -> None:
-    """Wait for every compile this process has started (for a script that wants them in
-    the cache before it goes on: nothing waits for them at exit)."""
+    """Wait for every compile this process has started, held ones included (for a script
+    that wants them in the cache before it goes on: nothing waits for them at exit)."""
     _start_held()
     for future in list(_in_progress.values()):
         future.exception()
@@ -350,8 +358,8 @@ if hasattr(os, "register_at_fork"):
 def _compile(function: ca.Function, cc: list[str], flags: Sequence[str], derivatives: bool,
              library: Path, layout: dict | None) -> Future:
     """The future ``_Built`` of ``function``'s compile to ``library``, recorded with
-    ``layout``: the C is generated and its job started in the calling thread (at the end of
-    ``compiles_held`` inside one), and the job waited for in a daemon thread, which touches
+    ``layout``: the C is generated in the calling thread and its job started there (or
+    where ``compiles_held`` ends), and the job waited for in a daemon thread, which touches
     no CasADi object and which nothing waits for at exit."""
     running = _in_progress.get(library)
     if running is not None and not running.done():
@@ -363,14 +371,17 @@ def _compile(function: ca.Function, cc: list[str], flags: Sequence[str], derivat
     source = _source(function, derivatives)
 
     def start() -> None:
+        # Whatever stops it (a cache folder that cannot be written, say), the future says
+        # so: the kernel then stays on the virtual machine instead of waiting for it.
         try:
             process = _start_job(_write_job(name, source, cc, flags, library, layout))
-        except OSError as error:  # a cache folder that cannot be written, say
+            threading.Thread(target=wait_for_job, args=(process,),
+                             name=f"harpy-compile-{name}", daemon=True).start()
+        except BaseException as error:
             future.set_result(_Built(library, f"could not start the compile of the {name}"
                                               f" kernel ({error})"))
-            return
-        threading.Thread(target=wait_for_job, args=(process,), name=f"harpy-compile-{name}",
-                         daemon=True).start()
+            if not isinstance(error, Exception):
+                raise
 
     def wait_for_job(process: subprocess.Popen) -> None:
         try:
@@ -428,7 +439,8 @@ def _adopted(name: str, pending: Future, layout: dict | None, stacklevel: int
              ) -> ca.Function | None:
     """The function ``pending`` compiled, loaded from its library (waits for it); None,
     with a warning, where the compile failed."""
-    _start_held()
+    if not pending.done():  # held, perhaps: waiting for it starts it
+        _start_held()
     try:
         built = pending.result()
     except Exception as error:  # whatever failed, the virtual machine gives the same numbers

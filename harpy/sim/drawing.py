@@ -20,8 +20,7 @@ from harpy.children import start_child
 # Two: the main process only waits for them once the walk has ended. The second stays idle
 # (it imports nothing) while the walk runs, so the walk keeps a core of its own. Each takes
 # the walk's next figure when it is free, so the two end within a figure of each other
-# whatever else they draw (fixed parts of two figures each left one idle for 0.7 s of the
-# 2.8 s of drawing after a 5-step walk).
+# whatever else they draw (the video takes about three figures' time).
 DRAWING_PROCESSES = 2
 
 # In a drawing process: the index of the next figure to draw, shared by the processes.
@@ -81,12 +80,17 @@ class FigureProcess:
                                          initializer=_start_drawing,
                                          initargs=(os.getpid(), self._next_figure))
         self._pool.submit(_import_figures)
+        self._writing: list[Future] = []
         return self
 
     def write(self, trajectory, summary, limits, out) -> list[Future]:
+        if not all(future.done() for future in self._writing):
+            raise RuntimeError("FigureProcess.write: the figures of the last write are still"
+                               " being drawn; wait for its futures first")
         self._next_figure.value = 0
-        return [self._pool.submit(_write_figures, trajectory, summary, limits, out)
-                for _ in range(DRAWING_PROCESSES)]
+        self._writing = [self._pool.submit(_write_figures, trajectory, summary, limits, out)
+                         for _ in range(DRAWING_PROCESSES)]
+        return self._writing
 
     def write_video(self, *args) -> Future:
         return self._pool.submit(_write_video, *args)

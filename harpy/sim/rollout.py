@@ -88,7 +88,7 @@ class SsRollout:
     @cached_property
     def _controller_function(self) -> ca.Function:
         """The controller's sample in CasADi, made once for both stances' kernels (where the
-        cache has neither: 0.26 s)."""
+        cache has neither)."""
         return self.controller.rollout_function()
 
     def _period_function(self, stance: str) -> ca.Function:
