@@ -31,6 +31,13 @@ MODE_CODES = {AIR: 0, STICK: 1, SLIDE: 2}  # per-sample codes in the trajectory
 # A foot at most this far below the ground at the start of a step is on it (m): the
 # projections leave round-off of ~1e-14 m.
 GROUND_SLACK = 1e-9
+
+
+def landing_level(height: float | np.ndarray) -> float | np.ndarray:
+    """The height (m) at which a foot in the air lands, from its ``height`` at the start of
+    a step (a number or an array): the ground, or ``GROUND_SLACK`` below a start already
+    within it of the ground, which the foot must come down from to land."""
+    return np.minimum(0.0, height - GROUND_SLACK)
 # A foot leaving the ground slower than this after an impact stays on it (m/s): sub-mm/s
 # bounces are what a real sole's compliance absorbs, and taking them as flights would make
 # a resting foot chatter through thousands of grazing impacts.

@@ -31,6 +31,7 @@ from harpy.control.hzd import HzdController
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, CANONICAL_SWING
 from harpy.sim.hybrid import PHASE_SS, HybridSimulator, WalkLog
 from harpy.sim.poincare import PoincareMap, PoincareResult, section_coordinates
+from harpy.sim.records import SWING_CLEARANCE_PHASES
 
 # |P(z0) - z0| in section coordinates (m, rad, m/s, rad/s) that still counts as periodic:
 # the optimiser's 80-interval collocation against the 1 kHz simulator leaves about 1e-2.
@@ -206,7 +207,9 @@ def check_gait(robot, gait: Gait, steps: int = 3, stability: bool = True) -> Gai
             nearest = min(angles[:, columns].min() - low, high - angles[:, columns].max())
             margin(f"{kind} joints: least distance to a stop", nearest, 0.0, "rad",
                    upper=False, scale=high - low)
-        margin("swing foot min height, 0.1 < s < 0.9", min(r.min_swing_height for r in reports),
+        low, high = SWING_CLEARANCE_PHASES
+        margin(f"swing foot min height, {low:g} < s < {high:g}",
+               min(r.min_swing_height for r in reports),
                0.0, "m", upper=False, scale=1.0)
         margin("stall margin, least (sigma/sigma_0)^2", stall_margin(robot, log), 0.0, "-",
                upper=False, scale=1.0)

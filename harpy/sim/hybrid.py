@@ -36,12 +36,13 @@ from harpy.control.supervisor import (
     SupervisorSettings,
 )
 from harpy.control.vlip_erg import ROLLOUT_COLUMNS, SINGULAR_PIVOTS, VlipErgController
-from harpy.dynamics.contact_model import AIR, GROUND_SLACK, MODE_CODES, NO_FORCE, ContactError
+from harpy.dynamics.contact_model import AIR, MODE_CODES, NO_FORCE, ContactError, landing_level
 from harpy.dynamics.coulomb import SLIDE, STICK
 from harpy.dynamics.robot import ACTUATED_JOINT_NAMES, CANONICAL_STANCE, FEET
 from harpy.errors import InputError, ParameterError, SolverError
 from harpy.sim.plant import ContactPlant, ImpactRecord, Plant, PlantState, PlantStep
 from harpy.sim.records import (
+    SWING_CLEARANCE_PHASES,
     ContactEventRecord,
     ImpactReport,
     JointEvent,
@@ -448,7 +449,7 @@ class HybridSimulator:
                      & unrecorded).any(axis=1)
                   | (record[:, ROLLOUT_COLUMNS["decoupling_pivots"]].ravel() < SINGULAR_PIVOTS)
                   | ~plant.contact.inside_cone(rolled.forces).all(axis=1)
-                  | (heights[:, -1] <= np.minimum(0.0, heights[:, 0] - GROUND_SLACK))
+                  | (heights[:, -1] <= landing_level(heights[:, 0]))
                   | (supervisor.phase_time(np.array(times[:-1])) + period > longest))
         kept = int(np.argmax(events)) if events.any() else len(s)
         complete = kept == len(s)
@@ -513,7 +514,8 @@ class HybridSimulator:
         # The swing foot's height in the world: above the stance foot, which is at its anchor.
         height = rolled.heights[:kept, 0] + anchor[1]
         report.max_swing_height = max(report.max_swing_height, float(height.max()))
-        middle = (s[:kept] > 0.1) & (s[:kept] < 0.9)
+        low, high = SWING_CLEARANCE_PHASES
+        middle = (s[:kept] > low) & (s[:kept] < high)
         if middle.any():
             report.min_swing_height = min(report.min_swing_height, float(height[middle].min()))
 
@@ -539,7 +541,8 @@ class HybridSimulator:
                                                    friction_ratio(force))
             height = float(self.robot.foot_position(log.q[-1], other_leg(sample.stance))[1])
             report.max_swing_height = max(report.max_swing_height, height)
-            if 0.1 < sample.s < 0.9:
+            low, high = SWING_CLEARANCE_PHASES
+            if low < sample.s < high:
                 report.min_swing_height = min(report.min_swing_height, height)
             return
         for foot in FEET:

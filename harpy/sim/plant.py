@@ -40,7 +40,6 @@ from harpy.control.interface import Command, Measurement
 from harpy.dynamics.contact import REST_SPEED, ImpactResult
 from harpy.dynamics.contact_model import (
     AIR,
-    GROUND_SLACK,
     NO_FORCE,
     ContactEvent,
     ContactModel,
@@ -50,6 +49,7 @@ from harpy.dynamics.contact_model import (
     check_rank,
     ground_anchor,
     initial_ground,
+    landing_level,
     mode_of,
 )
 from harpy.dynamics.coulomb import SLIDE, STICK, ContactMode
@@ -313,7 +313,7 @@ class ContactPlant:
             return 0.0
         self._record_forces(result, (stance,), forces[0], [STICK])
         advanced = span if done == self.substeps else span * done / self.substeps
-        level = min(0.0, step_heights[0] - GROUND_SLACK)
+        level = landing_level(step_heights[0])
         landed = step_heights[done] <= level
         if landed:
             # Each try integrates ``done`` steps of tau / done, as the span did.
@@ -352,7 +352,7 @@ class ContactPlant:
         for foot in FEET:
             when = None
             if foot not in state.ground:
-                level = min(0.0, float(self.robot.foot_position(q0, foot)[1]) - GROUND_SLACK)
+                level = landing_level(float(self.robot.foot_position(q0, foot)[1]))
                 if self.robot.foot_position(state.q, foot)[1] <= level:
                     def height(tau, foot=foot, level=level):
                         return float(self.robot.foot_position(step(tau)[0], foot)[1]) - level

@@ -105,6 +105,11 @@ class JointEvent:
     limit: float    # the bound it met
 
 
+# The SS phases s over which a step's least swing-foot height is taken: away from lift-off
+# and touchdown, where the foot is at the ground by design.
+SWING_CLEARANCE_PHASES = (0.1, 0.9)
+
+
 @dataclass
 class StepReport:
     """One step: SS, impact, DS. Errors are distances to x_s0 in MPC scales (``state_distance``:
@@ -127,7 +132,7 @@ class StepReport:
     saturated_samples: int = 0
     peak_thrust: float = 0.0           # N, in DS
     peak_ss_thrust: float = 0.0        # N, in SS (push recovery)
-    min_swing_height: float = math.inf  # m, over 0.1 < s < 0.9
+    min_swing_height: float = math.inf  # m, over the SS phases SWING_CLEARANCE_PHASES
     max_swing_height: float = 0.0       # m
     ss_min_normal_force: float = math.inf
     ss_max_friction_ratio: float = 0.0
