@@ -3,11 +3,12 @@
 
     python benchmarks/walk.py [--repeat 2] [--rounds 3] [--baseline PATH]
 
-Targets (issue 16): real-time factor at least 10 (goal 20) with the QP MPC and the ERG, 5
-and 20 steps; ``harpy walk`` at most 3 s (goal 2). The real-time factor is the simulated time
-over the wall time of ``run_walk`` (the controllers' set-up included), walking the paper's
-gait in every tree (the packaged default before the reserved designs), so that trees are
-compared on one walk; ``harpy walk`` walks each tree's default gait, as a user's would.
+Targets (issue 26): real-time factor at least 20 with the QP MPC and the ERG, 5 and 20
+steps; ``harpy walk`` at most 2 s with its kernels compiled. The real-time factor is the
+simulated time over the wall time of ``run_walk`` (the controllers' set-up included),
+walking the paper's gait in every tree (the packaged default before the reserved designs),
+so that trees are compared on one walk; ``harpy walk`` walks each tree's default gait, as a
+user's would.
 """
 
 from __future__ import annotations
@@ -17,11 +18,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 from compare import names_its_gaits, print_table, run
 
-RTF_ROWS = {"5 steps, QP MPC, ERG": ">= 10", "20 steps, QP MPC, ERG": ">= 10",
+RTF_ROWS = {"5 steps, QP MPC, ERG": ">= 20", "20 steps, QP MPC, ERG": ">= 20",
             "1 step, CasADi NMPC": ""}
 COMMAND_ROW = "harpy walk (5 steps, files)"
 
@@ -47,12 +47,12 @@ def measure(args: argparse.Namespace) -> dict[str, list[float]]:
             wall = time.perf_counter() - started
             assert not summary["fell"], summary["fall_reason"]
             samples.setdefault(row, []).append(summary["simulated_time_s"] / wall)
-    harpy_command = Path(sys.executable).with_name("harpy")
     for _ in range(args.repeat):
         with tempfile.TemporaryDirectory() as out:
             started = time.perf_counter()
-            subprocess.run([str(harpy_command), "walk", "--quiet", "--out", f"{out}/walk"],
-                           check=True, capture_output=True)
+            # The command as its tree runs it (the console script is the installed tree's).
+            subprocess.run([sys.executable, "-m", "harpy.cli", "walk", "--quiet", "--out",
+                            f"{out}/walk"], check=True, capture_output=True)
             samples.setdefault(COMMAND_ROW, []).append(time.perf_counter() - started)
     return samples
 
@@ -62,7 +62,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs of each row per worker")
     _, samples = run(parser, measure)
     print_table("walk", "RTF", samples, RTF_ROWS, higher_is_better=True)
-    print_table("command", "s", samples, {COMMAND_ROW: "<= 3"})
+    print_table("command", "s", samples, {COMMAND_ROW: "<= 2"})
 
 
 if __name__ == "__main__":

@@ -430,7 +430,7 @@ def _walk(args: argparse.Namespace) -> int:
 
     robot, gait, options, plant_robot, gait_source, replayed, out_arg = _walk_setup(args)
     progress = _ProgressBar(options.steps, not args.quiet)
-    # The figures' process starts while the walk runs (it imports matplotlib meanwhile).
+    # The figures' processes start while the walk runs (importing matplotlib meanwhile).
     # Kernels not yet compiled compile once the walk is written: the next run uses them,
     # and this one's walk and drawing keep the cores.
     with compiles_held(), OutputFolder(out_arg, "walk") as folder, FigureProcess() as figures:
@@ -450,16 +450,14 @@ def _walk(args: argparse.Namespace) -> int:
         try:
             result.save(folder.path)
             limits = (plant_robot or robot).params.limits
-            # The video first: it is the longest to draw, and the figures fill in beside it.
-            drawn = [] if args.no_video else [figures.write_video(
-                build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO)]
-            drawn += figures.write(trajectory, summary, limits, folder.path)
-            # meshcat's import takes half a second: here it runs beside the drawing.
+            video = None if args.no_video else (
+                build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO)
+            drawn = figures.write(trajectory, summary, limits, folder.path, video)
+            # meshcat is slow to import: here it runs beside the drawing.
             from harpy.sim.replay import write_replay
 
             write_replay(robot, trajectory, summary, folder.path / "replay.html")
-            for future in drawn:
-                future.result()
+            drawn.result()
         except KeyboardInterrupt:
             raise UserInterruptError(f"interrupted while writing; the files written so far are in"
                               f" {folder.incomplete_path}/ (marked INCOMPLETE), and"
@@ -740,5 +738,19 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, terminate)
 
 
+def console() -> None:
+    """The ``harpy`` command: ``main``, then the process's end without the interpreter's
+    teardown, which frees every object one by one for a process about to end (mypy's fast
+    exit). Each command has ended its children and closed its files by then; what it
+    printed is flushed."""
+    status = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # the reader has gone (see main)
+        status = 1
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -176,8 +176,9 @@ def test_a_walk_does_not_wait_for_its_compiles_when_it_ends(tmp_path):
                           text=True, timeout=300)
     assert walk.returncode == 0, walk.stderr
     assert time.monotonic() - started < 300 and (out / "summary.json").exists()
-    hanging = pids_in(pids)
-    assert hanging and any(alive(pid) for pid in hanging)  # still compiling, on their own
+    # Still compiling, on their own: the jobs start as the walk ends, their compilers soon
+    # after.
+    wait_until(lambda: any(alive(pid) for pid in pids_in(pids)), 30, "the compilers to run")
     (bin_ / "stop").write_text("")  # they fail; their jobs end and tidy the cache
 
     def jobs_running():

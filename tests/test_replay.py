@@ -21,7 +21,15 @@ from harpy.cli import _walk_table, main, parse_push
 from harpy.control.gait import load_gait
 from harpy.errors import InputError
 from harpy.sim.drawing import DRAWING_PROCESSES, FigureProcess
-from harpy.sim.figures import CAPTIONS_FILE, _limit_lines, write_figures
+from harpy.sim.figures import (
+    _FIGURES,
+    CAPTIONS_FILE,
+    _limit_lines,
+    _Walk,
+    drawing_order,
+    figure_names,
+    write_figures,
+)
 from harpy.sim.records import PHASE_DS
 from harpy.sim.replay import write_replay
 from harpy.sim.scene import VIDEO_RATE, build_scene, visual_model
@@ -124,21 +132,31 @@ def test_a_walk_that_falls_before_its_first_ds_has_every_output(robot, tmp_path)
 
 
 def test_the_figures_drawn_beside_each_other_are_those_drawn_in_one(robot, tmp_path):
-    """``harpy walk`` draws its figures in two processes, each taking the next figure not
-    yet drawn: each figure once, the same bytes as drawn all in one process, with the
-    captions of all; and again for a second walk's figures, asked once the first are drawn."""
+    """``harpy walk`` draws its figures and video in two processes, each taking the next
+    figure not yet drawn: each figure once, the same bytes as drawn all in one process, with
+    the captions of all, and the video; and again for a second walk's figures, asked once
+    the first are drawn."""
     result = run_walk(robot, load_gait(), WalkOptions(steps=1))
     summary, trajectory, limits = result.summary, result.trajectory, robot.params.limits
     whole = write_figures(trajectory, summary, limits, tmp_path / "one")
+    scene = build_scene(robot, trajectory, summary, VIDEO_RATE)
+    write_video(scene, tmp_path / "one" / "walk.gif")
     with FigureProcess() as figures:
-        for out in ("drawn", "again"):
-            futures = figures.write(trajectory, summary, limits, tmp_path / out)
+        for out, video in (("drawn", (scene, tmp_path / "drawn" / "walk.gif")),
+                           ("again", None)):
+            future = figures.write(trajectory, summary, limits, tmp_path / out, video)
             with pytest.raises(RuntimeError, match="still being drawn"):
                 figures.write(trajectory, summary, limits, tmp_path / "too soon")
-            by_process = [future.result() for future in futures]
+            by_process = future.result()
             drawn = [path for paths in by_process for path in paths]
-            assert len(by_process) == DRAWING_PROCESSES and len(drawn) == len(whole) == 8
-            assert sorted(path.name for path in drawn) == sorted(path.name for path in whole)
+            assert len(by_process) == DRAWING_PROCESSES
+            assert len(drawn) == len(whole) + (video is not None) == 8 + (video is not None)
+            if video is not None:  # the second process draws the video, first
+                assert by_process[1][0] == video[1]
+                assert video[1].read_bytes() == (tmp_path / "one" / "walk.gif").read_bytes()
+            figures_drawn = [path for path in drawn if path.suffix == ".png"]
+            assert sorted(path.name for path in figures_drawn) == sorted(
+                path.name for path in whole)
             for path in whole:
                 assert (tmp_path / out / path.name).read_bytes() == path.read_bytes(), path.name
             assert ((tmp_path / out / CAPTIONS_FILE).read_text()
@@ -180,6 +198,19 @@ def test_the_video_shows_the_robot_for_the_walks_duration(ten_steps, robot):
     for frame in (first, last):
         for colour in legs:
             assert (np.abs(frame - colour).max(axis=2) < 0.1).sum() > 300
+
+
+def test_the_figures_are_drawn_most_panels_first(ten_steps, robot):
+    """The drawing processes take the figures in ``drawing_order``, by the panels each
+    declares (its time to draw): each draws the panels it declares, and the order is theirs."""
+    _, result = ten_steps
+    walk = _Walk(result.trajectory, result.summary, robot.params.limits)
+    names = figure_names(result.trajectory)
+    drawn = {name: len(_FIGURES[name].draw(walk).axes) for name in names}
+    assert drawn == {name: _FIGURES[name].panels for name in names}
+    order = drawing_order(names)
+    assert sorted(order) == sorted(names) and order[0] == "mapped_torques"
+    assert [drawn[name] for name in order] == sorted(drawn.values(), reverse=True)
 
 
 def test_every_figure_has_a_caption(ten_steps):

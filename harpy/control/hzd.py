@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from harpy.control.bezier import bezier_value, derivative_coefficients
 from harpy.control.gait import Gait
@@ -253,6 +252,8 @@ class HzdController:
 
         def mismatch(torso: float) -> float:
             return self.ss.embed(np.concatenate([[torso], q_b]))[0][0] - theta
+
+        from scipy.optimize import brentq  # a slow import, left to the walk (sim.drawing)
 
         torso = brentq(mismatch, -1.2, 1.2, xtol=1e-14)
         q_s = np.concatenate([[torso], q_b])

@@ -50,7 +50,8 @@ def _save(figure, out: Path, name: str, legend: bool = True) -> Path:
         left=MARGINS["left"] / width, right=1 - right / width,
         bottom=MARGINS["bottom"] / height, top=1 - top / height,
         wspace=MARGINS["between"] / (width / 2), hspace=MARGINS["between"] / (height / 2))
-    figure.savefig(path, dpi=110)
+    # zlib's fastest level: files slightly larger than at its default, drawn sooner.
+    figure.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
     return path
 
 
@@ -343,31 +344,35 @@ def _mapped_torques(walk: _Walk):
 
 
 class _Kind(NamedTuple):
-    """A figure of the walk: how it is drawn, its caption from the summary, and whether it
-    needs the VLIP controller's samples."""
+    """A figure of the walk: how it is drawn, its caption from the summary, whether it
+    needs the VLIP controller's samples, and its panels (axes), which set how long it takes
+    to draw."""
 
     draw: Callable[[_Walk], Figure]
     caption: Callable[[dict], str]
     vlip: bool = False
+    panels: int = 1
 
 
 _FIGURES = {
     "joint_angles": _Kind(_joint_angles, lambda summary: (
         "Torso pitch and joint angles over the walk, with the joints' ranges (mechanical"
-        " stops; a joint that met one is marked x), the DS phases, the push and the fall.")),
+        " stops; a joint that met one is marked x), the DS phases, the push and the fall."),
+        panels=2),
     "joint_velocities": _Kind(_joint_velocities, lambda summary: (
         "Torso pitch rate and joint velocities over the walk, with the joint rate limit"
-        " (summary.json's joint_rate_events), the DS phases, the push and the fall.")),
+        " (summary.json's joint_rate_events), the DS phases, the push and the fall."),
+        panels=2),
     "phase_portrait": _Kind(_phase_portrait, lambda summary: (
         "Hip position relative to the stance foot against the hip velocity: SS black, DS"
         " red, the impacts green; a periodic walk traces one closed loop.")),
     "friction_ratio": _Kind(_friction_ratio, lambda summary: (
         "Friction ratio |lambda_T / lambda_N| of each foot on the ground over the whole walk"
         " (gaps: the foot in the air) and over the DS phases stitched, against mu_s"
-        + (" and mu_k." if summary["mu_k"] is not None else "."))),
+        + (" and mu_k." if summary["mu_k"] is not None else ".")), panels=2),
     "normal_force": _Kind(_normal_force, lambda summary: (
         "Normal force of each foot over the whole walk (zero: in the air) and over the DS"
-        " phases stitched, where both feet share the load with the thrust.")),
+        " phases stitched, where both feet share the load with the thrust."), panels=2),
     "thrust": _Kind(_thrust, lambda summary: (
         "Thrust the DS MPC applies in each DS phase (stitched; the thruster is off in SS),"
         " with its limits.")),
@@ -379,7 +384,7 @@ _FIGURES = {
     "mapped_torques": _Kind(_mapped_torques, lambda summary: (
         "The joint torques Upsilon(u_v) that the VLIP force maps to and those applied, per"
         " joint of the stance and swing legs (the gait relabels the legs at every impact)."),
-        vlip=True),
+        vlip=True, panels=4),
 }
 
 
@@ -387,6 +392,12 @@ def figure_names(trajectory: dict[str, np.ndarray]) -> tuple[str, ...]:
     """The walk's figures: the VLIP ones where its SS controller was the VLIP's."""
     has_vlip = len(trajectory.get("vlip_t", ())) > 0
     return tuple(name for name, kind in _FIGURES.items() if has_vlip or not kind.vlip)
+
+
+def drawing_order(names: Sequence[str]) -> tuple[str, ...]:
+    """``names``, those of most panels (the longest to draw) first: processes that take
+    them in turn in this order end within a small figure of each other."""
+    return tuple(sorted(names, key=lambda name: -_FIGURES[name].panels))
 
 
 def write_figures(trajectory: dict[str, np.ndarray], summary: dict, limits, out: str | Path,

@@ -34,7 +34,6 @@ from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
-from scipy.optimize import brentq
 
 from harpy.control.interface import Command, Measurement
 from harpy.dynamics.contact import REST_SPEED, ImpactResult
@@ -316,6 +315,8 @@ class ContactPlant:
         level = landing_level(step_heights[0])
         landed = step_heights[done] <= level
         if landed:
+            from scipy.optimize import brentq  # a slow import, left to the walk (sim.drawing)
+
             # Each try integrates ``done`` steps of tau / done, as the span did.
             advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, thrust, tau / done,
                                                 inertia)[3][done] - level,
@@ -354,6 +355,8 @@ class ContactPlant:
             if foot not in state.ground:
                 level = landing_level(float(self.robot.foot_position(q0, foot)[1]))
                 if self.robot.foot_position(state.q, foot)[1] <= level:
+                    from scipy.optimize import brentq  # left to the walk (sim.drawing)
+
                     def height(tau, foot=foot, level=level):
                         return float(self.robot.foot_position(step(tau)[0], foot)[1]) - level
 
@@ -368,6 +371,8 @@ class ContactPlant:
 
                     # Moving at the start of the step (once on the contact rows)?
                     moving = slip(1e-12) > 0.0
+                    from scipy.optimize import brentq  # left to the walk (sim.drawing)
+
                     when = brentq(slip, 1e-12, h, xtol=1e-12) if moving else 1e-12
                     kind = "rest"
             if when is not None and when < span:
