@@ -34,6 +34,8 @@ def paper_gait():
 
 
 def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+    import scipy.optimize  # noqa: F401  (the trees since e415ba4 import it at their first walk)
+
     import harpy
     from harpy.sim.walk import WalkOptions, run_walk
 

@@ -16,6 +16,10 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+# The walks find their roots with scipy.optimize, which harpy imports at a walk's first
+# root (harpy.sim.drawing): imported here, so that workers forked from this process share it.
+import scipy.optimize  # noqa: F401
+
 from harpy.campaign.results import Journal
 from harpy.campaign.sample import ChunkResult, run_chunk
 from harpy.campaign.spec import CampaignSpec
