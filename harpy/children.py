@@ -5,12 +5,14 @@ leaves no child waiting on its pipes for ever."""
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import multiprocessing
 import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 
 # How often a child looks whether its parent is still there (s).
 PARENT_POLL = 0.5
@@ -36,10 +38,31 @@ def freeze_for(method: str) -> bool:
     return True
 
 
+@contextlib.contextmanager
+def forking(method: str) -> Iterator[None]:
+    """The block in which workers start by ``method``, ``freeze_for`` it."""
+    frozen = freeze_for(method)
+    try:
+        yield
+    finally:
+        if frozen:
+            gc.unfreeze()
+
+
 def start_child(parent: int) -> None:
     """The initializer of a child process of ``parent`` (its pid, taken in the parent)."""
+    ignore_stops()
+    watch_parent(parent)
+
+
+def ignore_stops() -> None:
+    """Ctrl-C and SIGTERM left to the parent, which answers them and ends its children."""
     for stop in (signal.SIGINT, signal.SIGTERM):
         signal.signal(stop, signal.SIG_IGN)
+
+
+def watch_parent(parent: int) -> None:
+    """End this process once ``parent`` is gone (a thread of its own)."""
     threading.Thread(target=_end_with, args=(parent,), name="harpy-parent-watch",
                      daemon=True).start()
 

@@ -12,6 +12,7 @@ reader that stops early (``harpy info | head``) ends the command quietly, as in 
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import signal
@@ -739,17 +740,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def console() -> None:
-    """The ``harpy`` command: ``main``, then the process's end without the interpreter's
-    teardown, which frees every object one by one for a process about to end (mypy's fast
-    exit). Each command has ended its children and closed its files by then; what it
-    printed is flushed."""
+    """The ``harpy`` command: ``main``, its status the process's. What the process holds is
+    put out of the collector's reach first (``gc.freeze``): the interpreter's teardown then
+    does not walk it again, for objects about to go with the process."""
     status = main()
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except BrokenPipeError:  # the reader has gone (see main)
-        status = 1
-    os._exit(status)
+    gc.freeze()
+    sys.exit(status)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 import io
 import os
 import re
+import subprocess
 import sys
 
 import numpy as np
@@ -24,6 +25,26 @@ def test_a_reader_that_stops_early_ends_the_command_quietly(monkeypatch):
     assert main(["info"]) == 1  # not a BrokenPipeError traceback
     closed_pipe.write("x" * 100_000)  # stdout now points at /dev/null
     closed_pipe.close()
+
+
+def test_harpy_walk_starts_drawing_before_the_walk_imports_scipy_optimize(tmp_path):
+    """The first drawing process is forked before the walk imports scipy.optimize (a slow
+    import, at its first root), so that the two run side by side (harpy.sim.drawing)."""
+    code = (
+        "import sys\n"
+        "from harpy.sim import drawing\n"
+        "enter = drawing.FigureProcess.__enter__\n"
+        "def noting(self):\n"
+        "    print('scipy.optimize' in sys.modules)\n"
+        "    return enter(self)\n"
+        "drawing.FigureProcess.__enter__ = noting\n"
+        "from harpy.cli import main\n"
+        f"main(['walk', '--steps', '1', '--quiet', '--out', {str(tmp_path / 'walk')!r}])\n"
+        "print('scipy.optimize' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=True)
+    lines = done.stdout.splitlines()
+    assert lines[0] == "False" and lines[-1] == "True", done.stdout
 
 
 def test_bad_parameter_file_is_a_one_line_error(tmp_path, capsys):

@@ -212,8 +212,9 @@ def test_a_killed_walk_takes_its_figure_process_along_and_blocks_nothing(tmp_pat
     children = []
     try:
         wait_until(lambda: (tmp_path / ".walk.partial").exists(), 60, "the walk to start")
-        wait_until(lambda: any(not is_replay_server(c) for c in children_of(walk.pid)), 30,
-                   "the figure process")
+        # The two drawing processes: the first, and the second it forks once it is ready.
+        wait_until(lambda: sum(not is_replay_server(c) for c in children_of(walk.pid)) == 2,
+                   30, "the drawing processes")
         time.sleep(1.0)  # into the walk
         children = children_of(walk.pid)
         walk.kill()
@@ -223,7 +224,7 @@ def test_a_killed_walk_takes_its_figure_process_along_and_blocks_nothing(tmp_pat
         assert status == 0, lines
         assert sorted(os.listdir(tmp_path)) == ["walk"]  # nothing stale beside it
         figures = [c for c in children if not is_replay_server(c)]
-        assert figures
+        assert len(figures) == 2
         wait_until(lambda: not any(alive(c.pid) for c in figures), 10,
                    "the figure process to end with its parent")
     finally:

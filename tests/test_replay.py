@@ -20,12 +20,11 @@ from PIL import Image
 from harpy.cli import _walk_table, main, parse_push
 from harpy.control.gait import load_gait
 from harpy.errors import InputError
-from harpy.sim.drawing import DRAWING_PROCESSES, FigureProcess
+from harpy.sim.drawing import FigureProcess
 from harpy.sim.figures import (
-    _FIGURES,
     CAPTIONS_FILE,
     _limit_lines,
-    _Walk,
+    draw_figure,
     drawing_order,
     figure_names,
     write_figures,
@@ -149,10 +148,15 @@ def test_the_figures_drawn_beside_each_other_are_those_drawn_in_one(robot, tmp_p
                 figures.write(trajectory, summary, limits, tmp_path / "too soon")
             by_process = future.result()
             drawn = [path for paths in by_process for path in paths]
-            assert len(by_process) == DRAWING_PROCESSES
+            assert len(by_process) == 2
             assert len(drawn) == len(whole) + (video is not None) == 8 + (video is not None)
-            if video is not None:  # the second process draws the video, first
-                assert by_process[1][0] == video[1]
+            order = drawing_order(figure_names(trajectory))
+            for paths in by_process:  # each takes the next in the drawing order
+                taken = [order.index(path.stem) for path in paths if path.suffix == ".png"]
+                assert taken == sorted(taken)
+            if video is not None:  # the second draws the video first, the first the figures
+                assert all(by_process) and by_process[1][0] == video[1]
+                assert by_process[0][0].stem == order[0]
                 assert video[1].read_bytes() == (tmp_path / "one" / "walk.gif").read_bytes()
             figures_drawn = [path for path in drawn if path.suffix == ".png"]
             assert sorted(path.name for path in figures_drawn) == sorted(
@@ -202,15 +206,31 @@ def test_the_video_shows_the_robot_for_the_walks_duration(ten_steps, robot):
 
 def test_the_figures_are_drawn_most_panels_first(ten_steps, robot):
     """The drawing processes take the figures in ``drawing_order``, by the panels each
-    declares (its time to draw): each draws the panels it declares, and the order is theirs."""
+    declares (its time to draw): the panels they draw."""
     _, result = ten_steps
-    walk = _Walk(result.trajectory, result.summary, robot.params.limits)
     names = figure_names(result.trajectory)
-    drawn = {name: len(_FIGURES[name].draw(walk).axes) for name in names}
-    assert drawn == {name: _FIGURES[name].panels for name in names}
     order = drawing_order(names)
+    panels = [len(draw_figure(result.trajectory, result.summary, robot.params.limits,
+                              name).axes) for name in order]
     assert sorted(order) == sorted(names) and order[0] == "mapped_torques"
-    assert [drawn[name] for name in order] == sorted(drawn.values(), reverse=True)
+    assert panels == sorted(panels, reverse=True) and panels[0] == 4 and panels[-1] == 1
+
+
+def test_an_error_in_the_block_stops_the_drawing_before_it_is_left(robot, tmp_path):
+    """Leaving the block on an error (a Ctrl-C while writing, say) waits only for the
+    figures being drawn: none is taken after, and nothing is written once it is left."""
+    result = run_walk(robot, load_gait(), WalkOptions(steps=1))
+    with pytest.raises(KeyboardInterrupt), FigureProcess() as figures:
+        figures.write(result.trajectory, result.summary, robot.params.limits, tmp_path)
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("*.png")):  # into the drawing
+            assert time.monotonic() < deadline, "no figure drawn"
+            time.sleep(0.01)
+        raise KeyboardInterrupt
+    left = sorted(tmp_path.iterdir())
+    time.sleep(1.0)
+    assert sorted(tmp_path.iterdir()) == left
+    assert len([path for path in left if path.suffix == ".png"]) < 8
 
 
 def test_every_figure_has_a_caption(ten_steps):

@@ -16,14 +16,10 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-# The walks find their roots with scipy.optimize, which harpy imports at a walk's first
-# root (harpy.sim.drawing): imported here, so that workers forked from this process share it.
-import scipy.optimize  # noqa: F401
-
 from harpy.campaign.results import Journal
 from harpy.campaign.sample import ChunkResult, run_chunk
 from harpy.campaign.spec import CampaignSpec
-from harpy.children import freeze_for, start_child, worker_start_method
+from harpy.children import forking, freeze_for, start_child, worker_start_method
 from harpy.errors import InputError
 
 # How long the loop waits for a sample before it looks at the stop flag again (s).
@@ -66,6 +62,12 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
+def _import_for_workers() -> None:
+    """What every worker imports at its first walk, imported before they fork, so that they
+    share it: scipy.optimize (``harpy.dynamics.integration.root``)."""
+    import scipy.optimize  # noqa: F401
+
+
 class LocalPool:
     """A pool of ``workers`` processes on this machine (``worker_start_method``)."""
 
@@ -77,6 +79,7 @@ class LocalPool:
         # Ctrl-C and SIGTERM are the main process's: it stops submitting and keeps what
         # finished. A worker whose main process is gone (killed) ends (harpy.children).
         method = worker_start_method()
+        _import_for_workers()
         # The pool forks its workers at the first submit: frozen until it closes.
         self._frozen = freeze_for(method)
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
@@ -119,15 +122,12 @@ class DaskCluster:
                 # profiler, which samples their stacks every 10 ms: it made each walk 25%
                 # slower here.
                 method = worker_start_method()
-                frozen = freeze_for(method)
-                try:
-                    with dask.config.set({"distributed.worker.profile.enabled": False,
-                                          "distributed.worker.multiprocessing-method": method}):
-                        self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                                     processes=True, dashboard_address=None)
-                finally:
-                    if frozen:
-                        gc.unfreeze()
+                _import_for_workers()
+                with forking(method), dask.config.set({
+                        "distributed.worker.profile.enabled": False,
+                        "distributed.worker.multiprocessing-method": method}):
+                    self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                 processes=True, dashboard_address=None)
                 self._restore_environ()
                 self._client = Client(self._cluster)
             else:

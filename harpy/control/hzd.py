@@ -23,6 +23,7 @@ import numpy as np
 from harpy.control.bezier import bezier_value, derivative_coefficients
 from harpy.control.gait import Gait
 from harpy.control.interface import Command, Measurement
+from harpy.dynamics.integration import root
 from harpy.dynamics.kernel import Kernel, KernelSymbols
 from harpy.dynamics.robot import CANONICAL_STANCE
 from harpy.dynamics.single_support import SingleSupportTerms
@@ -253,9 +254,7 @@ class HzdController:
         def mismatch(torso: float) -> float:
             return self.ss.embed(np.concatenate([[torso], q_b]))[0][0] - theta
 
-        from scipy.optimize import brentq  # a slow import, left to the walk (sim.drawing)
-
-        torso = brentq(mismatch, -1.2, 1.2, xtol=1e-14)
+        torso = root(mismatch, -1.2, 1.2, xtol=1e-14)
         q_s = np.concatenate([[torso], q_b])
         phi = self.ss.basis(self.ss.embed(q_s)[0])
         v_b = gait.bezier.first(s) * dtheta / gait.theta_range

@@ -1,7 +1,10 @@
 """One classical RK4 step of a second-order system, shared by the numeric plants and the
-CasADi transcriptions (the arithmetic works on numpy arrays and on CasADi symbols alike)."""
+CasADi transcriptions (the arithmetic works on numpy arrays and on CasADi symbols alike),
+and the root finding that places an event inside a step."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 
 def _add(q, dq):
@@ -24,3 +27,12 @@ def rk4_step(q, v, dt: float, acceleration, integrate=_add, a0=None):
     k4a = acceleration(integrate(q, dt * k3v), k4v)
     return (integrate(q, dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)),
             v + dt / 6 * (k1a + 2 * k2a + 2 * k3a + k4a))
+
+
+def root(function: Callable[[float], float], low: float, high: float, xtol: float) -> float:
+    """Where ``function`` crosses zero in [low, high] (its signs there differ): Brent's method,
+    ``scipy.optimize.brentq``. scipy.optimize is a slow import, made at the first root rather
+    than with harpy, so that ``harpy walk`` draws beside it (``harpy.sim.drawing``)."""
+    from scipy.optimize import brentq
+
+    return brentq(function, low, high, xtol=xtol)

@@ -1,38 +1,49 @@
 """The walk's figures and video drawn in two processes of their own, beside the walk.
 
 The first starts as the walk does, imports matplotlib and draws a small figure while the
-walk runs (the walk's modules import ``scipy.optimize``, a slow import, where the walk
-first finds a root, so that it happens beside this), then forks the second: so the second
-begins with matplotlib imported and warm, where its own import would take a core while the
-figures wait. Once the walk has ended the two draw side by side, the second the video
-first, each then taking the next figure not yet drawn (a count they share; the longest
-first), while the main process writes the data and the replay.
+walk runs (the walk imports ``scipy.optimize``, a slow import, at its first root, so that
+it happens beside this), then forks the second: so the second begins with matplotlib
+imported and warm, where its own import would take a core while the figures wait. Once the
+walk has ended the two draw side by side, the second the video first, each then taking the
+next figure not yet drawn (a count they share; the longest first), while the main process
+writes the data and the replay.
 
 The processes leave Ctrl-C and SIGTERM to the walk in the main process, and end when their
-parent does, however it ends (``harpy.children``); leaving the ``with`` block waits for
-the drawing it was asked for. They start the platform's way (a fork on Linux, so a script
-that calls the walk needs no ``if __name__ == "__main__"`` guard; where processes are
-spawned, the second imports matplotlib itself).
+parent does, however it ends (``harpy.children``). Leaving the ``with`` block waits for the
+drawing it was asked for; leaving it on an error, only for the figures being drawn (none
+is taken after), so that nothing is written once the block is left. They start by a fork
+where there is one: the second then inherits the first's matplotlib, and a script that
+calls the walk needs no ``if __name__ == "__main__"`` guard. Elsewhere they are spawned,
+and the second imports matplotlib itself.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import multiprocessing
 import os
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
-from harpy.children import freeze_for, start_child
+from harpy.children import forking, ignore_stops, start_child, watch_parent
 
-# The first process and the second it forks. Two: the main process only waits for them
-# once the walk has ended, and the video takes about three figures' time, so the two end
-# within a figure of each other.
-DRAWING_PROCESSES = 2
+_START_METHOD = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+# The shared count once the drawing is stopped: past any walk's figures.
+_STOPPED = 1 << 30
 
-# In the drawing processes: the index of the next figure to draw, shared by the two, and
-# in the first, the second process.
+# In the drawing processes: the index of the next figure to draw, shared by the two, and,
+# in the first, the main process's pid, the second process, and what kept it from starting.
 _next_figure = None
+_parent: int | None = None
 _second: ProcessPoolExecutor | None = None
+_failure: BaseException | None = None
+
+
+def _start_first(parent: int, next_figure) -> None:
+    global _parent, _next_figure
+    ignore_stops()  # its watch of the parent starts once the second is forked (_prepare)
+    _parent, _next_figure = parent, next_figure
 
 
 def _start_second(parent: int, next_figure) -> None:
@@ -41,23 +52,31 @@ def _start_second(parent: int, next_figure) -> None:
     _next_figure = next_figure
 
 
-def _get_ready() -> None:
-    """In the first process: import and warm matplotlib, then fork the second (once)."""
-    global _next_figure, _second
-    if _second is not None:
-        return
-    import harpy.sim.video  # noqa: F401  (matplotlib: the slow import)
-    from harpy.sim.figures import warm_up
+def _started() -> None:
+    """A task that does nothing: submitted to start a pool's process."""
 
-    warm_up()
-    # What this process holds now lives to its end: out of the collector's reach, in here
-    # and in the second, which inherits it.
-    gc.freeze()
-    context = multiprocessing.get_context()
-    _next_figure = context.Value("i", 0)
-    _second = ProcessPoolExecutor(1, mp_context=context, initializer=_start_second,
-                                  initargs=(os.getpid(), _next_figure))
-    _second.submit(int).result()  # started now, idle until the walk has ended
+
+def _prepare() -> None:
+    """The first process's first task: import and warm matplotlib, then fork the second (from
+    this process's one thread, before its watch of the main process starts)."""
+    global _second, _failure
+    try:
+        import harpy.sim.video  # noqa: F401  (matplotlib: the slow import)
+        from harpy.sim.figures import warm_up
+
+        warm_up()
+        # What this process holds now lives to its end: out of the collector's reach, in
+        # here and in the second, which inherits it.
+        gc.freeze()
+        _second = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context(_START_METHOD),
+                                      initializer=_start_second,
+                                      initargs=(os.getpid(), _next_figure))
+        _second.submit(_started).result()  # started now, idle until the walk has ended
+    except BaseException as error:
+        _failure = error
+        raise
+    finally:
+        watch_parent(_parent)
 
 
 def _take_figure() -> int:
@@ -87,33 +106,36 @@ def _draw_second(figures, video):
 
 def _draw(figures, video) -> tuple[list, list]:
     """In the first process: the paths each process drew, the first's and the second's."""
-    _get_ready()  # ready since the block began, or this raises what kept it from being so
-    _next_figure.value = 0
+    if _second is None:
+        raise RuntimeError("the drawing processes could not start") from _failure
     second = _second.submit(_draw_second, figures, video)
-    return _write_figures(*figures), second.result()
+    try:
+        first = _write_figures(*figures)
+    finally:
+        wait([second])  # a draw ends with both processes' (the next may only start then)
+    return first, second.result()
 
 
 def _stop_second() -> None:
-    if _second is not None:  # None: the first could not get ready (its draw said why)
+    if _second is not None:
         _second.shutdown(wait=True)
 
 
 class FigureProcess:
     """``with FigureProcess() as figures: ... figures.write(...).result()``: ``write`` takes
     the arguments of ``harpy.sim.figures.write_figures`` and, as ``video``, those of
-    ``harpy.sim.video.write_video``, and returns a future of the paths each process drew
-    (one ``write`` at a time: they share the count of figures taken)."""
+    ``harpy.sim.video.write_video``, and returns a future of the paths each process drew,
+    the first's and the second's (one ``write`` at a time: they share the count of figures
+    taken)."""
 
     def __enter__(self) -> FigureProcess:
-        context = multiprocessing.get_context()
-        self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=start_child,
-                                         initargs=(os.getpid(),))
-        frozen = freeze_for(context.get_start_method())
-        try:
-            self._pool.submit(_get_ready)  # forks the first process now
-        finally:
-            if frozen:
-                gc.unfreeze()
+        context = multiprocessing.get_context(_START_METHOD)
+        # Made here, so that leaving the block on an error can stop the drawing (__exit__).
+        self._next_figure = context.Value("i", 0)
+        self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_start_first,
+                                         initargs=(os.getpid(), self._next_figure))
+        with forking(_START_METHOD):
+            self._pool.submit(_prepare)  # starts the first process now
         self._writing: Future | None = None
         return self
 
@@ -122,11 +144,16 @@ class FigureProcess:
         if self._writing is not None and not self._writing.done():
             raise RuntimeError("FigureProcess.write: the figures of the last write are still"
                                " being drawn; wait for its future first")
+        self._next_figure.value = 0
         self._writing = self._pool.submit(_draw, (trajectory, summary, limits, out), video)
         return self._writing
 
     def __exit__(self, *exc) -> None:
-        # The second ends with the first's last task. After an error, the main process
-        # does not wait for either: they end with it.
-        self._pool.submit(_stop_second)
-        self._pool.shutdown(wait=exc[0] is None)
+        if exc[0] is not None:
+            self._next_figure.value = _STOPPED
+            if self._writing is not None:
+                self._writing.cancel()
+        # The first process's end waits for its children: the second ends first.
+        with contextlib.suppress(BrokenProcessPool):  # the first is gone, the second with it
+            self._pool.submit(_stop_second)
+        self._pool.shutdown(wait=True)

@@ -34,6 +34,7 @@ MAX_STEP_LABELS = 30   # more steps than this: no step numbers above the axes
 # leg is "right" in every step.
 CANONICAL_LEG = {"left": "swing", "right": "stance"}
 CAPTIONS_FILE = "figures.md"
+PNG_COMPRESS_LEVEL = 1  # zlib's fastest: files a little larger than at its default, written sooner
 
 # Margins around the axes (inches): fixed, since measuring every label to fit them
 # (``tight_layout``) took half the drawing time. Legends take the right margin.
@@ -50,8 +51,7 @@ def _save(figure, out: Path, name: str, legend: bool = True) -> Path:
         left=MARGINS["left"] / width, right=1 - right / width,
         bottom=MARGINS["bottom"] / height, top=1 - top / height,
         wspace=MARGINS["between"] / (width / 2), hspace=MARGINS["between"] / (height / 2))
-    # zlib's fastest level: files slightly larger than at its default, drawn sooner.
-    figure.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
+    figure.savefig(path, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return path
 
 
@@ -392,6 +392,12 @@ def figure_names(trajectory: dict[str, np.ndarray]) -> tuple[str, ...]:
     """The walk's figures: the VLIP ones where its SS controller was the VLIP's."""
     has_vlip = len(trajectory.get("vlip_t", ())) > 0
     return tuple(name for name, kind in _FIGURES.items() if has_vlip or not kind.vlip)
+
+
+def draw_figure(trajectory: dict[str, np.ndarray], summary: dict, limits, name: str) -> Figure:
+    """The walk's figure ``name`` (one of ``figure_names``), to show or save as one likes;
+    ``limits`` as in ``write_figures``."""
+    return _FIGURES[name].draw(_Walk(trajectory, summary, limits))
 
 
 def drawing_order(names: Sequence[str]) -> tuple[str, ...]:

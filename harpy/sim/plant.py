@@ -52,7 +52,7 @@ from harpy.dynamics.contact_model import (
     mode_of,
 )
 from harpy.dynamics.coulomb import SLIDE, STICK, ContactMode
-from harpy.dynamics.integration import rk4_step
+from harpy.dynamics.integration import rk4_step, root
 from harpy.dynamics.robot import FEET, Robot
 
 # A mode step this short made no progress: a foot put to rest that the next decision slides
@@ -315,12 +315,10 @@ class ContactPlant:
         level = landing_level(step_heights[0])
         landed = step_heights[done] <= level
         if landed:
-            from scipy.optimize import brentq  # a slow import, left to the walk (sim.drawing)
-
             # Each try integrates ``done`` steps of tau / done, as the span did.
-            advanced = brentq(lambda tau: steps(q_s0, v_s0, u, push, thrust, tau / done,
-                                                inertia)[3][done] - level,
-                              1e-9, advanced, xtol=1e-12)
+            advanced = root(lambda tau: steps(q_s0, v_s0, u, push, thrust, tau / done,
+                                              inertia)[3][done] - level,
+                            1e-9, advanced, xtol=1e-12)
             q_s, v_s = steps(q_s0, v_s0, u, push, thrust, advanced / done, inertia)[:2]
         if done == self.substeps and not landed:
             state.q, state.v = q_e, v_e
@@ -355,12 +353,10 @@ class ContactPlant:
             if foot not in state.ground:
                 level = landing_level(float(self.robot.foot_position(q0, foot)[1]))
                 if self.robot.foot_position(state.q, foot)[1] <= level:
-                    from scipy.optimize import brentq  # left to the walk (sim.drawing)
-
                     def height(tau, foot=foot, level=level):
                         return float(self.robot.foot_position(step(tau)[0], foot)[1]) - level
 
-                    when, kind = brentq(height, 1e-12, h, xtol=1e-12), "landing"
+                    when, kind = root(height, 1e-12, h, xtol=1e-12), "landing"
             elif state.ground[foot].mode == SLIDE:
                 direction = state.ground[foot].direction
                 if contact.slip_speed(state.q, state.v, foot) * direction <= REST_SPEED:
@@ -371,9 +367,7 @@ class ContactPlant:
 
                     # Moving at the start of the step (once on the contact rows)?
                     moving = slip(1e-12) > 0.0
-                    from scipy.optimize import brentq  # left to the walk (sim.drawing)
-
-                    when = brentq(slip, 1e-12, h, xtol=1e-12) if moving else 1e-12
+                    when = root(slip, 1e-12, h, xtol=1e-12) if moving else 1e-12
                     kind = "rest"
             if when is not None and when < span:
                 span, event, foot_of_event = when, kind, foot
