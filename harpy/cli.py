@@ -449,12 +449,13 @@ def _walk(args: argparse.Namespace) -> int:
             raise UserInterruptError(f"interrupted before the first sample; {out_arg} was not"
                               " written")
         try:
-            result.save(folder.path)
+            # The drawing first, the longest; the data and the replay beside it (meshcat is
+            # slow to import).
             limits = (plant_robot or robot).params.limits
             video = None if args.no_video else (
                 build_scene(robot, trajectory, summary, VIDEO_RATE), folder.path / VIDEO)
             drawn = figures.write(trajectory, summary, limits, folder.path, video)
-            # meshcat is slow to import: here it runs beside the drawing.
+            result.save(folder.path)
             from harpy.sim.replay import write_replay
 
             write_replay(robot, trajectory, summary, folder.path / "replay.html")
