@@ -372,7 +372,7 @@ class LinearizedMpc(DsPredictiveController):
     The horizon shrinks to the end of DS (``min(horizon, samples left)``): stages past the
     DS end would have nothing to track. One QP object per horizon length is kept and
     warm-started from its last solution, so each is reused from one DS phase to the next
-within a walk (``reset`` starts them cold for the next walk).
+    within a walk (``reset`` starts them cold for the next walk).
     """
 
     def __init__(self, robot, gait: Gait, settings: MpcSettings | None = None,
